@@ -1,0 +1,25 @@
+"""Contracts used across sim, server and agent."""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field
+
+DEFAULT_ROBOT = "Panda"
+DEFAULT_CONTROLLER = "OSC_POSE"
+SUPPORTED_ROBOTS = ("Panda", "Sawyer", "IIWA", "UR5e", "Kinova3", "Jaco")
+ARM_CONTROLLERS = ("OSC_POSE", "OSC_POSITION", "IK_POSE", "JOINT_POSITION", "JOINT_VELOCITY", "JOINT_TORQUE")
+
+
+class EnvConfig(BaseModel):
+    """Everything that determines which simulator an episode runs in; the key of a warm environment."""
+
+    model_config = ConfigDict(frozen=True)
+
+    env: str = Field(description="robosuite environment name, e.g. 'Lift'")
+    robot: str = Field(DEFAULT_ROBOT, description="robot model, one of " + ", ".join(SUPPORTED_ROBOTS))
+    controller: str = Field(
+        DEFAULT_CONTROLLER,
+        description="arm controller inside robosuite's BASIC composite controller, one of " + ", ".join(ARM_CONTROLLERS),
+    )
+    horizon: int = Field(500, ge=1, le=10_000, description="maximum control steps per episode")
+    control_freq: int = Field(20, ge=1, le=500, description="control steps per simulated second")

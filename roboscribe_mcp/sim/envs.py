@@ -1,0 +1,99 @@
+"""Making and seeding robosuite environments the same way everywhere (worker, introspection, benchmarks)."""
+
+from __future__ import annotations
+
+import copy
+import logging
+import os
+from typing import Any
+
+import numpy as np
+
+from roboscribe_mcp.models.common import ARM_CONTROLLERS, SUPPORTED_ROBOTS, EnvConfig
+
+# These envs randomize scene geometry in _load_model (Wipe: table height), so only a hard reset
+# gives every seed its own scene and makes a seed's scene independent of the worker's history.
+HARD_RESET_ENVS = frozenset({"Wipe"})
+
+
+class ConfigError(ValueError):
+    """Raised when a robot or controller name is not one robosuite can build."""
+
+
+def quiet_robosuite() -> None:
+    """Keep robosuite's import-time warnings off stdout (stdio MCP) and out of reports."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    logging.getLogger("robosuite").setLevel(logging.ERROR)
+    try:
+        from robosuite.utils.log_utils import ROBOSUITE_DEFAULT_LOGGER
+    except ImportError:
+        return
+    ROBOSUITE_DEFAULT_LOGGER.setLevel(logging.ERROR)
+
+
+def controller_config(robot: str, controller: str) -> dict[str, Any]:
+    """robosuite's BASIC composite config for `robot`, with the arm part(s) set to `controller`."""
+    quiet_robosuite()
+    from robosuite.controllers import load_composite_controller_config, load_part_controller_config
+
+    if robot not in SUPPORTED_ROBOTS:
+        raise ConfigError(f"unsupported robot {robot!r}; use one of {', '.join(SUPPORTED_ROBOTS)}")
+    if controller not in ARM_CONTROLLERS:
+        raise ConfigError(f"unsupported controller {controller!r}; use one of {', '.join(ARM_CONTROLLERS)}")
+    config = load_composite_controller_config(controller="BASIC", robot=robot)
+    if controller != "OSC_POSE":
+        part = load_part_controller_config(default_controller=controller)
+        for side in ("right", "left"):
+            if side in config["body_parts"]:
+                gripper = config["body_parts"][side].get("gripper")
+                config["body_parts"][side] = copy.deepcopy(part)
+                if gripper is not None:
+                    config["body_parts"][side]["gripper"] = gripper
+    return config
+
+
+def make_env(cfg: EnvConfig, *, offscreen: bool = False, camera: str = "frontview", size: int = 256):
+    """A robosuite env for `cfg`: no onscreen renderer, horizon enforced by us (ignore_done), soft resets."""
+    quiet_robosuite()
+    import robosuite
+
+    kwargs = env_kwargs(cfg)
+    kwargs.update(
+        has_offscreen_renderer=offscreen,
+        render_camera=camera,
+        camera_names=camera,
+        camera_heights=size,
+        camera_widths=size,
+    )
+    return robosuite.make(**kwargs)
+
+
+def env_kwargs(cfg: EnvConfig) -> dict[str, Any]:
+    """The robosuite.make keyword arguments for `cfg` (also what a recorded dataset stores as env_kwargs)."""
+    return dict(
+        env_name=cfg.env,
+        robots=cfg.robot,
+        controller_configs=controller_config(cfg.robot, cfg.controller),
+        has_renderer=False,
+        has_offscreen_renderer=False,
+        use_camera_obs=False,
+        use_object_obs=True,
+        reward_shaping=True,
+        control_freq=cfg.control_freq,
+        horizon=cfg.horizon,
+        ignore_done=True,
+        hard_reset=False,
+    )
+
+
+def reset_with_seed(env, seed: int) -> dict[str, np.ndarray]:
+    """Reset `env` so that its initial state depends on `seed` alone, not on what ran in it before."""
+    # Placement samplers hold a reference to env.rng, so reseed the generator in place.
+    env.rng.bit_generator.state = np.random.default_rng(seed).bit_generator.state
+    np.random.seed(seed % 2**32)
+    name = type(env).__name__
+    env.hard_reset = name in HARD_RESET_ENVS
+    try:
+        return env.reset()
+    finally:
+        env.hard_reset = False
