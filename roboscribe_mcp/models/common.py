@@ -7,7 +7,8 @@ from pydantic import BaseModel, ConfigDict, Field
 DEFAULT_ROBOT = "Panda"
 DEFAULT_CONTROLLER = "OSC_POSE"
 SUPPORTED_ROBOTS = ("Panda", "Sawyer", "IIWA", "UR5e", "Kinova3", "Jaco")
-ARM_CONTROLLERS = ("OSC_POSE", "OSC_POSITION", "IK_POSE", "JOINT_POSITION", "JOINT_VELOCITY", "JOINT_TORQUE")
+# JOINT_VELOCITY is left out: robosuite 1.5.2 fails to build it (torque_compensation has no setter).
+ARM_CONTROLLERS = ("OSC_POSE", "OSC_POSITION", "IK_POSE", "JOINT_POSITION", "JOINT_TORQUE")
 
 
 class EnvConfig(BaseModel):

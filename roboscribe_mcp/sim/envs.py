@@ -83,6 +83,9 @@ def env_kwargs(cfg: EnvConfig) -> dict[str, Any]:
         horizon=cfg.horizon,
         ignore_done=True,
         hard_reset=False,
+        # Some envs draw scene constants at make time (Lift's cube size): a fixed make seed keeps them
+        # the same in every worker, so a seed means one initial state everywhere.
+        seed=0,
     )
 
 

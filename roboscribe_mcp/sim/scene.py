@@ -64,17 +64,282 @@ _DOOR = (
     SceneFact("door_hinge_pos", "m", "world position of a point on the door's hinge axis", _joint_anchor("Door_hinge")),
     SceneFact("door_hinge_axis", "unit vector", "world direction of the door's hinge axis", _joint_axis("Door_hinge")),
     SceneFact("door_latch_axis", "unit vector", "world direction of the latch (handle) rotation axis", _joint_axis("Door_latch_joint")),
+    SceneFact("door_latch_pos", "m", "world position of the latch pivot: the handle turns about door_latch_axis through here", _joint_anchor("Door_latch_joint")),
+)
+
+
+def _target_bin_pos(env) -> np.ndarray:
+    return np.array(env.target_bin_placements[env.object_id])
+
+
+_PICK_PLACE_SINGLE = (
+    SceneFact(
+        "target_bin_pos",
+        "m",
+        "centre of the bin2 quadrant the active object must end up in, at the bin's base height (z 0.8); success needs "
+        "the object's x within +-0.0975 m and y within +-0.1225 m of it, its z between this z and z+0.1, "
+        "and the eef at least 0.043 m from the object (released)",
+        _target_bin_pos,
+    ),
+)
+
+
+def _object_target(obj: str) -> SceneFact:
+    index = {"Milk": 0, "Bread": 1, "Cereal": 2, "Can": 3}[obj]
+    return SceneFact(
+        f"{obj}_target_pos", "m",
+        f"centre of the bin2 quadrant {obj} must end up in, at the bin's base height (z 0.8)",
+        lambda env: np.array(env.target_bin_placements[index]),
+    )
+
+
+_PICK_PLACE_ALL = tuple(_object_target(o) for o in ("Milk", "Bread", "Cereal", "Can"))
+_TOOL_HANG = (
+    SceneFact("stand_mount_pos", "m", "world position of the stand's mount, where the frame's tip goes in", _site_pos("stand_mount_site")),
+    SceneFact("frame_tip_pos", "m", "world position of the frame's insertion tip (goes into the stand)", _site_pos("frame_tip_site")),
+    SceneFact("frame_hang_pos", "m", "world position of the free end of the frame's hook (the tool's hole goes over it)", _site_pos("frame_hang_site")),
+    SceneFact("tool_hole_pos", "m", "world position of the centre of the tool's hanging hole", _site_pos("tool_hole1_center")),
 )
 
 SCENE_FACTS: dict[str, tuple[SceneFact, ...]] = {
+    "PickPlace": _PICK_PLACE_ALL,
+    "ToolHang": _TOOL_HANG,
     "NutAssembly": _PEGS + _SQUARE_NUT + _ROUND_NUT,
     "NutAssemblySingle": _PEGS + _SQUARE_NUT + _ROUND_NUT,
     "NutAssemblySquare": _PEGS + _SQUARE_NUT,
     "NutAssemblyRound": _PEGS + _ROUND_NUT,
     "Door": _DOOR,
+    "PickPlaceSingle": _PICK_PLACE_SINGLE,
+    "PickPlaceMilk": _PICK_PLACE_SINGLE,
+    "PickPlaceBread": _PICK_PLACE_SINGLE,
+    "PickPlaceCereal": _PICK_PLACE_SINGLE,
+    "PickPlaceCan": _PICK_PLACE_SINGLE,
 }
 
-PROBES: dict[str, tuple[Probe, ...]] = {}
+# Probes run every step, so each must stay in the tens of microseconds: ids are looked up once per
+# simulator and contacts are scanned as integer geom ids, not through robosuite's name-based helpers.
+
+
+def _cached(env, key: str, build: Callable[[object], object]):
+    """Per-env lookup table, rebuilt when a hard reset replaces the simulator."""
+    cache = env.__dict__.setdefault("_roboscribe_probe_ids", {})
+    entry = cache.get(key)
+    if entry is None or entry[0] is not env.sim:
+        entry = (env.sim, build(env))
+        cache[key] = entry
+    return entry[1]
+
+
+def _geom_ids(env, names) -> frozenset[int]:
+    return frozenset(env.sim.model.geom_name2id(name) for name in names)
+
+
+def _touching(env, geoms: frozenset[int]) -> set[int]:
+    """Geoms currently in contact with any of `geoms`."""
+    data = env.sim.data._data
+    if data.ncon == 0:
+        return set()
+    touching = set()
+    for a, b in data.contact.geom.tolist():
+        if a in geoms:
+            touching.add(b)
+        elif b in geoms:
+            touching.add(a)
+    return touching
+
+
+def _grasping(obj: Callable[[object], object], key: str) -> Callable[[object], float]:
+    """1.0 when both finger pads of some gripper touch the object: ManipulationEnv._check_grasp, by geom id."""
+
+    def build(env):
+        pads = [
+            (_geom_ids(env, g.important_geoms["left_fingerpad"]), _geom_ids(env, g.important_geoms["right_fingerpad"]))
+            for g in env.robots[0].gripper.values()
+        ]
+        return _geom_ids(env, obj(env).contact_geoms), pads
+
+    def compute(env) -> float:
+        geoms, pads = _cached(env, key, build)
+        touching = _touching(env, geoms)
+        if not touching:
+            return 0.0
+        return float(any(not touching.isdisjoint(left) and not touching.isdisjoint(right) for left, right in pads))
+
+    return compute
+
+
+def _in_contact(a: Callable[[object], object], b: Callable[[object], object], key: str) -> Callable[[object], float]:
+    """1.0 when any geom of object `a` touches any geom of object `b` (robosuite's check_contact)."""
+
+    def build(env):
+        return _geom_ids(env, a(env).contact_geoms), _geom_ids(env, b(env).contact_geoms)
+
+    def compute(env) -> float:
+        geoms_a, geoms_b = _cached(env, key, build)
+        return float(not _touching(env, geoms_a).isdisjoint(geoms_b))
+
+    return compute
+
+
+def _eef_site(env) -> int:
+    return env.robots[0].eef_site_id["right"]
+
+
+def _lift_probes() -> tuple[Probe, ...]:
+    def height(env) -> float:
+        return float(env.sim.data.body_xpos[env.cube_body_id][2] - env.table_offset[2])
+
+    def reach(env) -> float:
+        d = env.sim.data
+        return float(np.linalg.norm(d.site_xpos[_eef_site(env)] - d.body_xpos[env.cube_body_id]))
+
+    return (
+        Probe("cube_height", "m", "cube centre above the table surface; success needs > 0.04", height),
+        Probe("cube_grasped", "bool", "1 when both finger pads touch the cube (_check_grasp)", _grasping(lambda e: e.cube, "grasp_cube")),
+        Probe("gripper_to_cube", "m", "distance from the gripper's eef site to the cube centre", reach),
+    )
+
+
+def _stack_probes() -> tuple[Probe, ...]:
+    def above(env) -> float:
+        x = env.sim.data.body_xpos
+        return float(x[env.cubeA_body_id][2] - x[env.cubeB_body_id][2])
+
+    def xy(env) -> float:
+        x = env.sim.data.body_xpos
+        return float(np.linalg.norm(x[env.cubeA_body_id][:2] - x[env.cubeB_body_id][:2]))
+
+    return (
+        Probe("cubeA_above_cubeB", "m", "cubeA centre z minus cubeB centre z; about 0.045 when stacked", above),
+        Probe("cubeA_to_cubeB_xy", "m", "horizontal distance between the cube centres", xy),
+        Probe("cubeA_grasped", "bool", "1 when both finger pads touch cubeA", _grasping(lambda e: e.cubeA, "grasp_cubeA")),
+        Probe("cubes_touching", "bool", "1 when cubeA touches cubeB (needed for success, with cubeA released)",
+              _in_contact(lambda e: e.cubeA, lambda e: e.cubeB, "contact_cubes")),
+    )
+
+
+def _pick_place_probes(names: tuple[str, ...]) -> tuple[Probe, ...]:
+    ids = {"Milk": 0, "Bread": 1, "Cereal": 2, "Can": 3}
+    out: list[Probe] = []
+    for name in names:
+        i = ids[name]
+
+        def to_target(env, name=name, i=i) -> float:
+            pos = env.sim.data.body_xpos[env.obj_body_id[name]]
+            return float(np.linalg.norm(pos[:2] - env.target_bin_placements[i, :2]))
+
+        def in_bin(env, name=name, i=i) -> float:
+            return float(not env.not_in_bin(env.sim.data.body_xpos[env.obj_body_id[name]], i))
+
+        out += [
+            Probe(f"{name}_to_target_xy", "m", f"horizontal distance from {name}'s centre to the centre of its bin2 quadrant", to_target),
+            Probe(f"{name}_in_bin", "bool", f"1 when {name}'s centre is inside its quadrant's success box (gripper clearance not checked)", in_bin),
+            Probe(f"{name}_grasped", "bool", f"1 when both finger pads touch {name}",
+                  _grasping(lambda e, i=i: e.objects[i], f"grasp_{name}")),
+        ]
+    return tuple(out)
+
+
+def _nut_probes(names: tuple[str, ...]) -> tuple[Probe, ...]:
+    index = {"SquareNut": 0, "RoundNut": 1}
+    out: list[Probe] = []
+    for name in names:
+        i = index[name]
+        peg = "peg1" if i == 0 else "peg2"
+
+        def to_peg(env, name=name, i=i) -> float:
+            x = env.sim.data.body_xpos
+            peg_id = env.peg1_body_id if i == 0 else env.peg2_body_id
+            return float(np.linalg.norm(x[env.obj_body_id[name]][:2] - x[peg_id][:2]))
+
+        def height(env, name=name) -> float:
+            return float(env.sim.data.body_xpos[env.obj_body_id[name]][2] - env.table_offset[2])
+
+        out += [
+            Probe(f"{name}_to_peg_xy", "m", f"horizontal distance from {name}'s centre to {peg}; success needs |dx| and |dy| < 0.03", to_peg),
+            Probe(f"{name}_height", "m", f"{name}'s centre above the table surface; success needs < 0.05 (pushed down the peg)", height),
+            Probe(f"{name}_grasped", "bool", f"1 when both finger pads touch {name}", _grasping(lambda e, i=i: e.nuts[i], f"grasp_{name}")),
+        ]
+    return tuple(out)
+
+
+def _door_probes() -> tuple[Probe, ...]:
+    def latch(env) -> float:
+        return float(env.sim.data.qpos[env.handle_qpos_addr])
+
+    def hinge(env) -> float:
+        return float(env.sim.data.qpos[env.hinge_qpos_addr])
+
+    def reach(env) -> float:
+        d = env.sim.data
+        return float(np.linalg.norm(d.site_xpos[_eef_site(env)] - d.site_xpos[env.door_handle_site_id]))
+
+    return (
+        Probe("latch_angle", "rad", "handle_qpos: handle rotation; the door stays latched until |angle| is about 1.2", latch),
+        Probe("hinge_angle", "rad", "hinge_qpos: door opening; success needs > 0.3", hinge),
+        Probe("gripper_to_handle", "m", "distance from the gripper's eef site to the handle site", reach),
+    )
+
+
+def _wipe_probes() -> tuple[Probe, ...]:
+    def wiped(env) -> float:
+        return len(env.wiped_markers) / env.num_markers
+
+    def contact(env) -> float:
+        return float(env._has_gripper_contact)
+
+    def height(env) -> float:
+        return float(env.sim.data.site_xpos[_eef_site(env)][2] - env.table_offset[2])
+
+    return (
+        Probe("fraction_wiped", "fraction", "share of the dirt markers wiped so far; success needs 1.0", wiped),
+        Probe("in_contact", "bool", "1 when the wiping tool presses with more than contact_threshold (1 N)", contact),
+        Probe("eef_height", "m", "eef site above the table surface", height),
+    )
+
+
+def _tool_hang_probes() -> tuple[Probe, ...]:
+    def tip_to_base(env) -> float:
+        d = env.sim.data
+        tip = d.site_xpos[env.obj_site_id["frame_tip_site"]]
+        return float(np.linalg.norm(tip - d.geom_xpos[env.obj_geom_id["stand_base"]]))
+
+    def hole_to_hook(env) -> float:
+        s = env.sim.data.site_xpos
+        return float(np.linalg.norm(s[env.obj_site_id["tool_hole1_center"]] - s[env.obj_site_id["frame_hang_site"]]))
+
+    return (
+        Probe("frame_tip_to_base", "m", "frame insertion tip to the stand base; assembly needs < 0.05", tip_to_base),
+        Probe("tool_hole_to_hook_end", "m", "tool hole centre to the free end of the frame's hook", hole_to_hook),
+        Probe("frame_grasped", "bool", "1 when both finger pads touch the frame", _grasping(lambda e: e.frame, "grasp_frame")),
+        Probe("tool_grasped", "bool", "1 when both finger pads touch the tool (must be 0 for success)", _grasping(lambda e: e.tool, "grasp_tool")),
+    )
+
+
+def _two_arm_lift_probes() -> tuple[Probe, ...]:
+    def pot_height(env) -> float:
+        s = env.sim.data.site_xpos
+        return float(s[env.pot_center_id][2] - env.pot.top_offset[2] - s[env.table_top_id][2])
+
+    return (Probe("pot_bottom_height", "m", "pot bottom above the table surface; success needs > 0.10", pot_height),)
+
+
+PROBES: dict[str, tuple[Probe, ...]] = {
+    "Lift": _lift_probes(),
+    "Stack": _stack_probes(),
+    "PickPlace": _pick_place_probes(("Milk", "Bread", "Cereal", "Can")),
+    "PickPlaceMilk": _pick_place_probes(("Milk",)),
+    "PickPlaceBread": _pick_place_probes(("Bread",)),
+    "PickPlaceCereal": _pick_place_probes(("Cereal",)),
+    "PickPlaceCan": _pick_place_probes(("Can",)),
+    "NutAssembly": _nut_probes(("SquareNut", "RoundNut")),
+    "NutAssemblySquare": _nut_probes(("SquareNut",)),
+    "NutAssemblyRound": _nut_probes(("RoundNut",)),
+    "Door": _door_probes(),
+    "Wipe": _wipe_probes(),
+    "ToolHang": _tool_hang_probes(),
+    "TwoArmLift": _two_arm_lift_probes(),
+}
 
 
 class UnknownSceneFact(KeyError):

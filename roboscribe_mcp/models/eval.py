@@ -1,0 +1,169 @@
+"""Contracts of policy evaluation: what is asked, what each episode did, what the report says."""
+
+from __future__ import annotations
+
+import hashlib
+from typing import Literal
+
+from pydantic import BaseModel, Field, computed_field
+
+from roboscribe_mcp.models.common import EnvConfig
+
+Outcome = Literal[
+    "success",
+    "horizon",
+    "exception",
+    "invalid_action",
+    "step_timeout",
+    "episode_timeout",
+    "crash",
+    "memory_limit",
+    "unstable",
+    "cancelled",
+]
+
+FailureClass = Literal[
+    "never_reached",
+    "grasp_missed",
+    "dropped",
+    "placed_off_target",
+    "stuck_in_phase",
+    "timed_out",
+    "exception",
+    "invalid_action",
+    "step_timeout",
+    "crash",
+    "memory_limit",
+    "unstable",
+    "cancelled",
+]
+
+
+class PolicySource(BaseModel):
+    """A policy file's text and the name it is reported under."""
+
+    code: str = Field(max_length=1_000_000, description="the policy file's Python source")
+    filename: str = Field("policy.py", max_length=200)
+
+    @computed_field
+    @property
+    def sha256(self) -> str:
+        return hashlib.sha256(self.code.encode("utf-8")).hexdigest()
+
+
+class EvalRequest(BaseModel):
+    """How to evaluate a policy: where, over which seeds, with which limits and media."""
+
+    config: EnvConfig
+    episodes: int = Field(10, ge=1, le=1000)
+    seeds: list[int] | None = Field(None, description="explicit seeds; default seed_start .. seed_start+episodes-1")
+    seed_start: int = Field(0, ge=0)
+    success_hold: int = Field(1, ge=1, le=200, description="success counts once held this many consecutive steps")
+    step_timeout_s: float = Field(2.0, gt=0, le=60)
+    import_timeout_s: float = Field(30.0, gt=0, le=300)
+    episode_timeout_s: float = Field(300.0, gt=0, le=3600)
+    frames: bool = Field(False, description="render a contact sheet of key frames of one episode after the run")
+    frames_episode: int | None = Field(None, description="episode index for the contact sheet; default the first failure, else 0")
+    video_episodes: list[int] = Field(default_factory=list, description="episode indices to render as mp4")
+    video_dir: str | None = None
+
+    def seed_list(self) -> list[int]:
+        if self.seeds:
+            return list(self.seeds)
+        return list(range(self.seed_start, self.seed_start + self.episodes))
+
+
+class PhaseSpan(BaseModel):
+    name: str
+    start: int
+    end: int
+
+    @property
+    def steps(self) -> int:
+        return self.end - self.start
+
+
+class EpisodeResult(BaseModel):
+    """One episode: its outcome with exactly one reason, and the evidence for it."""
+
+    index: int
+    seed: int
+    success: bool
+    outcome: Outcome
+    steps: int
+    steps_to_success: int | None = None
+    total_reward: float = 0.0
+    max_reward: float = 0.0
+    clipped_actions: int = 0
+    error: str | None = None
+    error_type: str | None = None
+    error_line: int | None = Field(None, description="line in the policy file the error came from")
+    signal: str | None = None
+    failure_class: FailureClass | None = None
+    evidence: str | None = None
+    failure_step: int | None = None
+    phases: list[PhaseSpan] = Field(default_factory=list)
+    final_phase: str | None = None
+    probes_final: dict[str, float] = Field(default_factory=dict)
+    output: str = Field("", description="what the policy printed (first 8 KB)")
+    output_chars: int = 0
+    sim_seconds: float = 0.0
+
+
+class PhaseStat(BaseModel):
+    name: str
+    episodes_entered: int
+    mean_steps: float
+    success_mean_steps: float | None = None
+    failed_stuck_here: int = Field(0, description="failed episodes that ended in this phase")
+
+
+class FailureCluster(BaseModel):
+    failure_class: FailureClass
+    phase: str | None
+    count: int
+    seeds: list[int]
+    episodes: list[int]
+    evidence: str
+
+
+class SandboxLevel(BaseModel):
+    """The isolation actually in force for the policy process."""
+
+    separate_process: bool = True
+    rlimits: list[str] = Field(default_factory=list)
+    namespaces: list[str] = Field(default_factory=list, description="kernel namespaces entered: user, network, pid")
+    network: Literal["none", "open"] = "open"
+    filesystem: str = Field("none", description="'landlock-abiN' when writes are confined to the sandbox folder")
+    env_scrubbed: bool = True
+
+
+class EvalReport(BaseModel):
+    """The result of evaluating one policy over a set of seeds."""
+
+    run_id: str
+    config: EnvConfig
+    policy_sha256: str
+    policy_filename: str
+    seeds: list[int]
+    requested: int
+    succeeded: int
+    failed: int
+    success_rate: float
+    wilson_low: float
+    wilson_high: float
+    mean_steps_to_success: float | None
+    outcomes: dict[str, int]
+    episodes: list[EpisodeResult]
+    phase_stats: list[PhaseStat] = Field(default_factory=list)
+    failure_clusters: list[FailureCluster] = Field(default_factory=list)
+    diagnosis: str = ""
+    sandbox: SandboxLevel = Field(default_factory=SandboxLevel)
+    extra_obs: list[str] = Field(default_factory=list)
+    wall_seconds: float = 0.0
+    sim_steps: int = 0
+    workers: int = 1
+    contact_sheet: str | None = Field(None, description="path of the PNG contact sheet, when frames were asked for")
+    videos: list[str] = Field(default_factory=list)
+    package_version: str = ""
+    robosuite_version: str = ""

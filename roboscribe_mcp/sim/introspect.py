@@ -1,0 +1,348 @@
+"""Introspection: what a live robosuite env says about itself (observations, actions, success source, scene).
+
+The env is built in a spawned child process, so the caller (the asyncio server) never imports MuJoCo:
+robosuite and mujoco are imported only inside the child's functions. Results are cached on disk,
+keyed by everything that can change them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.metadata
+import inspect
+import json
+import multiprocessing
+import os
+import re
+import textwrap
+import traceback
+from typing import Any
+
+import numpy as np
+from pydantic import ValidationError
+
+from roboscribe_mcp.models.common import ARM_CONTROLLERS, DEFAULT_CONTROLLER, DEFAULT_ROBOT, SUPPORTED_ROBOTS, EnvConfig
+from roboscribe_mcp.models.env import (
+    ActionComponent,
+    ActionInfo,
+    EnvCard,
+    Introspection,
+    ObservationInfo,
+    RobotInfo,
+    SceneValue,
+    SourceSnippet,
+)
+from roboscribe_mcp.paths import cache_dir
+from roboscribe_mcp.sim.envs import ConfigError
+from roboscribe_mcp.sim.registry import get_card, resolve_env
+
+# Bump when the Introspection model or what the child collects changes, so old cache files are ignored.
+CACHE_FORMAT = 1
+CHILD_TIMEOUT_S = 300.0
+SAMPLE_LEN = 8
+SOURCE_METHODS = ("reward", "_check_success", "staged_rewards")
+# Classes whose reward/_check_success are abstract stubs or generic helpers, not task definitions.
+_GENERIC_CLASSES = frozenset({"MujocoEnv", "RobotEnv", "ManipulationEnv", "TwoArmEnv"})
+
+
+class IntrospectionError(RuntimeError):
+    """Raised when the introspection child process crashes, times out or dies; carries the child's message."""
+
+
+def introspect(
+    env: str,
+    robot: str = DEFAULT_ROBOT,
+    controller: str = DEFAULT_CONTROLLER,
+    horizon: int | None = None,
+    control_freq: int = 20,
+) -> Introspection:
+    """Observation keys, action layout, success source, geometry, scene facts and probes of a live env."""
+    name = resolve_env(env)
+    # Same checks as envs.controller_config, done here so a typo costs no child process.
+    if robot not in SUPPORTED_ROBOTS:
+        raise ConfigError(f"unsupported robot {robot!r}; use one of {', '.join(SUPPORTED_ROBOTS)}")
+    if controller not in ARM_CONTROLLERS:
+        raise ConfigError(f"unsupported controller {controller!r}; use one of {', '.join(ARM_CONTROLLERS)}")
+    card = get_card(name)
+    cfg = EnvConfig(
+        env=name,
+        robot=robot,
+        controller=controller,
+        horizon=card.default_horizon if horizon is None else horizon,
+        control_freq=control_freq,
+    )
+    path = cache_dir() / "introspect" / f"{name}-{robot}-{controller}-{cache_key(cfg, card)}.json"
+    if path.is_file():
+        try:
+            return Introspection.model_validate_json(path.read_text(encoding="utf-8"))
+        except (OSError, ValidationError):
+            pass  # unreadable or from an older format: recompute and overwrite
+    raw = _run_in_child(cfg.model_dump(), card.two_arm)
+    result = _with_card(raw, card)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    tmp.write_text(result.model_dump_json(indent=1), encoding="utf-8")
+    os.replace(tmp, path)  # atomic: a concurrent reader sees the old file or the new one, never half
+    return result
+
+
+def _version(package: str) -> str:
+    try:
+        return importlib.metadata.version(package)
+    except importlib.metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def cache_key(cfg: EnvConfig, card: EnvCard) -> str:
+    """Hash of everything an introspection result depends on, read without importing MuJoCo."""
+    parts = {
+        "format": CACHE_FORMAT,
+        "robosuite": _version("robosuite"),
+        "mujoco": _version("mujoco"),
+        "env": cfg.env,
+        "robot": cfg.robot,
+        "controller": cfg.controller,
+        "horizon": cfg.horizon,
+        "control_freq": cfg.control_freq,
+        # The result embeds the card's geometry and key meanings, so a card edit must invalidate it.
+        "card": hashlib.sha256(card.model_dump_json().encode("utf-8")).hexdigest(),
+    }
+    return hashlib.sha256(json.dumps(parts, sort_keys=True).encode("utf-8")).hexdigest()[:16]
+
+
+def _with_card(raw: dict[str, Any], card: EnvCard) -> Introspection:
+    specs = {spec.key: spec for spec in card.obs_keys}
+    for obs in raw["observations"]:
+        spec = specs.get(obs["key"])
+        if spec is not None:
+            obs["unit"], obs["meaning"] = spec.unit, spec.meaning
+    return Introspection.model_validate({**raw, "geometry": [g.model_dump() for g in card.geometry]})
+
+
+def _run_in_child(cfg: dict[str, Any], two_arm: bool) -> dict[str, Any]:
+    """Run _collect in a fresh spawned process and return its result."""
+    ctx = multiprocessing.get_context("spawn")
+    receiver, sender = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child_main, args=(sender, cfg, two_arm), name=f"introspect-{cfg['env']}", daemon=True)
+    proc.start()
+    sender.close()
+    try:
+        if not receiver.poll(CHILD_TIMEOUT_S):
+            raise IntrospectionError(
+                f"introspecting {cfg['env']} took longer than {CHILD_TIMEOUT_S:.0f} s; the machine may be overloaded, try again"
+            )
+        status, payload = receiver.recv()
+    except EOFError:
+        proc.join(5)
+        raise IntrospectionError(
+            f"the introspection process for {cfg['env']} died (exit code {proc.exitcode}) before answering; "
+            "try again, and check its stderr and the machine's memory if it keeps dying"
+        ) from None
+    finally:
+        receiver.close()
+        if proc.is_alive():
+            proc.kill()
+        proc.join(5)
+    if status == "config":
+        raise ConfigError(payload)
+    if status != "ok":
+        raise IntrospectionError(
+            f"robosuite failed while building {cfg['env']} with {cfg['robot']} / {cfg['controller']}; "
+            f"try another robot or controller. The child's traceback:\n{payload}"
+        )
+    return payload
+
+
+def _child_main(conn, cfg: dict[str, Any], two_arm: bool) -> None:
+    # Before anything imports mujoco: headless rendering, and stdout kept clean for a stdio MCP parent.
+    os.environ["MUJOCO_GL"] = "egl"
+    os.dup2(2, 1)
+    try:
+        conn.send(("ok", _collect(EnvConfig(**cfg), two_arm)))
+    except ConfigError as exc:
+        conn.send(("config", str(exc)))
+    except BaseException:  # noqa: BLE001 - whatever happened, the parent gets the traceback as text
+        conn.send(("error", traceback.format_exc()))
+    finally:
+        conn.close()
+
+
+def _collect(cfg: EnvConfig, two_arm: bool) -> dict[str, Any]:
+    from roboscribe_mcp.sim.envs import env_kwargs, make_env, quiet_robosuite, reset_with_seed
+
+    quiet_robosuite()
+    import mujoco
+    import robosuite
+
+    from roboscribe_mcp.sim import scene
+
+    if two_arm:
+        # Two single-arm robots in robosuite's default (opposed) configuration.
+        kwargs = env_kwargs(cfg)
+        kwargs["robots"] = [cfg.robot, cfg.robot]
+        env = robosuite.make(**kwargs)
+    else:
+        env = make_env(cfg)
+    try:
+        obs = reset_with_seed(env, 0)
+        return {
+            "env": cfg.env,
+            "robot": cfg.robot,
+            "controller": cfg.controller,
+            "horizon": cfg.horizon,
+            "control_freq": cfg.control_freq,
+            "robosuite_version": robosuite.__version__,
+            "mujoco_version": mujoco.__version__,
+            "robots": [_robot_info(r) for r in env.robots],
+            "observations": [_obs_info(key, value) for key, value in obs.items()],
+            "action": _action_info(env),
+            "source": _sources(env),
+            "scene_facts": [_scene_value(f, f.compute(env)) for f in scene.scene_facts(cfg.env)],
+            "probes": [_scene_value(p, p.compute(env)) for p in scene.probes(cfg.env)],
+        }
+    finally:
+        env.close()
+
+
+def _plain(value) -> float | list[float]:
+    array = np.round(np.asarray(value, dtype=float), 4)
+    return float(array) if array.ndim == 0 else array.ravel().tolist()
+
+
+def _obs_info(key: str, value) -> dict[str, Any]:
+    array = np.asarray(value)
+    sample = _plain(array)
+    truncated = isinstance(sample, list) and len(sample) > SAMPLE_LEN
+    return ObservationInfo(
+        key=key,
+        shape=list(array.shape),
+        dtype=str(array.dtype),
+        scalar=array.ndim == 0,
+        sample=sample[:SAMPLE_LEN] if truncated else sample,
+        truncated=truncated,
+    ).model_dump()
+
+
+def _scene_value(item, value) -> dict[str, Any]:
+    return SceneValue(name=item.name, unit=item.unit, description=item.description, value=_plain(value)).model_dump()
+
+
+def _robot_info(robot) -> dict[str, Any]:
+    grippers = {arm: type(g).__name__ for arm, g in robot.gripper.items()}
+    return RobotInfo(name=robot.name, arms=list(robot.arms), grippers=grippers).model_dump()
+
+
+def _frame_note(cc, part: str, frame: str) -> str:
+    """Name the frame and say whether its axes coincide with the world's in this scene."""
+    if frame != "base":
+        return f"the {frame} frame"
+    try:
+        _, rot = cc.get_controller_base_pose(part)
+    except (ValueError, KeyError):
+        return "the robot base frame"
+    if np.allclose(rot, np.eye(3), atol=1e-3):
+        return "the robot base frame (its axes are the world axes in this scene)"
+    rows = "; ".join(", ".join(f"{v:.3f}" for v in row) for row in rot)
+    return f"the robot base frame (rotated from the world: base-to-world matrix rows [{rows}])"
+
+
+def _arm_components(cc, part: str, config: dict[str, Any], joints: list[str]) -> list[tuple[str, str]]:
+    """(name, meaning) for each action entry of an arm part, from its controller config dict."""
+    kind = config.get("type", "")
+    in_lo, in_hi = config.get("input_min", -1), config.get("input_max", 1)
+    out_lo, out_hi = config.get("output_min"), config.get("output_max")
+    absolute = config.get("input_type", "delta") == "absolute"
+
+    def scaled(i: int, unit: str) -> str:
+        lo = out_lo[i] if isinstance(out_lo, list) else out_lo
+        hi = out_hi[i] if isinstance(out_hi, list) else out_hi
+        return f"[{in_lo}, {in_hi}] maps linearly to [{lo}, {hi}] {unit}"
+
+    if kind in ("OSC_POSE", "OSC_POSITION"):
+        frame = _frame_note(cc, part, config.get("input_ref_frame", "base"))
+        out = []
+        for i, axis in enumerate("xyz"):
+            if absolute:
+                out.append((axis, f"absolute target eef {axis} position in {frame}, m"))
+            else:
+                out.append((f"d{axis}", f"eef {axis} position change, set as a goal offset from the current position every "
+                                        f"control step: {scaled(i, 'm')}, along {frame}"))
+        if kind == "OSC_POSE":
+            for i, axis in enumerate("xyz"):
+                out.append((f"da{axis}", f"eef rotation, axis-angle component about {axis}: {scaled(3 + i, 'rad')}, "
+                                         f"applied to the current orientation, axes of {frame}"))
+        return out
+    if kind == "IK_POSE":
+        pos, ori = config.get("ik_pos_limit"), config.get("ik_ori_limit")
+        out = [(f"d{a}", f"eef {a} position change in m (not rescaled), clipped to ±{pos}; robosuite documents it "
+                         "in the world frame") for a in "xyz"]
+        out += [(f"da{a}", f"eef rotation about {a} in rad (axis-angle, not rescaled), clipped to ±{ori}; robosuite "
+                           "documents it relative to the current eef frame") for a in "xyz"]
+        return out
+    units = {"JOINT_POSITION": ("rad", "target joint angle change" if not absolute else "target joint angle"),
+             "JOINT_VELOCITY": ("rad/s", "target joint velocity"),
+             "JOINT_TORQUE": ("N·m", "joint torque")}
+    unit, what = units.get(kind, ("", "command"))
+    return [(f"q{i}", f"{what} for {joint}: {scaled(i, unit)}") for i, joint in enumerate(joints)]
+
+
+def _action_info(env) -> dict[str, Any]:
+    low, high = env.action_spec
+    components: list[ActionComponent] = []
+    offset = 0
+    for robot_index, robot in enumerate(env.robots):
+        cc = robot.composite_controller
+        prefix = f"robot{robot_index}_" if len(env.robots) > 1 else ""
+        for part, (start, end) in cc._action_split_indexes.items():
+            if part in cc.grippers:
+                gripper = cc.grippers[part]
+                note = "-1 opens, +1 closes"
+                if hasattr(gripper, "speed"):
+                    note += (f"; only the sign is used: each control step moves the finger command {gripper.speed} "
+                             "toward closed (+) or open (-), so a full close takes several steps")
+                entries = [("gripper", note)] * (end - start)
+            else:
+                config = robot.part_controller_config.get(part, {})
+                joints = list(getattr(cc.part_controllers[part], "joint_names", []))
+                entries = _arm_components(cc, part, config, joints)[: end - start]
+                entries += [(f"{part}{i}", "command") for i in range(len(entries), end - start)]
+            for i, (short, meaning) in enumerate(entries):
+                index = offset + start + i
+                components.append(ActionComponent(
+                    index=index,
+                    name=prefix + short,
+                    part=prefix + part,
+                    low=float(low[index]),
+                    high=float(high[index]),
+                    meaning=meaning,
+                ))
+        offset += robot.action_dim
+    return ActionInfo(
+        dim=int(env.action_dim),
+        low=[float(v) for v in low],
+        high=[float(v) for v in high],
+        components=components,
+    ).model_dump()
+
+
+def _owner(cls: type, name: str) -> type | None:
+    return next((c for c in cls.__mro__ if name in c.__dict__), None)
+
+
+def _sources(env) -> list[dict[str, Any]]:
+    """Source of the task's reward and success methods, plus the env helpers _check_success calls."""
+    cls = type(env)
+    names = list(SOURCE_METHODS)
+    out = []
+    while names:
+        name = names.pop(0)
+        owner = _owner(cls, name)
+        if owner is None or owner.__name__ in _GENERIC_CLASSES or not callable(owner.__dict__[name]):
+            continue
+        source = textwrap.dedent(inspect.getsource(owner.__dict__[name]))
+        out.append(SourceSnippet(name=name, defined_in=f"{owner.__module__}.{owner.__name__}", source=source).model_dump())
+        if name == "_check_success":
+            # Success often hides in helpers (not_in_bin, on_peg, _check_tool_on_frame): include them too.
+            seen = set(SOURCE_METHODS) | {s["name"] for s in out}
+            names += [h for h in dict.fromkeys(re.findall(r"self\.(\w+)\(", source)) if h not in seen]
+    return out

@@ -1,0 +1,264 @@
+"""The trusted side of the policy sandbox: start it, talk to it under deadlines, kill it whole."""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import select
+import shutil
+import signal
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+_HEADER = struct.Struct("<I")
+_MAX_HEADER = 64 * 1024
+_MAX_PAYLOAD = 4096 * 8
+_SANDBOX_MAIN = Path(__file__).with_name("sandbox_main.py")
+# Variables a policy may legitimately want; everything else (API keys, tokens) stays out of its environment.
+_ENV_PASSTHROUGH = ("PATH", "LANG", "LC_ALL", "TZ", "MUJOCO_GL", "PYOPENGL_PLATFORM", "OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE")
+
+
+@dataclass(frozen=True)
+class SandboxLimits:
+    """Resource limits for one sandbox, enforced by the kernel."""
+
+    address_space_bytes: int = 4 * 1024**3
+    cpu_seconds: int = 3600
+    file_size_bytes: int = 16 * 1024**2
+    open_files: int = 256
+
+
+class SandboxDied(Exception):
+    """Raised when the sandbox process exits, is killed, or breaks the protocol."""
+
+    def __init__(self, message: str, signal_name: str | None = None, exit_code: int | None = None) -> None:
+        super().__init__(message)
+        self.signal_name = signal_name
+        self.exit_code = exit_code
+
+
+class SandboxTimeout(Exception):
+    """Raised when the sandbox does not answer before its deadline (it has been killed)."""
+
+
+class PolicyFailed(Exception):
+    """Raised when policy code raised (or returned garbage); carries the sandbox's evidence."""
+
+    def __init__(self, info: dict) -> None:
+        super().__init__(info.get("message", ""))
+        self.info = info
+
+
+@dataclass
+class Sandbox:
+    """One running policy child: loaded once per evaluation, reset between episodes."""
+
+    process: subprocess.Popen
+    rfd: int
+    wfd: int
+    workdir: str
+    extra_obs: list[str] = field(default_factory=list)
+    has_reset: bool = True
+    levels: dict = field(default_factory=dict)
+    output_text: str = ""
+    output_chars: int = 0
+
+    @classmethod
+    def start(cls, code: str, filename: str, limits: SandboxLimits, import_timeout: float) -> "Sandbox":
+        workdir = tempfile.mkdtemp(prefix="roboscribe-sandbox-")
+        policy_path = os.path.join(workdir, _safe_filename(filename))
+        with open(policy_path, "w", encoding="utf-8") as handle:
+            handle.write(code)
+        to_child_r, to_child_w = os.pipe()
+        from_child_r, from_child_w = os.pipe()
+        config = {
+            "rfd": to_child_r,
+            "wfd": from_child_w,
+            "policy_path": policy_path,
+            "workdir": workdir,
+            "limits": limits.__dict__,
+        }
+        env = {key: os.environ[key] for key in _ENV_PASSTHROUGH if key in os.environ}
+        env.update(OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", HOME=workdir, TMPDIR=workdir, PYTHONDONTWRITEBYTECODE="1")
+        env.setdefault("MUJOCO_GL", "egl")
+        try:
+            process = subprocess.Popen(
+                [sys.executable, "-I", str(_SANDBOX_MAIN), json.dumps(config)],
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                pass_fds=(to_child_r, from_child_w),
+                cwd=workdir,
+                env=env,
+                start_new_session=True,
+            )
+        finally:
+            os.close(to_child_r)
+            os.close(from_child_w)
+        sandbox = cls(process=process, rfd=from_child_r, wfd=to_child_w, workdir=workdir)
+        try:
+            ready = sandbox._recv(time.monotonic() + import_timeout)
+        except SandboxTimeout:
+            raise SandboxTimeout(f"the policy file did not finish importing within {import_timeout:g} s (an endless loop at module level?)") from None
+        sandbox._keep_output(ready)
+        if ready["t"] == "error":
+            sandbox.kill()
+            raise PolicyFailed(ready)
+        sandbox.extra_obs = list(ready.get("extra_obs", []))
+        sandbox.has_reset = bool(ready.get("has_reset", True))
+        sandbox.levels = dict(ready.get("levels", {}))
+        return sandbox
+
+    def reset(self, timeout: float) -> str | None:
+        self._send(("reset",))
+        reply = self._recv(time.monotonic() + timeout)
+        if reply["t"] == "error":
+            raise PolicyFailed(reply)
+        return reply.get("phase")
+
+    def act(self, obs: dict, timeout: float) -> tuple[np.ndarray, str | None]:
+        """The policy's action for `obs` (float64, as returned) and its PHASE after the call."""
+        self._send(("step", obs))
+        deadline = time.monotonic() + timeout
+        reply = self._recv(deadline, want_payload=True)
+        if reply["t"] == "error":
+            raise PolicyFailed(reply)
+        if reply["t"] != "action":
+            raise self._protocol_error(f"unexpected message {reply['t']!r}")
+        return reply["payload"], reply.get("phase")
+
+    def collect_output(self, timeout: float = 2.0) -> None:
+        """Fetch what the policy printed since the last call (bounded by the sandbox)."""
+        try:
+            self._send(("output",))
+            self._keep_output(self._recv(time.monotonic() + timeout))
+        except (SandboxDied, SandboxTimeout):
+            pass
+
+    def take_output(self) -> tuple[str, int]:
+        text, chars = self.output_text, self.output_chars
+        self.output_text, self.output_chars = "", 0
+        return text, chars
+
+    def alive(self) -> bool:
+        return self.process.poll() is None
+
+    def close(self) -> None:
+        if self.alive():
+            try:
+                self._send(("close",))
+                self.process.wait(timeout=1.0)
+            except (SandboxDied, subprocess.TimeoutExpired, OSError):
+                pass
+        self.kill()
+
+    def kill(self) -> None:
+        """Kill the sandbox's whole process group (grandchildren included), reap it, remove its folder."""
+        try:
+            os.killpg(self.process.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+        try:
+            self.process.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            pass
+        for fd in (self.rfd, self.wfd):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        self.rfd = self.wfd = -1
+        shutil.rmtree(self.workdir, ignore_errors=True)
+
+    def _keep_output(self, message: dict) -> None:
+        output = message.get("output")
+        if isinstance(output, dict):
+            room = 8192 - len(self.output_text)
+            if room > 0:
+                self.output_text += str(output.get("text", ""))[:room]
+            self.output_chars += int(output.get("chars", 0))
+
+    def _send(self, message: tuple) -> None:
+        data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+        frame = _HEADER.pack(len(data)) + data
+        view = memoryview(frame)
+        try:
+            while view:
+                view = view[os.write(self.wfd, view):]
+        except (BrokenPipeError, OSError):
+            raise self._death() from None
+
+    def _read_exact(self, n: int, deadline: float) -> bytes:
+        chunks, remaining = [], n
+        while remaining:
+            wait = deadline - time.monotonic()
+            if wait <= 0 or not select.select([self.rfd], [], [], wait)[0]:
+                if not self.alive():
+                    raise self._death()
+                self.kill()
+                raise SandboxTimeout()
+            chunk = os.read(self.rfd, min(remaining, 1 << 20))
+            if not chunk:
+                raise self._death()
+            chunks.append(chunk)
+            remaining -= len(chunk)
+        return b"".join(chunks)
+
+    def _recv(self, deadline: float, want_payload: bool = False) -> dict:
+        # The sandbox is untrusted: lengths are bounded, the header is JSON, the payload raw float64.
+        (size,) = _HEADER.unpack(self._read_exact(_HEADER.size, deadline))
+        if size > _MAX_HEADER:
+            raise self._protocol_error("oversize header")
+        try:
+            header = json.loads(self._read_exact(size, deadline))
+        except ValueError:
+            raise self._protocol_error("header is not JSON") from None
+        if not isinstance(header, dict) or not isinstance(header.get("t"), str):
+            raise self._protocol_error("header is not an object with a type")
+        (psize,) = _HEADER.unpack(self._read_exact(_HEADER.size, deadline))
+        if psize > _MAX_PAYLOAD or psize % 8:
+            raise self._protocol_error("bad payload size")
+        payload = self._read_exact(psize, deadline) if psize else b""
+        if want_payload:
+            header["payload"] = np.frombuffer(payload, dtype=np.float64).copy()
+        phase = header.get("phase")
+        if phase is not None and not isinstance(phase, str):
+            header["phase"] = str(phase)[:64]
+        return header
+
+    def _protocol_error(self, what: str) -> SandboxDied:
+        self.kill()
+        return SandboxDied(f"the sandbox broke the protocol ({what}); was the protocol pipe written to by the policy?")
+
+    def _death(self) -> SandboxDied:
+        try:
+            code = self.process.wait(timeout=2.0)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            code = self.process.returncode
+        self.kill()
+        if code is not None and code < 0:
+            name = signal.Signals(-code).name
+            hint = {
+                "SIGSEGV": "a segmentation fault (native code, e.g. ctypes)",
+                "SIGXCPU": "its CPU-time limit",
+                "SIGKILL": "SIGKILL (out of memory, or killed from outside)",
+                "SIGABRT": "an abort in native code",
+                "SIGBUS": "a bus error in native code",
+            }.get(name, name)
+            return SandboxDied(f"the policy process was killed by {hint}", signal_name=name, exit_code=None)
+        return SandboxDied(f"the policy process exited with code {code} (os._exit or a fatal error in the interpreter)", exit_code=code)
+
+
+def _safe_filename(filename: str) -> str:
+    name = os.path.basename(filename or "policy.py")
+    cleaned = "".join(ch for ch in name if ch.isalnum() or ch in "._-") or "policy.py"
+    return cleaned if cleaned.endswith(".py") else cleaned + ".py"

@@ -1,0 +1,348 @@
+"""The policy sandbox: an untrusted child that loads one policy file and answers observations with actions.
+
+Run as a script (`python -I sandbox_main.py CONFIG_JSON`), never imported by the trusted side, so it needs
+nothing but the standard library and numpy. It confines itself before it loads the policy:
+resource limits, then new user/network/PID namespaces where the kernel allows (the policy becomes PID 1 of
+its own namespace, so every process it spawns dies with it), then Landlock (writes only in its own folder,
+reads only in Python's install tree). Everything it sends back is data: a JSON header and raw float64
+bytes, never a pickle.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import importlib.util
+import io
+import json
+import os
+import pickle
+import resource
+import signal
+import struct
+import sys
+import sysconfig
+import traceback
+
+_HEADER = struct.Struct("<I")
+MAX_PHASE_CHARS = 64
+STDOUT_KEEP = 8192
+
+_CLONE_NEWUSER = 0x10000000
+_CLONE_NEWNET = 0x40000000
+_CLONE_NEWPID = 0x20000000
+_PR_SET_NO_NEW_PRIVS = 38
+_PR_SET_PDEATHSIG = 1
+_SYS_LANDLOCK_CREATE_RULESET = 444
+_SYS_LANDLOCK_ADD_RULE = 445
+_SYS_LANDLOCK_RESTRICT_SELF = 446
+_LANDLOCK_RULE_PATH_BENEATH = 1
+# Access rights of Landlock ABI 1-3 (execute, write, read file, read dir, remove, make, refer, truncate).
+_FS_EXECUTE = 1 << 0
+_FS_WRITE_FILE = 1 << 1
+_FS_READ_FILE = 1 << 2
+_FS_READ_DIR = 1 << 3
+_FS_WRITE_ALL = sum(1 << i for i in (1, 4, 5, 6, 7, 8, 9, 10, 11, 12))
+_FS_REFER = 1 << 13
+_FS_TRUNCATE = 1 << 14
+_FS_READ_ALL = _FS_EXECUTE | _FS_READ_FILE | _FS_READ_DIR
+
+
+class BoundedOutput(io.TextIOBase):
+    """Stands in for stdout/stderr: keeps the first STDOUT_KEEP characters and counts the rest."""
+
+    def __init__(self) -> None:
+        self.kept: list[str] = []
+        self.kept_chars = 0
+        self.total_chars = 0
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, text: str) -> int:
+        n = len(text)
+        self.total_chars += n
+        room = STDOUT_KEEP - self.kept_chars
+        if room > 0:
+            piece = text[:room]
+            self.kept.append(piece)
+            self.kept_chars += len(piece)
+        return n
+
+    def take(self) -> dict:
+        out = {"text": "".join(self.kept), "chars": self.total_chars}
+        self.kept, self.kept_chars, self.total_chars = [], 0, 0
+        return out
+
+
+class Channel:
+    """Length-prefixed frames over two pipe fds."""
+
+    def __init__(self, rfd: int, wfd: int) -> None:
+        self.rfd, self.wfd = rfd, wfd
+
+    def _read_exact(self, n: int) -> bytes:
+        chunks, remaining = [], n
+        while remaining:
+            chunk = os.read(self.rfd, remaining)
+            if not chunk:
+                raise EOFError
+            chunks.append(chunk)
+            remaining -= len(chunk)
+        return b"".join(chunks)
+
+    def recv(self):
+        (size,) = _HEADER.unpack(self._read_exact(_HEADER.size))
+        # The worker is trusted: its messages (observation dicts) may be pickles.
+        return pickle.loads(self._read_exact(size))
+
+    def send(self, header: dict, payload: bytes = b"") -> None:
+        head = json.dumps(header).encode()
+        frame = _HEADER.pack(len(head)) + head + _HEADER.pack(len(payload)) + payload
+        view = memoryview(frame)
+        while view:
+            written = os.write(self.wfd, view)
+            view = view[written:]
+
+
+def apply_limits(limits: dict) -> list[str]:
+    applied = []
+    table = {
+        "address_space_bytes": resource.RLIMIT_AS,
+        "cpu_seconds": resource.RLIMIT_CPU,
+        "file_size_bytes": resource.RLIMIT_FSIZE,
+        "open_files": resource.RLIMIT_NOFILE,
+    }
+    for key, which in table.items():
+        value = limits.get(key)
+        if value:
+            resource.setrlimit(which, (int(value), int(value)))
+            applied.append(key)
+    resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
+    # A file past the size limit should fail the write (OSError), not kill the process with SIGXFSZ.
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+    return applied
+
+
+def _libc():
+    return ctypes.CDLL(None, use_errno=True)
+
+
+def _write_proc(path: str, text: str) -> None:
+    with open(path, "w", encoding="utf-8") as handle:
+        handle.write(text)
+
+
+def enter_namespaces() -> list[str]:
+    """New user, network and PID namespaces, as far as the kernel lets us; returns what took effect."""
+    libc = _libc()
+    uid, gid = os.getuid(), os.getgid()
+    if libc.unshare(_CLONE_NEWUSER | _CLONE_NEWNET | _CLONE_NEWPID) == 0:
+        try:
+            _write_proc("/proc/self/setgroups", "deny")
+            _write_proc("/proc/self/uid_map", f"{uid} {uid} 1")
+            _write_proc("/proc/self/gid_map", f"{gid} {gid} 1")
+        except OSError:
+            pass
+        return ["user", "network", "pid"]
+    done = []
+    for flag, name in ((_CLONE_NEWNET, "network"), (_CLONE_NEWPID, "pid")):
+        if libc.unshare(flag) == 0:
+            done.append(name)
+    return done
+
+
+def become_pid_one() -> None:
+    """Fork so the policy runs as PID 1 of the new PID namespace; this parent only relays its exit."""
+    pid = os.fork()
+    if pid == 0:
+        _libc().prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+        return
+    for sig in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+        signal.signal(sig, lambda signum, frame: os.kill(pid, signal.SIGKILL))
+    while True:
+        try:
+            _, status = os.waitpid(pid, 0)
+            break
+        except ChildProcessError:
+            os._exit(1)
+        except InterruptedError:
+            continue
+    if os.WIFSIGNALED(status):
+        sig = os.WTERMSIG(status)
+        signal.signal(sig, signal.SIG_DFL)
+        os.kill(os.getpid(), sig)
+    os._exit(os.WEXITSTATUS(status) if os.WIFEXITED(status) else 1)
+
+
+class _RulesetAttr(ctypes.Structure):
+    _fields_ = [("handled_access_fs", ctypes.c_uint64)]
+
+
+class _PathBeneathAttr(ctypes.Structure):
+    _pack_ = 1
+    _fields_ = [("allowed_access", ctypes.c_uint64), ("parent_fd", ctypes.c_int32)]
+
+
+def enter_landlock(workdir: str, read_roots: list[str]) -> str:
+    """Writes only beneath `workdir`; reads only beneath `read_roots`. Returns the level in force."""
+    libc = _libc()
+    libc.syscall.restype = ctypes.c_long
+    abi = libc.syscall(_SYS_LANDLOCK_CREATE_RULESET, None, ctypes.c_size_t(0), ctypes.c_uint32(1))
+    if abi < 1:
+        return "none"
+    handled = _FS_READ_ALL | _FS_WRITE_ALL | _FS_WRITE_FILE
+    if abi >= 2:
+        handled |= _FS_REFER
+    if abi >= 3:
+        handled |= _FS_TRUNCATE
+    attr = _RulesetAttr(handled)
+    ruleset = libc.syscall(_SYS_LANDLOCK_CREATE_RULESET, ctypes.byref(attr), ctypes.c_size_t(ctypes.sizeof(attr)), ctypes.c_uint32(0))
+    if ruleset < 0:
+        return "none"
+
+    def allow(path: str, access: int) -> None:
+        try:
+            fd = os.open(path, os.O_PATH | os.O_CLOEXEC)
+        except OSError:
+            return
+        if not os.path.isdir(path):
+            access &= _FS_EXECUTE | _FS_WRITE_FILE | _FS_READ_FILE | (_FS_TRUNCATE if abi >= 3 else 0)
+        rule = _PathBeneathAttr(access, fd)
+        libc.syscall(_SYS_LANDLOCK_ADD_RULE, ctypes.c_int(ruleset), ctypes.c_int(_LANDLOCK_RULE_PATH_BENEATH), ctypes.byref(rule), ctypes.c_uint32(0))
+        os.close(fd)
+
+    for root in read_roots:
+        allow(root, _FS_READ_ALL)
+    allow(workdir, handled)
+    allow("/dev/null", _FS_READ_FILE | _FS_WRITE_FILE)
+    if libc.prctl(_PR_SET_NO_NEW_PRIVS, 1, 0, 0, 0) != 0:
+        os.close(ruleset)
+        return "none"
+    ok = libc.syscall(_SYS_LANDLOCK_RESTRICT_SELF, ctypes.c_int(ruleset), ctypes.c_uint32(0)) == 0
+    os.close(ruleset)
+    return f"landlock-abi{abi}" if ok else "none"
+
+
+def python_read_roots() -> list[str]:
+    roots = {sys.prefix, sys.base_prefix, sys.exec_prefix, os.path.dirname(os.path.realpath(sys.executable))}
+    for key in ("stdlib", "platstdlib", "purelib", "platlib", "include"):
+        path = sysconfig.get_paths().get(key)
+        if path:
+            roots.add(path)
+    roots.update(p for p in sys.path if p and os.path.isdir(p))
+    roots.update({"/usr/lib", "/usr/local/lib", "/lib", "/lib64", "/usr/lib64", "/usr/share/zoneinfo", "/etc/ld.so.cache", "/proc/self", "/proc/cpuinfo", "/sys/devices/system/cpu", "/dev/urandom"})
+    return sorted(os.path.realpath(r) for r in roots if os.path.exists(r))
+
+
+def policy_error(exc: BaseException, policy_path: str, where: str) -> dict:
+    """The evidence for an exception raised by policy code: type, message, the policy line it came from."""
+    line = None
+    for frame, lineno in traceback.walk_tb(exc.__traceback__):
+        if os.path.realpath(frame.f_code.co_filename) == policy_path:
+            line = lineno
+    kind = "memory_limit" if isinstance(exc, MemoryError) else "exception"
+    text = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
+    return {
+        "t": "error",
+        "kind": kind,
+        "where": where,
+        "type": type(exc).__name__,
+        "message": str(exc)[:2000],
+        "line": line,
+        "traceback": text[-4000:],
+    }
+
+
+def load_policy(path: str):
+    spec = importlib.util.spec_from_file_location("policy", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["policy"] = module
+    spec.loader.exec_module(module)
+    target = module
+    policy_class = getattr(module, "Policy", None)
+    if not callable(getattr(module, "get_action", None)) and isinstance(policy_class, type):
+        target = policy_class()
+    if not callable(getattr(target, "get_action", None)):
+        raise AttributeError("the policy file defines neither get_action(obs) nor a class Policy with get_action(obs)")
+    return module, target
+
+
+def read_phase(module, target) -> str | None:
+    phase = getattr(target, "PHASE", None)
+    if phase is None and target is not module:
+        phase = getattr(module, "PHASE", None)
+    if phase is None:
+        return None
+    try:
+        return str(phase)[:MAX_PHASE_CHARS]
+    except Exception:
+        return "<unprintable PHASE>"
+
+
+def serve(chan: Channel, config: dict, levels: dict, output: BoundedOutput) -> None:
+    import numpy as np
+
+    policy_path = os.path.realpath(config["policy_path"])
+    try:
+        module, target = load_policy(policy_path)
+        extra = getattr(module, "EXTRA_OBS", None) or getattr(target, "EXTRA_OBS", None) or []
+        if isinstance(extra, str) or not all(isinstance(name, str) for name in extra):
+            raise TypeError("EXTRA_OBS must be a list of scene-fact names (strings)")
+        extra = [str(name)[:100] for name in list(extra)[:64]]
+    except BaseException as exc:  # the policy's own failure at import is evidence, whatever it is
+        chan.send(policy_error(exc, policy_path, "import") | {"output": output.take()})
+        return
+    reset = getattr(target, "reset", None)
+    chan.send({"t": "ready", "extra_obs": extra, "has_reset": callable(reset), "levels": levels, "output": output.take()})
+    while True:
+        try:
+            message = chan.recv()
+        except EOFError:
+            return
+        op = message[0]
+        if op == "close":
+            return
+        if op == "output":
+            chan.send({"t": "output", "output": output.take()})
+            continue
+        if op == "reset":
+            try:
+                if callable(reset):
+                    reset()
+            except BaseException as exc:
+                chan.send(policy_error(exc, policy_path, "reset"))
+                continue
+            chan.send({"t": "reset_ok", "phase": read_phase(module, target)})
+            continue
+        try:
+            action = target.get_action(message[1])
+        except BaseException as exc:
+            chan.send(policy_error(exc, policy_path, "get_action"))
+            continue
+        try:
+            array = np.asarray(action, dtype=np.float64).ravel()
+        except BaseException as exc:
+            chan.send({"t": "error", "kind": "invalid_action", "where": "get_action", "type": type(exc).__name__,
+                       "message": f"get_action returned {type(action).__name__}, which is not convertible to a float array: {exc}"[:2000],
+                       "line": None, "traceback": ""})
+            continue
+        chan.send({"t": "action", "n": int(array.size), "phase": read_phase(module, target)}, array[:4096].tobytes())
+
+
+def main() -> None:
+    config = json.loads(sys.argv[1])
+    chan = Channel(config["rfd"], config["wfd"])
+    output = BoundedOutput()
+    sys.stdout = sys.stderr = output
+    levels = {"rlimits": apply_limits(config.get("limits", {}))}
+    namespaces = enter_namespaces() if config.get("namespaces", True) else []
+    if "pid" in namespaces:
+        become_pid_one()
+    levels["namespaces"] = namespaces
+    os.chdir(config["workdir"])
+    levels["filesystem"] = enter_landlock(config["workdir"], python_read_roots()) if config.get("landlock", True) else "none"
+    serve(chan, config, levels, output)
+
+
+if __name__ == "__main__":
+    main()

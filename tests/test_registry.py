@@ -1,0 +1,173 @@
+"""The env registry: cards, name resolution, detect_env, and cards checked against live envs."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from roboscribe_mcp.models.common import EnvConfig
+from roboscribe_mcp.models.env import EnvCard
+from roboscribe_mcp.paths import resources_dir
+from roboscribe_mcp.sim import scene
+from roboscribe_mcp.sim.registry import UnknownEnvError, detect_env, get_card, list_envs, resolve_env
+
+CARD_FILES = sorted((resources_dir() / "envs").glob("*.json"))
+NAMES = [path.stem for path in CARD_FILES]
+EXPECTED = {
+    "Lift", "Stack", "PickPlace", "PickPlaceCan", "PickPlaceMilk", "PickPlaceBread", "PickPlaceCereal",
+    "NutAssembly", "NutAssemblySquare", "NutAssemblyRound", "Door", "Wipe", "ToolHang",
+    "TwoArmLift", "TwoArmPegInHole", "TwoArmHandover", "TwoArmTransport",
+}
+# Made for real below; kept to a few because each make costs about a second.
+LIVE = ["Lift", "Door", "NutAssemblySquare", "Wipe"]
+
+
+def test_every_listed_task_has_a_card():
+    assert set(NAMES) == EXPECTED
+
+
+@pytest.mark.parametrize("path", CARD_FILES, ids=NAMES)
+def test_card_parses_and_is_named_after_its_file(path):
+    card = EnvCard.model_validate_json(path.read_text(encoding="utf-8"))
+    assert card.name == path.stem
+    assert card.keywords and card.objects and card.success and card.obs_keys
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_card_scalar_flags_agree_with_shapes(name):
+    for spec in get_card(name).obs_keys:
+        assert spec.scalar == (spec.shape == []), spec.key
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_card_trace_objects_name_keys_the_card_describes(name):
+    card = get_card(name)
+    keys = {spec.key for spec in card.obs_keys}
+    for obj in card.trace_objects:
+        assert obj.pos_key in keys
+        assert obj.quat_key is None or obj.quat_key in keys
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_card_probes_are_the_ones_the_worker_records(name):
+    assert get_card(name).probes == [p.name for p in scene.probes(name)]
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_card_scene_facts_are_offered_by_the_worker(name):
+    offered = {f.name for f in scene.scene_facts(name)}
+    assert set(get_card(name).scene_facts) <= offered
+
+
+def test_list_envs_marks_the_two_arm_tasks():
+    two_arm = {e.name for e in list_envs() if e.two_arm}
+    assert two_arm == {"TwoArmLift", "TwoArmPegInHole", "TwoArmHandover", "TwoArmTransport"}
+    assert [e.two_arm for e in list_envs()] == sorted(e.two_arm for e in list_envs())
+
+
+def test_resolve_env_ignores_case_spaces_and_punctuation():
+    assert resolve_env("lift") == "Lift"
+    assert resolve_env("pick place can") == "PickPlaceCan"
+    assert resolve_env("nut-assembly-square") == "NutAssemblySquare"
+
+
+def test_unknown_env_error_names_the_closest_env():
+    with pytest.raises(UnknownEnvError) as info:
+        resolve_env("Lfit")
+    assert str(info.value) == "unknown env 'Lfit'; did you mean 'Lift'? Call list_envs for all."
+    assert isinstance(info.value, ValueError)
+
+
+def test_unknown_env_error_without_a_close_match_still_points_to_list_envs():
+    with pytest.raises(UnknownEnvError, match=r"^unknown env 'qqqq'\. Call list_envs for all\.$"):
+        get_card("qqqq")
+
+
+@pytest.mark.parametrize(
+    ("description", "expected"),
+    [
+        ("open the door", "Door"),
+        ("put the can in the bin", "PickPlaceCan"),
+        ("place the square nut on its peg", "NutAssemblySquare"),
+        ("stack the red cube on the green cube", "Stack"),
+        ("pick up the cube", "Lift"),
+        ("lift the block", "Lift"),
+        ("wipe the table", "Wipe"),
+        ("hang the tool", "ToolHang"),
+        ("put the milk carton in the bin", "PickPlaceMilk"),
+        ("fit the round nut onto the peg", "NutAssemblyRound"),
+        ("put both nuts on their pegs", "NutAssembly"),
+        ("two robots lift the pot", "TwoArmLift"),
+        ("sort all the groceries into the bins", "PickPlace"),
+        ("hand the hammer to the other arm", "TwoArmHandover"),
+    ],
+)
+def test_detect_env_ranks_the_intended_env_first(description, expected):
+    ranked = detect_env(description)
+    assert ranked[0].name == expected, [(c.name, c.score) for c in ranked]
+    assert ranked[0].reasons
+
+
+def test_detect_env_returns_at_most_top_k_in_score_order():
+    ranked = detect_env("put the can in the bin", top_k=2)
+    assert len(ranked) == 2
+    assert ranked[0].score >= ranked[1].score
+
+
+def test_detect_env_returns_nothing_for_an_unrelated_request():
+    assert detect_env("write a haiku about autumn") == []
+
+
+@pytest.fixture(scope="module")
+def live():
+    """Envs made on demand and kept for the module, since each make costs about a second."""
+    from roboscribe_mcp.sim.envs import make_env, reset_with_seed
+
+    made = {}
+
+    def get(name):
+        if name not in made:
+            env = make_env(EnvConfig(env=name))
+            made[name] = (env, reset_with_seed(env, 0))
+        return made[name]
+
+    yield get
+    for env, _ in made.values():
+        env.close()
+
+
+@pytest.mark.parametrize("name", LIVE)
+def test_card_obs_keys_exist_in_the_live_env_with_their_shapes(live, name):
+    _, obs = live(name)
+    for spec in get_card(name).obs_keys:
+        assert spec.key in obs, spec.key
+        assert list(np.shape(obs[spec.key])) == spec.shape, spec.key
+
+
+@pytest.mark.parametrize("name", LIVE)
+def test_probes_and_scene_facts_compute_finite_values_on_the_live_env(live, name):
+    env, _ = live(name)
+    for probe in scene.probes(name):
+        value = probe.compute(env)
+        assert isinstance(value, float) and math.isfinite(value), probe.name
+    for fact in scene.scene_facts(name):
+        assert np.all(np.isfinite(fact.compute(env))), fact.name
+
+
+def test_card_nut_handle_offset_rotated_by_yaw_lands_on_the_handle(live):
+    env, obs = live("NutAssemblySquare")
+    offset = next(g.value for g in get_card("NutAssemblySquare").geometry if g.name == "SquareNut_handle_offset")
+    x, y, z, w = obs["SquareNut_quat"]
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    rot = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]])
+    handle = scene.compute_extra_obs(env, scene.resolve_extra_obs("NutAssemblySquare", ["SquareNut_handle_pos"]))
+    assert np.allclose(obs["SquareNut_pos"] + rot @ np.array(offset), handle["SquareNut_handle_pos"], atol=1e-3)
+
+
+def test_door_card_hinge_keys_are_zero_dimensional(live):
+    _, obs = live("Door")
+    assert np.ndim(obs["hinge_qpos"]) == 0 and np.ndim(obs["handle_qpos"]) == 0
+    specs = {s.key: s for s in get_card("Door").obs_keys}
+    assert specs["hinge_qpos"].scalar and specs["handle_qpos"].scalar

@@ -1,0 +1,487 @@
+"""Reading and searching robosuite source: real files, a fake package tree, and hostile targets."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import socket
+import stat
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from roboscribe_mcp.sim.source import (
+    MAX_FILE_BYTES,
+    MAX_LINES,
+    MAX_TEXT_BYTES,
+    FileTooLarge,
+    InvalidPattern,
+    InvalidTarget,
+    LineOutOfRange,
+    NameNotFound,
+    NotAFile,
+    NotTextFile,
+    PathNotFound,
+    PathOutsidePackage,
+    SourceAccessError,
+    UnsupportedFileType,
+    read_source,
+    robosuite_root,
+    search_source,
+)
+
+needs_robosuite = pytest.mark.skipif(importlib.util.find_spec("robosuite") is None, reason="robosuite not installed")
+
+FAKE_MOD = '''"""A fake module."""
+
+import os
+from . import sub
+
+
+def helper(x):
+    return x + 1
+
+
+class Base:
+    def inherited(self):
+        return "from base"
+
+
+class Thing(Base):
+    LIMIT = 3
+
+    @property
+    def value(self):
+        return 1
+
+    @value.setter
+    def value(self, new):
+        pass
+
+    class Inner:
+        def deep(self):
+            return "deep"
+'''
+
+
+@pytest.fixture
+def fake_root(tmp_path: Path) -> Path:
+    """A package tree with every kind of hostile entry; `outside*` live next to it, not in it."""
+    root = tmp_path / "pkg"
+    root.mkdir()
+    (tmp_path / "outside.py").write_text("SECRET_TOKEN_OUTSIDE = 1\n", encoding="utf-8")
+    (tmp_path / "outside_dir").mkdir()
+    (tmp_path / "outside_dir" / "secret.py").write_text("SECRET_TOKEN_OUTSIDE = 2\n", encoding="utf-8")
+    (root / "__init__.py").write_text("from .mod import Thing\nfrom .mod import *\n", encoding="utf-8")
+    (root / "mod.py").write_text(FAKE_MOD, encoding="utf-8")
+    (root / "sub").mkdir()
+    (root / "sub" / "__init__.py").write_text("", encoding="utf-8")
+    (root / "sub" / "a.py").write_text("def a():\n    return 'a'\n", encoding="utf-8")
+    (root / "sub" / "lib.so").write_bytes(b"\x7fELF")
+    (root / "dir.py").mkdir()
+    (root / "link_out.py").symlink_to(tmp_path / "outside.py")
+    (root / "link_dir_out").symlink_to(tmp_path / "outside_dir", target_is_directory=True)
+    (root / "sub" / "rel_link.py").symlink_to("../../outside.py")
+    (root / "sub" / "dangling.py").symlink_to(tmp_path / "nowhere.py")
+    (root / "loop_a.py").symlink_to(root / "loop_b.py")
+    (root / "loop_b.py").symlink_to(root / "loop_a.py")
+    (root / "etc_link.py").symlink_to("/etc/passwd")
+    (root / "dev_link.py").symlink_to("/dev/null")
+    (root / "in_link.py").symlink_to(root / "mod.py")
+    os.mkfifo(root / "fifo.py")
+    (root / "big.py").write_bytes(b"# x\n" * (MAX_FILE_BYTES // 4 + 1))
+    (root / "blob.py").write_bytes(b"x = 1\n\x00\x01\x02\n")
+    (root / "latin1.py").write_bytes(b"name = '\xe9\xff'\n")
+    return root
+
+
+# Each hostile target is refused with its own error class; '{outside}' and '{root}' are filled in per test.
+HOSTILE_TARGETS: list[tuple[str, type[SourceAccessError]]] = [
+    ("", InvalidTarget),
+    ("   \t ", InvalidTarget),
+    ("x" * 1001, InvalidTarget),
+    ("mod.py\x00.txt", InvalidTarget),
+    ("mod.py\n../../outside.py", InvalidTarget),
+    ("sub/\x1ba.py", InvalidTarget),
+    ("..\\..\\etc\\passwd", InvalidTarget),
+    ("sub\\a.py", InvalidTarget),
+    ("\\\\server\\share\\x.py", InvalidTarget),
+    ("file:///etc/passwd", InvalidTarget),
+    ("FILE:/etc/passwd", InvalidTarget),
+    ("http://example.com/mod.py", InvalidTarget),
+    ("C:\\Windows\\win.ini", InvalidTarget),
+    ("C:/Windows/win.ini", InvalidTarget),
+    ("robosuite..mod", InvalidTarget),
+    ("robosuite.2mod.Thing", InvalidTarget),
+    ("robosuite.class.Thing", InvalidTarget),
+    ("robosuite.mod.Thing; import os", InvalidTarget),
+    ("-rf", InvalidTarget),
+    ("../outside.py", PathOutsidePackage),
+    ("../../etc/passwd", PathOutsidePackage),
+    ("sub/../../outside.py", PathOutsidePackage),
+    ("sub/../mod.py", PathOutsidePackage),
+    ("robosuite/../../outside.py", PathOutsidePackage),
+    ("..", PathOutsidePackage),
+    ("/etc/passwd", PathOutsidePackage),
+    ("//etc/passwd", PathOutsidePackage),
+    ("/proc/self/environ", PathOutsidePackage),
+    ("{outside}", PathOutsidePackage),
+    ("~/.bashrc", PathOutsidePackage),
+    ("~root/.ssh/id_rsa", PathOutsidePackage),
+    ("~", PathOutsidePackage),
+    ("link_out.py", PathOutsidePackage),
+    ("link_dir_out/secret.py", PathOutsidePackage),
+    ("sub/rel_link.py", PathOutsidePackage),
+    ("sub/dangling.py", PathOutsidePackage),
+    ("etc_link.py", PathOutsidePackage),
+    ("dev_link.py", PathOutsidePackage),
+    ("robosuite.link_out", PathOutsidePackage),
+    ("robosuite.link_out.SECRET_TOKEN_OUTSIDE", PathOutsidePackage),
+    ("missing.py", PathNotFound),
+    ("%2e%2e/%2e%2e/etc/passwd", PathNotFound),
+    ("loop_a.py", PathNotFound),
+    ("sub", NotAFile),
+    (".", NotAFile),
+    ("{root}", NotAFile),
+    ("dir.py", NotAFile),
+    ("fifo.py", NotAFile),
+    ("big.py", FileTooLarge),
+    ("blob.py", NotTextFile),
+    ("latin1.py", NotTextFile),
+    ("sub/lib.so", UnsupportedFileType),
+    ("robosuite.mod.Nope", NameNotFound),
+    ("robosuite.mod.os", NameNotFound),
+    ("robosuite.mod.Thing.LIMIT.real", NameNotFound),
+]
+
+
+def test_the_hostile_target_list_has_at_least_thirty_distinct_entries() -> None:
+    targets = [target for target, _ in HOSTILE_TARGETS]
+    assert len(set(targets)) == len(targets) >= 30
+
+
+@pytest.mark.parametrize(("target", "error"), HOSTILE_TARGETS, ids=[repr(t[:40]) for t, _ in HOSTILE_TARGETS])
+def test_hostile_target_is_refused_with_its_named_error(fake_root: Path, target: str, error: type[SourceAccessError]) -> None:
+    target = target.replace("{outside}", str(fake_root.parent / "outside.py")).replace("{root}", str(fake_root))
+    with pytest.raises(error) as caught:
+        read_source(target, root=fake_root)
+    assert type(caught.value) is error
+    assert isinstance(caught.value, ValueError)
+    assert "SECRET_TOKEN_OUTSIDE" not in str(caught.value)
+
+
+def test_refusal_of_an_escape_says_what_to_give_instead(fake_root: Path) -> None:
+    with pytest.raises(PathOutsidePackage) as caught:
+        read_source("../../etc/passwd", root=fake_root)
+    message = str(caught.value)
+    assert "'../../etc/passwd' is outside the robosuite package" in message
+    assert "environments/manipulation/lift.py" in message
+    assert "robosuite.environments.manipulation.lift.Lift" in message
+
+
+def test_socket_inside_the_tree_is_not_a_file(tmp_path: Path) -> None:
+    root = tmp_path / "p"
+    root.mkdir()
+    sock_path = root / "s.py"
+    if len(str(sock_path)) > 100:
+        pytest.skip("temporary path too long for a unix socket")
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        server.bind(str(sock_path))
+        with pytest.raises(NotAFile, match="socket"):
+            read_source("s.py", root=root)
+    finally:
+        server.close()
+
+
+def test_device_node_inside_the_tree_is_not_a_file(tmp_path: Path) -> None:
+    root = tmp_path / "p"
+    root.mkdir()
+    try:
+        os.mknod(root / "null.py", 0o600 | stat.S_IFCHR, os.makedev(1, 3))
+    except (PermissionError, OSError):
+        pytest.skip("cannot create device nodes here")
+    with pytest.raises(NotAFile, match="device"):
+        read_source("null.py", root=root)
+
+
+def test_directory_refusal_lists_what_it_contains(fake_root: Path) -> None:
+    with pytest.raises(NotAFile, match="'sub/a.py'"):
+        read_source("sub", root=fake_root)
+
+
+def test_missing_file_error_suggests_the_closest_name(fake_root: Path) -> None:
+    with pytest.raises(PathNotFound, match="did you mean 'sub/a.py'"):
+        read_source("sub/aa.py", root=fake_root)
+
+
+def test_symlink_that_stays_inside_the_tree_is_readable(fake_root: Path) -> None:
+    chunk = read_source("in_link.py", root=fake_root)
+    assert chunk.path == "mod.py"
+    assert "class Thing(Base):" in chunk.text
+
+
+def test_absolute_path_inside_the_package_is_readable(fake_root: Path) -> None:
+    chunk = read_source(str(fake_root / "sub" / "a.py"), root=fake_root)
+    assert chunk.path == "sub/a.py"
+    assert chunk.text.splitlines()[0] == "    1| def a():"
+
+
+def test_method_with_decorators_returns_exactly_its_lines(fake_root: Path) -> None:
+    chunk = read_source("robosuite.mod.Thing.value", root=fake_root)
+    lines = FAKE_MOD.splitlines()
+    assert lines[chunk.start_line - 1].strip() == "@property"
+    assert lines[chunk.end_line - 1].strip() == "return 1"
+    assert chunk.kind == "function"
+    assert not chunk.truncated and chunk.next_start_line is None
+    assert "also bound at line" in chunk.message
+
+
+def test_nested_class_method_resolves(fake_root: Path) -> None:
+    chunk = read_source("robosuite.mod.Thing.Inner.deep", root=fake_root)
+    assert chunk.qualified_name == "robosuite.mod.Thing.Inner.deep"
+    assert "return \"deep\"" in chunk.text
+
+
+def test_inherited_method_is_found_in_the_base_class(fake_root: Path) -> None:
+    chunk = read_source("robosuite.mod.Thing.inherited", root=fake_root)
+    assert chunk.qualified_name == "robosuite.mod.Base.inherited"
+    assert "inherits it from robosuite.mod.Base" in chunk.message
+
+
+def test_reexported_name_is_followed_to_its_definition(fake_root: Path) -> None:
+    chunk = read_source("robosuite.Thing", root=fake_root)
+    assert chunk.qualified_name == "robosuite.mod.Thing" and chunk.kind == "class"
+    star = read_source("robosuite.helper", root=fake_root)
+    assert star.qualified_name == "robosuite.mod.helper"
+
+
+def test_class_attribute_assignment_resolves(fake_root: Path) -> None:
+    chunk = read_source("robosuite.mod.Thing.LIMIT", root=fake_root)
+    assert chunk.kind == "assignment"
+    assert chunk.start_line == chunk.end_line and "LIMIT = 3" in chunk.text
+
+
+def test_unknown_attribute_error_names_the_closest_member(fake_root: Path) -> None:
+    with pytest.raises(NameNotFound, match=r"did you mean 'robosuite\.mod\.Thing\.value'"):
+        read_source("robosuite.mod.Thing.valeu", root=fake_root)
+
+
+def test_unknown_module_error_names_the_closest_submodule(fake_root: Path) -> None:
+    with pytest.raises(NameNotFound, match=r"did you mean 'robosuite\.mod'"):
+        read_source("robosuite.mdo.Thing", root=fake_root)
+
+
+def test_start_line_outside_the_file_is_refused_with_the_valid_range(fake_root: Path) -> None:
+    with pytest.raises(LineOutOfRange, match="lines 1-2"):
+        read_source("sub/a.py", start_line=3, root=fake_root)
+    with pytest.raises(LineOutOfRange):
+        read_source("sub/a.py", start_line=0, root=fake_root)
+
+
+def test_start_line_outside_the_object_is_refused(fake_root: Path) -> None:
+    with pytest.raises(LineOutOfRange, match="function Thing.Inner.deep"):
+        read_source("robosuite.mod.Thing.Inner.deep", start_line=1, root=fake_root)
+
+
+def test_max_lines_is_capped_at_one_thousand(tmp_path: Path) -> None:
+    (tmp_path / "long.py").write_text("x = 1\n" * 1500, encoding="utf-8")
+    chunk = read_source("long.py", max_lines=50_000, root=tmp_path)
+    assert (chunk.start_line, chunk.end_line, chunk.next_start_line) == (1, MAX_LINES, MAX_LINES + 1)
+
+
+def test_text_is_capped_near_sixty_kilobytes_and_paging_continues(tmp_path: Path) -> None:
+    (tmp_path / "wide.py").write_text(("y" * 199 + "\n") * 1000, encoding="utf-8")
+    chunk = read_source("wide.py", max_lines=1000, root=tmp_path)
+    assert chunk.truncated and chunk.next_start_line == chunk.end_line + 1
+    assert len(chunk.text.encode("utf-8")) <= MAX_TEXT_BYTES
+    assert "KB" in chunk.message
+    following = read_source("wide.py", start_line=chunk.next_start_line, max_lines=1000, root=tmp_path)
+    assert following.start_line == chunk.end_line + 1
+
+
+def test_very_long_line_is_shown_shortened(tmp_path: Path) -> None:
+    (tmp_path / "one.json").write_text("[" + "1," * 50_000 + "1]\n", encoding="utf-8")
+    chunk = read_source("one.json", root=tmp_path)
+    assert "more characters]" in chunk.text and len(chunk.text) < 3000
+
+
+def test_empty_file_reads_as_an_empty_chunk(tmp_path: Path) -> None:
+    (tmp_path / "empty.py").write_text("", encoding="utf-8")
+    chunk = read_source("empty.py", root=tmp_path)
+    assert (chunk.total_lines, chunk.end_line, chunk.text, chunk.truncated) == (0, 0, "", False)
+
+
+# ---------------------------------------------------------------- the installed robosuite
+
+
+@needs_robosuite
+def test_door_check_success_is_returned_exactly_with_line_numbers() -> None:
+    chunk = read_source("robosuite.environments.manipulation.door.Door._check_success")
+    assert chunk.path == "environments/manipulation/door.py"
+    assert "hinge_qpos" in chunk.text
+    first = chunk.text.splitlines()[0]
+    assert first == f"{chunk.start_line:>5}|     def _check_success(self):"
+    assert chunk.text.splitlines()[-1].split("| ", 1)[1].strip().startswith("return")
+    assert (chunk.object_start_line, chunk.object_end_line) == (chunk.start_line, chunk.end_line)
+    assert chunk.end_line - chunk.start_line + 1 == len(chunk.text.splitlines())
+
+
+@needs_robosuite
+def test_controller_class_pages_within_its_own_lines() -> None:
+    target = "robosuite.controllers.parts.arm.osc.OperationalSpaceController"
+    first = read_source(target, max_lines=100)
+    assert first.kind == "class" and first.text.splitlines()[0].endswith("class OperationalSpaceController(Controller):")
+    assert first.truncated and first.next_start_line == first.start_line + 100
+    assert f"start_line={first.next_start_line}" in first.message
+    chunk, pages = first, 1
+    while chunk.next_start_line is not None:
+        chunk = read_source(target, start_line=chunk.next_start_line, max_lines=100)
+        pages += 1
+    assert chunk.end_line == first.object_end_line and pages > 1
+
+
+@needs_robosuite
+def test_paging_a_long_module_covers_every_line_once() -> None:
+    chunk = read_source("robosuite.utils.transform_utils", max_lines=200)
+    assert chunk.kind == "module" and chunk.path == "utils/transform_utils.py"
+    assert chunk.message == f"Showing lines 1-200 of {chunk.total_lines}. Call read_robosuite_source with start_line=201 for more."
+    seen = chunk.text.splitlines()
+    while chunk.next_start_line is not None:
+        nxt = read_source("utils/transform_utils.py", start_line=chunk.next_start_line, max_lines=200)
+        assert nxt.start_line == chunk.end_line + 1 and nxt.end_line - nxt.start_line + 1 <= 200
+        seen += nxt.text.splitlines()
+        chunk = nxt
+    assert not chunk.truncated and chunk.end_line == chunk.total_lines == len(seen)
+    assert [int(row.split("|", 1)[0]) for row in seen] == list(range(1, chunk.total_lines + 1))
+
+
+@needs_robosuite
+def test_function_in_a_module_resolves() -> None:
+    chunk = read_source("robosuite.utils.transform_utils.quat2mat")
+    assert chunk.kind == "function" and "def quat2mat(" in chunk.text
+
+
+@needs_robosuite
+def test_file_path_accepts_a_leading_robosuite_component() -> None:
+    plain = read_source("environments/manipulation/door.py", max_lines=5)
+    prefixed = read_source("robosuite/environments/manipulation/door.py", max_lines=5)
+    assert plain.text == prefixed.text and plain.path == prefixed.path == "environments/manipulation/door.py"
+
+
+@needs_robosuite
+def test_inherited_env_method_points_at_the_base_env() -> None:
+    chunk = read_source("robosuite.environments.manipulation.door.Door.reset")
+    assert chunk.qualified_name == "robosuite.environments.base.MujocoEnv.reset"
+    assert chunk.path == "environments/base.py"
+
+
+@needs_robosuite
+def test_bare_class_name_resolves_through_robosuite_reexports() -> None:
+    chunk = read_source("  Door  ", max_lines=3)
+    assert chunk.qualified_name == "robosuite.environments.manipulation.door.Door"
+    assert "imported from robosuite.environments.manipulation.door" in chunk.message
+
+
+@needs_robosuite
+def test_misspelled_method_suggests_check_success() -> None:
+    with pytest.raises(NameNotFound, match="_check_success"):
+        read_source("robosuite.environments.manipulation.door.Door._check_sucess")
+
+
+@needs_robosuite
+def test_reading_source_never_imports_robosuite_or_mujoco() -> None:
+    code = (
+        "import sys\n"
+        "from roboscribe_mcp.sim.source import read_source, search_source\n"
+        "read_source('robosuite.environments.manipulation.door.Door._check_success')\n"
+        "search_source('def _check_success', path_glob='environments/**/*.py')\n"
+        "assert 'robosuite' not in sys.modules and 'mujoco' not in sys.modules, sorted(sys.modules)\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
+
+
+# ---------------------------------------------------------------- search
+
+
+@needs_robosuite
+def test_text_search_for_check_success_finds_door() -> None:
+    result = search_source("def _check_success")
+    door = [hit for hit in result.hits if hit.path == "environments/manipulation/door.py"]
+    assert door and door[0].text.strip() == "def _check_success(self):"
+    assert result.total_hits == len(result.hits) and not result.truncated and not result.timed_out
+    assert robosuite_root().joinpath(door[0].path).is_file()
+
+
+@needs_robosuite
+def test_text_search_is_case_insensitive_unless_asked() -> None:
+    assert search_source("DEF _CHECK_SUCCESS", path_glob="environments/manipulation/door.py").total_hits == 1
+    assert search_source("DEF _CHECK_SUCCESS", path_glob="environments/manipulation/door.py", case_sensitive=True).total_hits == 0
+
+
+@needs_robosuite
+def test_regex_search_returns_line_and_context() -> None:
+    result = search_source(r"hinge_qpos\s*>\s*0\.3", regex=True, context=2)
+    (hit,) = result.hits
+    assert hit.path == "environments/manipulation/door.py" and "return hinge_qpos > 0.3" in hit.text
+    assert len(hit.before) == 2 and hit.before[-1].startswith(f"{hit.line - 1:>5}| ")
+
+
+@needs_robosuite
+def test_xml_is_searched_only_when_path_glob_asks() -> None:
+    assert all(hit.path.endswith(".py") for hit in search_source("<mujoco", max_hits=1000).hits)
+    xml = search_source("<mujoco", path_glob="*.xml")
+    assert xml.hits and all(hit.path.endswith(".xml") for hit in xml.hits)
+
+
+def test_max_hits_truncates_but_counts_everything(fake_root: Path) -> None:
+    result = search_source("return", max_hits=2, root=fake_root)
+    assert len(result.hits) == 2 and result.total_hits > 2 and result.truncated
+    assert "raise max_hits" in result.message
+
+
+def test_search_skips_links_out_and_unreadable_files(fake_root: Path) -> None:
+    result = search_source("SECRET_TOKEN_OUTSIDE", path_glob="**", root=fake_root)
+    assert result.total_hits == 0 and not result.timed_out
+
+
+def test_long_hit_line_is_trimmed_around_the_match(tmp_path: Path) -> None:
+    (tmp_path / "w.py").write_text("a" * 1000 + "NEEDLE" + "b" * 1000 + "\n", encoding="utf-8")
+    (hit,) = search_source("needle", root=tmp_path).hits
+    assert len(hit.text) <= 300 and "NEEDLE" in hit.text
+
+
+def test_search_stops_at_its_time_budget_and_says_so(fake_root: Path) -> None:
+    result = search_source("return", root=fake_root, time_budget_s=0)
+    assert result.timed_out and result.truncated and result.files_searched == 0
+    assert "time budget" in result.message
+
+
+def test_invalid_regex_error_names_the_problem() -> None:
+    with pytest.raises(InvalidPattern, match=r"invalid regex '\(def': missing \), unterminated subpattern at position 0"):
+        search_source("(def", regex=True)
+
+
+@pytest.mark.parametrize("pattern", ["(a+)+$", "(\\w*\\s?)*x", "(?:x|y+)+z", "((ab)*)*"])
+def test_nested_repetition_regex_is_refused(pattern: str) -> None:
+    with pytest.raises(InvalidPattern, match="exponential"):
+        search_source(pattern, regex=True)
+
+
+@pytest.mark.parametrize(
+    ("pattern", "kwargs"),
+    [
+        ("", {}),
+        ("x" * 501, {}),
+        ("a\nb", {}),
+        ("def", {"path_glob": "../*"}),
+        ("def", {"path_glob": "/etc/*"}),
+        ("def", {"path_glob": "~/*"}),
+        ("def", {"path_glob": "a\\b"}),
+    ],
+)
+def test_bad_pattern_or_glob_is_refused(fake_root: Path, pattern: str, kwargs: dict[str, str]) -> None:
+    with pytest.raises(InvalidPattern):
+        search_source(pattern, root=fake_root, **kwargs)
