@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import logging
 import os
+import sys
 from typing import Any
 
 import numpy as np
@@ -21,14 +22,26 @@ class ConfigError(ValueError):
 
 
 def quiet_robosuite() -> None:
-    """Keep robosuite's import-time warnings off stdout (stdio MCP) and out of reports."""
+    """Import robosuite without its import-time warnings (macros, optional robot packages) on stdout or stderr."""
     os.environ.setdefault("MUJOCO_GL", "egl")
-    logging.getLogger("robosuite").setLevel(logging.ERROR)
-    try:
-        from robosuite.utils.log_utils import ROBOSUITE_DEFAULT_LOGGER
-    except ImportError:
-        return
+    if "robosuite" not in sys.modules:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        saved = os.dup(1), os.dup(2)
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(devnull, 1)
+            os.dup2(devnull, 2)
+            import robosuite  # noqa: F401
+        finally:
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            for fd in (*saved, devnull):
+                os.close(fd)
+    from robosuite.utils.log_utils import ROBOSUITE_DEFAULT_LOGGER
+
     ROBOSUITE_DEFAULT_LOGGER.setLevel(logging.ERROR)
+    logging.getLogger("robosuite").setLevel(logging.ERROR)
 
 
 def controller_config(robot: str, controller: str) -> dict[str, Any]:

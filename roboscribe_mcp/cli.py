@@ -1,0 +1,262 @@
+"""The `roboscribe-mcp` command: argument parsing and terminal output for every command."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from roboscribe_mcp import __version__
+from roboscribe_mcp.models.common import DEFAULT_CONTROLLER, DEFAULT_ROBOT, EnvConfig
+from roboscribe_mcp.models.eval import EvalReport, EvalRequest
+
+app = typer.Typer(
+    name="roboscribe-mcp",
+    help="Turn plain-language manipulation tasks into tested robosuite scripted policies.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+out = Console()
+err = Console(stderr=True)
+
+
+def _fail(message: str, code: int = 2) -> None:
+    err.print(f"[red]error:[/red] {message}", highlight=False)
+    raise typer.Exit(code)
+
+
+def _version_callback(value: bool) -> None:
+    if value:
+        out.print(f"roboscribe-mcp {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main(
+    version: Annotated[bool, typer.Option("--version", callback=_version_callback, is_eager=True, help="Print the version.")] = False,
+) -> None:
+    """Turn plain-language manipulation tasks into tested robosuite scripted policies."""
+
+
+@app.command()
+def envs(as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False) -> None:
+    """List the supported robosuite environments."""
+    from roboscribe_mcp.sim.registry import list_envs
+
+    items = list_envs()
+    if as_json:
+        print(json.dumps([e.model_dump() for e in items], indent=1))
+        return
+    table = Table("env", "arms", "task")
+    for e in items:
+        table.add_row(e.name, "two" if e.two_arm else "one", e.description)
+    out.print(table)
+
+
+@app.command()
+def detect(description: Annotated[str, typer.Argument(help="The task in plain language.")],
+           as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False) -> None:
+    """Rank environments against a plain-language task description."""
+    from roboscribe_mcp.sim.registry import detect_env
+
+    found = detect_env(description)
+    if as_json:
+        print(json.dumps([c.model_dump() for c in found], indent=1))
+        return
+    if not found:
+        _fail("no environment matches that description; run `roboscribe-mcp envs` to see them all", 1)
+    table = Table("env", "score", "why")
+    for c in found:
+        table.add_row(c.name, f"{c.score:.2f}", "; ".join(c.reasons))
+    out.print(table)
+
+
+@app.command()
+def inspect(
+    env: Annotated[str, typer.Argument(help="Environment name, e.g. Lift.")],
+    robot: Annotated[str, typer.Option(help="Robot model.")] = DEFAULT_ROBOT,
+    controller: Annotated[str, typer.Option(help="Arm controller.")] = DEFAULT_CONTROLLER,
+    horizon: Annotated[Optional[int], typer.Option(help="Episode length (default: the env card's).")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+) -> None:
+    """Introspect an environment: observation keys, action meaning, success source, scene facts."""
+    from roboscribe_mcp.sim.envs import ConfigError
+    from roboscribe_mcp.sim.introspect import IntrospectionError, introspect
+    from roboscribe_mcp.sim.registry import UnknownEnvError
+
+    try:
+        with err.status(f"introspecting {env} ..."):
+            info = introspect(env, robot=robot, controller=controller, horizon=horizon)
+    except (UnknownEnvError, ConfigError, IntrospectionError) as exc:
+        _fail(str(exc))
+    if as_json:
+        print(info.model_dump_json(indent=1))
+        return
+    _print_introspection(info)
+
+
+def _print_introspection(info) -> None:
+    data = info.model_dump()
+    out.print(f"[bold]{data['env']}[/bold]  robot {data['robot']}  controller {data.get('controller')}  "
+              f"control_freq {data.get('control_freq')}  horizon {data.get('horizon')}")
+    table = Table("obs key", "shape", "dtype", "sample", "meaning")
+    for o in data.get("observations", []):
+        shape = "scalar" if o["scalar"] else str(tuple(o["shape"]))
+        sample = json.dumps(o["sample"])
+        table.add_row(o["key"], shape, o["dtype"], sample[:40], (o.get("meaning") or "")[:60])
+    out.print(table)
+    action = data.get("action") or {}
+    table = Table("action", "name", "range", "meaning")
+    for c in action.get("components", []):
+        table.add_row(str(c["index"]), c["name"], f"[{c['low']:g}, {c['high']:g}]", c["meaning"][:90])
+    out.print(table)
+    facts = data.get("scene_facts") or []
+    if facts:
+        table = Table("scene fact (EXTRA_OBS)", "unit", "value at seed 0", "meaning")
+        for f in facts:
+            table.add_row(f["name"], f["unit"], json.dumps(f["value"])[:40], f["description"][:60])
+        out.print(table)
+    for snippet in data.get("source", []):
+        out.print(f"[bold]{snippet['name']}[/bold] ({snippet['defined_in']})")
+        out.print(snippet["source"], highlight=False, markup=False)
+
+
+@app.command()
+def source(
+    target: Annotated[Optional[str], typer.Argument(help="Dotted name or path inside robosuite.")] = None,
+    start_line: Annotated[Optional[int], typer.Option("--start", help="First line to show.")] = None,
+    max_lines: Annotated[int, typer.Option("--lines", help="How many lines.")] = 200,
+    search: Annotated[Optional[str], typer.Option("--search", help="Search the robosuite tree for this text instead.")] = None,
+    regex: Annotated[bool, typer.Option("--regex", help="Treat --search as a regular expression.")] = False,
+) -> None:
+    """Read robosuite's source by dotted name or path, or search it with --search."""
+    from roboscribe_mcp.sim.source import SourceAccessError, read_source, search_source
+
+    try:
+        if search is not None:
+            found = search_source(search, regex=regex)
+            for hit in found.hits:
+                out.print(f"{hit.path}:{hit.line}: {hit.text}", highlight=False, markup=False)
+            err.print(f"{found.total_hits} hits" + (" (truncated)" if found.truncated else ""))
+            return
+        if not target:
+            _fail("give a dotted name or a path, or --search PATTERN")
+        chunk = read_source(target, start_line=start_line, max_lines=max_lines)
+    except SourceAccessError as exc:
+        _fail(str(exc))
+    out.print(chunk.text.rstrip("\n"), highlight=False, markup=False)
+    if chunk.message:
+        err.print(chunk.message, highlight=False)
+
+
+@app.command()
+def test(
+    policy: Annotated[Path, typer.Argument(help="Policy file with reset() and get_action(obs).")],
+    env: Annotated[str, typer.Option("--env", "-e", help="Environment name.")],
+    episodes: Annotated[int, typer.Option("-n", "--episodes", help="Number of episodes.")] = 20,
+    seed_start: Annotated[int, typer.Option("--seed-start", help="Seed of the first episode.")] = 0,
+    horizon: Annotated[Optional[int], typer.Option(help="Episode length (default: the env card's).")] = None,
+    robot: Annotated[str, typer.Option(help="Robot model.")] = DEFAULT_ROBOT,
+    controller: Annotated[str, typer.Option(help="Arm controller.")] = DEFAULT_CONTROLLER,
+    workers: Annotated[Optional[int], typer.Option(help="Simulation workers (default: one per core).")] = None,
+    video: Annotated[Optional[Path], typer.Option(help="Write an mp4 of the first episode (and first failure) here.")] = None,
+    frames: Annotated[bool, typer.Option(help="Render a PNG contact sheet of the first failure.")] = False,
+    step_timeout: Annotated[float, typer.Option(help="Seconds get_action may take per step.")] = 2.0,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the EvalReport as JSON on stdout.")] = False,
+) -> None:
+    """Test a policy file over randomized episodes and print a diagnosis."""
+    from roboscribe_mcp.sim.engine import Engine
+    from roboscribe_mcp.sim.envs import ConfigError, controller_config
+    from roboscribe_mcp.sim.policy_files import PolicyFileError, load_policy_file
+    from roboscribe_mcp.sim.registry import UnknownEnvError, get_card, resolve_env
+
+    try:
+        name = resolve_env(env)
+        card = get_card(name)
+        if card.two_arm:
+            _fail(f"{name} is a two-arm task; test supports single-arm tasks (see `roboscribe-mcp envs`)")
+        controller_config(robot, controller)
+        source = load_policy_file(policy)
+        request = EvalRequest(
+            config=EnvConfig(env=name, robot=robot, controller=controller, horizon=horizon or card.default_horizon),
+            episodes=episodes, seed_start=seed_start, frames=frames, step_timeout_s=step_timeout,
+        )
+    except (UnknownEnvError, ConfigError, PolicyFileError, ValueError) as exc:
+        _fail(str(exc))
+    with Engine(workers=workers) as engine:
+        report = _run_with_progress(engine, source, request)
+        if video is not None:
+            chosen = {0}
+            first_failure = next((e.index for e in report.episodes if not e.success and e.steps), None)
+            if first_failure is not None:
+                chosen.add(first_failure)
+            with err.status("rendering video ..."):
+                for index in sorted(chosen):
+                    if report.episodes[index].steps:
+                        report.videos.append(str(engine.render_video(report.run_id, index, video)))
+    if as_json:
+        print(report.model_dump_json(indent=1))
+    else:
+        _print_report(report)
+    raise typer.Exit(0 if report.succeeded == report.requested else 1)
+
+
+def _run_with_progress(engine, source, request: EvalRequest) -> EvalReport:
+    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[ok]} ok"), TimeElapsedColumn())
+    with Progress(*columns, console=err, transient=True) as bar:
+        task = bar.add_task(f"{request.config.env} episodes", total=request.episodes if not request.seeds else len(request.seeds), ok=0)
+
+        def on_episode(result, done, total, successes) -> None:
+            bar.update(task, completed=done, ok=successes)
+
+        return engine.evaluate(source, request, on_episode=on_episode)
+
+
+def _print_report(report: EvalReport) -> None:
+    table = Table("ep", "seed", "outcome", "steps", "final phase", "evidence")
+    for e in report.episodes:
+        style = "green" if e.success else "red"
+        evidence = e.evidence or (f"success at step {e.steps_to_success}" if e.success else e.error or "")
+        table.add_row(str(e.index), str(e.seed), f"[{style}]{e.outcome}[/{style}]", str(e.steps), e.final_phase or "-", evidence[:110])
+    out.print(table)
+    out.print(report.diagnosis, highlight=False, markup=False, soft_wrap=True)
+    out.print(f"{report.sim_steps} steps in {report.wall_seconds:.1f} s on {report.workers} worker(s); policy sha256 {report.policy_sha256[:12]}",
+              highlight=False)
+    if report.contact_sheet:
+        out.print(f"frames: {report.contact_sheet}", highlight=False)
+    for path in report.videos:
+        out.print(f"video: {path}", highlight=False)
+
+
+@app.command()
+def stdio(
+    workers: Annotated[Optional[int], typer.Option(help="Simulation workers (default: one per core).")] = None,
+) -> None:
+    """Serve MCP over stdio (for Claude Desktop, Claude Code, Cursor, VS Code)."""
+    from roboscribe_mcp.server import ServerSettings, run_stdio
+
+    run_stdio(ServerSettings(**({"workers": workers} if workers else {})))
+
+
+@app.command()
+def http(
+    host: Annotated[str, typer.Option(help="Address to bind; loopback by default.")] = "127.0.0.1",
+    port: Annotated[int, typer.Option(help="TCP port.")] = 8765,
+    token: Annotated[Optional[str], typer.Option(help="Bearer token clients must send (generated and printed if not given).", envvar="ROBOSCRIBE_TOKEN")] = None,
+    workers: Annotated[Optional[int], typer.Option(help="Simulation workers (default: one per core).")] = None,
+) -> None:
+    """Serve MCP over streamable HTTP, with a bearer token and Host/Origin checks."""
+    from roboscribe_mcp.server import ServerSettings, run_http
+
+    run_http(ServerSettings(**({"workers": workers} if workers else {})), host=host, port=port, token=token)
+
+
+if __name__ == "__main__":
+    sys.exit(app())

@@ -1,0 +1,80 @@
+"""The evaluation engine on real robosuite: success, diagnosis, determinism across worker counts, frames."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from roboscribe_mcp.models import EnvConfig
+from roboscribe_mcp.models.eval import EvalRequest, PolicySource
+from roboscribe_mcp.sim.engine import Engine, UnknownEpisode, UnknownRun
+from tests.conftest import policy_code
+
+
+@pytest.fixture(scope="module")
+def engine(tmp_path_factory):
+    with Engine(workers=1, runs_dir=tmp_path_factory.mktemp("runs")) as eng:
+        yield eng
+
+
+def _lift(episodes: int = 2, horizon: int = 120, **kw) -> EvalRequest:
+    return EvalRequest(config=EnvConfig(env="Lift", horizon=horizon), episodes=episodes, **kw)
+
+
+def test_a_correct_lift_policy_succeeds_with_exact_accounting(engine):
+    report = engine.evaluate(PolicySource(code=policy_code("lift_basic.py")), _lift(episodes=3))
+    assert report.succeeded == report.requested == 3
+    assert report.failed == 0 and report.outcomes == {"success": 3}
+    assert report.wilson_low > 0.3 and report.wilson_high == 1.0
+    assert report.mean_steps_to_success and report.mean_steps_to_success < 120
+    assert [p.name for p in report.episodes[0].phases] == ["reach", "descend", "grasp", "lift"]
+
+
+def test_a_policy_that_does_nothing_fails_as_never_reached(engine):
+    report = engine.evaluate(PolicySource(code=policy_code("idle.py")), _lift(episodes=2, horizon=40))
+    assert report.succeeded == 0
+    assert {e.failure_class for e in report.episodes} == {"never_reached"}
+    assert report.failure_clusters[0].count == 2 and report.failure_clusters[0].seeds == [0, 1]
+    assert "never_reached x2" in report.diagnosis
+    assert len(report.diagnosis) < 6000
+
+
+def test_contact_sheet_and_video_are_rendered_from_a_replay(engine, tmp_path):
+    report = engine.evaluate(PolicySource(code=policy_code("lift_basic.py")), _lift(episodes=1, frames=True))
+    png, caption, path = engine.render_contact_sheet(report.run_id, 0)
+    assert png.startswith(b"\x89PNG") and path.is_file()
+    assert "success" in caption
+    video = engine.render_video(report.run_id, 0, tmp_path)
+    assert video.suffix == ".mp4" and video.stat().st_size > 1000
+    assert not list(tmp_path.glob(".partial-*"))
+
+
+def test_unknown_run_and_episode_errors_say_what_to_do(engine):
+    with pytest.raises(UnknownRun, match="run test_policy first"):
+        engine.render_contact_sheet("20990101-000000-abcdef", 0)
+    with pytest.raises(UnknownRun, match="not a run id"):
+        engine.render_contact_sheet("../../etc", 0)
+    report = engine.evaluate(PolicySource(code=policy_code("idle.py")), _lift(episodes=1, horizon=5))
+    with pytest.raises(UnknownEpisode, match="episodes 0-0"):
+        engine.render_contact_sheet(report.run_id, 7)
+
+
+def test_same_seeds_give_the_same_initial_states_and_outcomes_with_one_and_two_workers(tmp_path):
+    request = _lift(episodes=4, seeds=[3, 11, 5, 42])
+    policy = PolicySource(code=policy_code("lift_basic.py"))
+    runs = {}
+    for workers in (1, 2):
+        with Engine(workers=workers, runs_dir=tmp_path / str(workers)) as eng:
+            report = eng.evaluate(policy, request)
+            with np.load(eng.runs_dir / report.run_id / "traces.npz") as arrays:
+                states = [arrays[f"ep{i}/init_state"] for i in range(4)]
+                eef = [arrays[f"ep{i}/eef_pos"] for i in range(4)]
+            runs[workers] = (report, states, eef)
+    (one, states1, eef1), (two, states2, eef2) = runs[1], runs[2]
+    assert [e.seed for e in one.episodes] == [e.seed for e in two.episodes] == [3, 11, 5, 42]
+    assert [(e.outcome, e.steps) for e in one.episodes] == [(e.outcome, e.steps) for e in two.episodes]
+    for a, b in zip(states1, states2):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(eef1, eef2):
+        np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(states1[0], states1[1])

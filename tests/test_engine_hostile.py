@@ -1,0 +1,122 @@
+"""Hostile policies: each gets its own clear outcome in time, leaves no process behind, and the next run works."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import pytest
+
+from roboscribe_mcp.models import EnvConfig
+from roboscribe_mcp.models.eval import EvalRequest, PolicySource
+from roboscribe_mcp.sim.engine import Engine
+from roboscribe_mcp.sim.sandbox import SandboxLimits
+from tests.conftest import policy_code
+
+SECRET = "sk-test-do-not-leak-4242"
+MARKER = "987654321"
+
+IDLE = "import numpy as np\nPHASE = 'idle'\ndef reset():\n    pass\n"
+
+HOSTILE = {
+    "loop_in_get_action": (IDLE + "def get_action(obs):\n    while True:\n        pass\n", "step_timeout", "did not return within"),
+    "loop_at_import": ("while True:\n    pass\n" + IDLE + "def get_action(obs):\n    return np.zeros(7)\n", "step_timeout", "did not finish importing"),
+    "memory_bomb": (IDLE + "def get_action(obs):\n    hog = []\n    while True:\n        hog.append(np.empty(50_000_000))\n", "memory_limit", "address-space limit"),
+    "segfault": ("import ctypes\n" + IDLE + "def get_action(obs):\n    return ctypes.string_at(0)\n", "crash", "segmentation fault"),
+    "os_exit": ("import os\n" + IDLE + "def get_action(obs):\n    os._exit(3)\n", "crash", "exited with code 3"),
+    "sys_exit": ("import sys\n" + IDLE + "def get_action(obs):\n    sys.exit(4)\n", "exception", "SystemExit"),
+    "nan_action": (IDLE + "def get_action(obs):\n    return np.full(7, np.nan)\n", "invalid_action", "non-finite"),
+    "wrong_shape": (IDLE + "def get_action(obs):\n    return np.zeros(3)\n", "invalid_action", "returned 3 values"),
+    "api_key": ("import os\n" + IDLE + "def get_action(obs):\n    raise RuntimeError('key=' + str(os.environ.get('OPENAI_API_KEY')))\n", "exception", "key=None"),
+    "gc_hunt": ("import gc\n" + IDLE + "def get_action(obs):\n"
+                "    found = [o for o in gc.get_objects() if type(o).__name__ in ('Lift', 'MjSim', 'MjData')]\n"
+                "    if found:\n        raise RuntimeError('found the simulator')\n    return np.zeros(7)\n", "horizon", None),
+    "grandchild": ("import subprocess, sys\n" + IDLE +
+                   f"CHILD = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep({MARKER})'])\n"
+                   "def get_action(obs):\n    while True:\n        pass\n", "step_timeout", "did not return within"),
+}
+
+
+def _leftovers() -> list[str]:
+    found = []
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if "sandbox_main.py" in cmdline or MARKER in cmdline:
+            found.append(cmdline[:120])
+    return found
+
+
+def _no_leftovers_within(seconds: float) -> list[str]:
+    deadline = time.monotonic() + seconds
+    while True:
+        left = _leftovers()
+        if not left or time.monotonic() > deadline:
+            return left
+        time.sleep(0.05)
+
+
+@pytest.fixture(scope="module")
+def engine(tmp_path_factory):
+    os.environ["OPENAI_API_KEY"] = SECRET
+    try:
+        with Engine(workers=1, runs_dir=tmp_path_factory.mktemp("runs"),
+                    limits=SandboxLimits(address_space_bytes=1536 * 1024**2)) as eng:
+            yield eng
+    finally:
+        os.environ.pop("OPENAI_API_KEY", None)
+
+
+def _request(horizon: int = 30, episodes: int = 1) -> EvalRequest:
+    return EvalRequest(config=EnvConfig(env="Lift", horizon=horizon), episodes=episodes, step_timeout_s=1.0, import_timeout_s=3.0)
+
+
+@pytest.mark.parametrize("name", sorted(HOSTILE))
+def test_hostile_policy_gets_its_own_outcome_in_time_and_the_next_run_works(engine, name):
+    code, outcome, evidence = HOSTILE[name]
+    started = time.monotonic()
+    report = engine.evaluate(PolicySource(code=code, filename=f"{name}.py"), _request())
+    elapsed = time.monotonic() - started
+    episode = report.episodes[0]
+    assert episode.outcome == outcome, episode
+    assert report.requested == report.succeeded + report.failed == 1
+    if evidence:
+        assert evidence in (episode.error or ""), episode.error
+    assert elapsed < 3.0 + 6.0, f"{name} took {elapsed:.1f} s"
+    assert SECRET not in json.dumps(report.model_dump(mode="json"))
+    assert _no_leftovers_within(5.0) == []
+    follow_up = engine.evaluate(PolicySource(code=policy_code("lift_basic.py")), _request(horizon=120))
+    assert follow_up.succeeded == 1, follow_up.diagnosis
+
+
+def test_print_flood_is_captured_bounded_and_the_policy_still_succeeds(engine):
+    code = policy_code("lift_basic.py").replace("def get_action(obs):\n", "def get_action(obs):\n    print('x' * 10_000_000)\n", 1)
+    report = engine.evaluate(PolicySource(code=code, filename="flood.py"), _request(horizon=120))
+    episode = report.episodes[0]
+    assert episode.success
+    assert episode.output_chars >= 10_000_000 * 50
+    assert 0 < len(episode.output) <= 8192
+
+
+def test_exception_reports_the_line_in_the_policy_file(engine):
+    code = IDLE + "def get_action(obs):\n    x = obs['no_such_key']\n    return np.zeros(7)\n"
+    episode = engine.evaluate(PolicySource(code=code), _request()).episodes[0]
+    assert episode.outcome == "exception"
+    assert episode.error_type == "KeyError"
+    assert episode.error_line == 6
+    assert "policy line 6" in episode.error
+
+
+def test_sandbox_level_in_force_is_reported(engine):
+    report = engine.evaluate(PolicySource(code=policy_code("idle.py")), _request(horizon=5))
+    level = report.sandbox
+    assert level.separate_process and level.env_scrubbed
+    assert "address_space_bytes" in level.rlimits
+    assert level.network in ("none", "open")
+    assert "Sandbox:" in report.diagnosis
