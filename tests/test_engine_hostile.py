@@ -40,7 +40,8 @@ HOSTILE = {
 
 
 def _leftovers() -> list[str]:
-    found = []
+    """Processes a finished evaluation left behind: its grandchild, or sandboxes beyond the worker's one spare."""
+    found, sandboxes = [], []
     for pid in os.listdir("/proc"):
         if not pid.isdigit():
             continue
@@ -48,9 +49,12 @@ def _leftovers() -> list[str]:
             cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
         except OSError:
             continue
-        if "sandbox_main.py" in cmdline or MARKER in cmdline:
+        if MARKER in cmdline and "sandbox_main.py" not in cmdline:
             found.append(cmdline[:120])
-    return found
+        elif "sandbox_main.py" in cmdline:
+            sandboxes.append(cmdline[:120])
+    # The worker keeps one spare sandbox warm (a relay parent plus the confined child): that is not a leftover.
+    return found + (sandboxes if len(sandboxes) > 2 else [])
 
 
 def _no_leftovers_within(seconds: float) -> list[str]:
@@ -120,3 +124,27 @@ def test_sandbox_level_in_force_is_reported(engine):
     assert "address_space_bytes" in level.rlimits
     assert level.network in ("none", "open")
     assert "Sandbox:" in report.diagnosis
+
+
+def test_closing_the_engine_leaves_no_sandbox_behind(tmp_path):
+    # A limit no other engine in this session uses marks this engine's sandboxes on their command line.
+    mark = 1234 * 1024**2
+    with Engine(workers=1, runs_dir=tmp_path, limits=SandboxLimits(address_space_bytes=mark)) as eng:
+        eng.evaluate(PolicySource(code=policy_code("idle.py")), _request(horizon=3))
+        assert _sandboxes_marked(mark), "the worker should hold a spare sandbox while open"
+    deadline = time.monotonic() + 5.0
+    while _sandboxes_marked(mark) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _sandboxes_marked(mark)
+
+
+def _sandboxes_marked(mark: int) -> list[int]:
+    pids = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
+        except OSError:
+            continue
+        if b"sandbox_main.py" in cmdline and str(mark).encode() in cmdline:
+            pids.append(int(pid))
+    return pids

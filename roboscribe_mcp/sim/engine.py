@@ -373,30 +373,31 @@ class Engine:
             _, job, index, seed = item
             with job.lock:
                 job.undispatched -= 1
+                exhausted = job.undispatched == 0
             handle.current_job = job
             try:
-                self._run_task(handle, job, index, seed)
+                recorded = self._run_task(handle, job, index, seed)
             finally:
                 handle.current_job = None
-            with job.lock:
-                exhausted = job.undispatched == 0
+            # Let the sandbox go before the last result lands, so a finished evaluation leaves nothing running.
             if exhausted or job.cancelled.is_set():
                 self._end_eval(handle)
                 open_job = None
             else:
                 open_job = job
+            self._record(job, *recorded)
 
     def _end_eval(self, handle: _WorkerHandle) -> None:
         try:
-            handle.call({"op": "end_eval"})
+            handle.call({"op": "end_eval", "limits": self.limits})
         except WorkerFailed:
             pass
 
-    def _run_task(self, handle: _WorkerHandle, job: EvalJob, index: int, seed: int) -> None:
+    def _run_task(self, handle: _WorkerHandle, job: EvalJob, index: int, seed: int) -> tuple:
+        """Run one episode on `handle`; returns the arguments for _record."""
+        failed = {"index": index, "seed": seed, "success": False, "outcome": "crash", "steps": 0}
         if job.cancelled.is_set():
-            self._record(job, {"index": index, "seed": seed, "success": False, "outcome": "cancelled", "steps": 0,
-                               "error": "the evaluation was cancelled before this episode started"}, None, None, {})
-            return
+            return failed | {"outcome": "cancelled", "error": "the evaluation was cancelled before this episode started"}, None, None, {}
         request = job.request
         task = EpisodeTask(
             eval_id=job.id, index=index, seed=seed, config=request.config, code=job.policy.code,
@@ -405,14 +406,11 @@ class Engine:
         )
         try:
             reply = handle.call({"op": "episode", "task": task})
-            self._record(job, reply["result"], reply["trace"], reply["init_state"], reply.get("levels") or {})
+            return reply["result"], reply["trace"], reply["init_state"], reply.get("levels") or {}
         except WorkerFailed as exc:
-            self._record(job, {"index": index, "seed": seed, "success": False, "outcome": "crash", "steps": 0,
-                               "error": f"{exc}: the simulator itself crashed on this episode"}, None, None, {})
+            return failed | {"error": f"{exc}: the simulator itself crashed on this episode"}, None, None, {}
         except Exception as exc:  # noqa: BLE001 - whatever went wrong, the job must still finish with an answer
-            if index not in job.results:
-                self._record(job, {"index": index, "seed": seed, "success": False, "outcome": "crash", "steps": 0,
-                                   "error": f"internal error while running this episode: {type(exc).__name__}: {exc}"}, None, None, {})
+            return failed | {"error": f"internal error while running this episode: {type(exc).__name__}: {exc}"}, None, None, {}
 
     def _record(self, job: EvalJob, raw: dict, trace: Trace | None, init_state, levels: dict) -> None:
         result = EpisodeResult.model_validate(raw)

@@ -72,20 +72,12 @@ class Sandbox:
     output_chars: int = 0
 
     @classmethod
-    def start(cls, code: str, filename: str, limits: SandboxLimits, import_timeout: float) -> "Sandbox":
+    def spawn(cls, limits: SandboxLimits) -> "Sandbox":
+        """Start a confined child that imports numpy and then waits for a policy (see `load`)."""
         workdir = tempfile.mkdtemp(prefix="roboscribe-sandbox-")
-        policy_path = os.path.join(workdir, _safe_filename(filename))
-        with open(policy_path, "w", encoding="utf-8") as handle:
-            handle.write(code)
         to_child_r, to_child_w = os.pipe()
         from_child_r, from_child_w = os.pipe()
-        config = {
-            "rfd": to_child_r,
-            "wfd": from_child_w,
-            "policy_path": policy_path,
-            "workdir": workdir,
-            "limits": limits.__dict__,
-        }
+        config = {"rfd": to_child_r, "wfd": from_child_w, "workdir": workdir, "limits": limits.__dict__}
         env = {key: os.environ[key] for key in _ENV_PASSTHROUGH if key in os.environ}
         env.update(OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", HOME=workdir, TMPDIR=workdir, PYTHONDONTWRITEBYTECODE="1")
         env.setdefault("MUJOCO_GL", "egl")
@@ -103,18 +95,35 @@ class Sandbox:
         finally:
             os.close(to_child_r)
             os.close(from_child_w)
-        sandbox = cls(process=process, rfd=from_child_r, wfd=to_child_w, workdir=workdir)
+        return cls(process=process, rfd=from_child_r, wfd=to_child_w, workdir=workdir)
+
+    def load(self, code: str, filename: str, import_timeout: float) -> None:
+        """Hand the waiting child its policy file and wait for the import to finish."""
+        name = _safe_filename(filename)
+        with open(os.path.join(self.workdir, name), "w", encoding="utf-8") as handle:
+            handle.write(code)
+        deadline = time.monotonic() + import_timeout
         try:
-            ready = sandbox._recv(time.monotonic() + import_timeout)
+            idle = self._recv(deadline)
+            if idle["t"] != "idle":
+                raise self._protocol_error(f"expected idle, got {idle['t']!r}")
+            self._send(("load", name))
+            ready = self._recv(deadline)
         except SandboxTimeout:
             raise SandboxTimeout(f"the policy file did not finish importing within {import_timeout:g} s (an endless loop at module level?)") from None
-        sandbox._keep_output(ready)
+        self._keep_output(ready)
         if ready["t"] == "error":
-            sandbox.kill()
+            self.kill()
             raise PolicyFailed(ready)
-        sandbox.extra_obs = list(ready.get("extra_obs", []))
-        sandbox.has_reset = bool(ready.get("has_reset", True))
-        sandbox.levels = dict(ready.get("levels", {}))
+        self.extra_obs = list(ready.get("extra_obs", []))
+        self.has_reset = bool(ready.get("has_reset", True))
+        self.levels = dict(ready.get("levels", {}))
+
+    @classmethod
+    def start(cls, code: str, filename: str, limits: SandboxLimits, import_timeout: float) -> "Sandbox":
+        """Spawn and load in one go."""
+        sandbox = cls.spawn(limits)
+        sandbox.load(code, filename, import_timeout)
         return sandbox
 
     def reset(self, timeout: float) -> str | None:

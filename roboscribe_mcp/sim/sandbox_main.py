@@ -282,7 +282,15 @@ def read_phase(module, target) -> str | None:
 def serve(chan: Channel, config: dict, levels: dict, output: BoundedOutput) -> None:
     import numpy as np
 
-    policy_path = os.path.realpath(config["policy_path"])
+    # Started ahead of time and confined already: wait here until the worker names the policy to load.
+    chan.send({"t": "idle"})
+    try:
+        message = chan.recv()
+    except EOFError:
+        return
+    if message[0] != "load":
+        return
+    policy_path = os.path.realpath(os.path.join(config["workdir"], os.path.basename(str(message[1]))))
     try:
         module, target = load_policy(policy_path)
         extra = getattr(module, "EXTRA_OBS", None) or getattr(target, "EXTRA_OBS", None) or []

@@ -81,6 +81,13 @@ _PICK_PLACE_SINGLE = (
         "and the eef at least 0.043 m from the object (released)",
         _target_bin_pos,
     ),
+    SceneFact(
+        "bin1_pos",
+        "m",
+        "centre of bin1, where the objects start, at its base height (z 0.8); the walls' inner faces are at "
+        "x +-0.19 m and y +-0.24 m from this centre, the floor top 0.02 m and the wall tops 0.1 m above this z",
+        lambda env: np.array(env.bin1_pos, dtype=float),
+    ),
 )
 
 

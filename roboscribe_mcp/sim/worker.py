@@ -177,6 +177,8 @@ class Worker:
         self.sandbox: Sandbox | None = None
         self.fatal: dict | None = None
         self.levels: dict = {}
+        self.spare: Sandbox | None = None
+        self.spare_limits: SandboxLimits | None = None
 
     # environments
     def env_for(self, cfg: EnvConfig, offscreen: bool = False, camera: str = "frontview", size: int = 256):
@@ -210,12 +212,26 @@ class Worker:
             self.sandbox.close()
             self.sandbox = None
 
+    def prepare_spare(self, limits: SandboxLimits) -> None:
+        """Start the next evaluation's sandbox now, so its interpreter start is off the critical path."""
+        if self.spare is None or not self.spare.alive() or self.spare_limits != limits:
+            if self.spare is not None:
+                self.spare.kill()
+            self.spare, self.spare_limits = Sandbox.spawn(limits), limits
+
+    def close_spare(self) -> None:
+        if self.spare is not None:
+            self.spare.kill()
+            self.spare = None
+
     def _ensure_sandbox(self, task: EpisodeTask) -> Sandbox:
         if self.sandbox is not None and self.sandbox.alive():
             return self.sandbox
         if self.sandbox is not None:
             self.sandbox.kill()
-        self.sandbox = Sandbox.start(task.code, task.filename, task.limits, task.import_timeout_s)
+        self.prepare_spare(task.limits)
+        self.sandbox, self.spare = self.spare, None
+        self.sandbox.load(task.code, task.filename, task.import_timeout_s)
         self.levels = self.sandbox.levels
         return self.sandbox
 
@@ -412,6 +428,7 @@ def serve(conn_in: Connection, conn_out: Connection, cancel: PipeFlag) -> None:
     import robosuite  # noqa: F401 - pay the import once, at start
 
     worker = Worker(cancel)
+    worker.prepare_spare(SandboxLimits())
     conn_out.send({"op": "ready", "pid": os.getpid()})
     while True:
         try:
@@ -429,6 +446,7 @@ def serve(conn_in: Connection, conn_out: Connection, cancel: PipeFlag) -> None:
                 worker.close_sandbox()
                 worker.eval_id = None
                 conn_out.send({"op": "ok"})
+                worker.prepare_spare(message.get("limits") or SandboxLimits())
             elif op == "warm":
                 worker.env_for(message["config"])
                 conn_out.send({"op": "ok"})
@@ -439,6 +457,7 @@ def serve(conn_in: Connection, conn_out: Connection, cancel: PipeFlag) -> None:
         except Exception as exc:  # noqa: BLE001 - report to the engine and keep serving
             conn_out.send({"op": "error", "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()})
     worker.close_sandbox()
+    worker.close_spare()
 
 
 def main(argv: list[str]) -> None:
