@@ -106,11 +106,14 @@ def _print_introspection(info) -> None:
     data = info.model_dump()
     out.print(f"[bold]{data['env']}[/bold]  robot {data['robot']}  controller {data.get('controller')}  "
               f"control_freq {data.get('control_freq')}  horizon {data.get('horizon')}")
-    table = Table("obs key", "shape", "dtype", "sample", "meaning")
+    table = Table(expand=True)
+    table.add_column("obs key", no_wrap=True)
+    table.add_column("shape", no_wrap=True)
+    table.add_column("sample", no_wrap=True, max_width=28, overflow="ellipsis")
+    table.add_column("meaning", ratio=1, overflow="fold")
     for o in data.get("observations", []):
         shape = "scalar" if o["scalar"] else str(tuple(o["shape"]))
-        sample = json.dumps(o["sample"])
-        table.add_row(o["key"], shape, o["dtype"], sample[:40], (o.get("meaning") or "")[:60])
+        table.add_row(o["key"], shape, json.dumps(o["sample"]), o.get("meaning") or "")
     out.print(table)
     action = data.get("action") or {}
     table = Table("action", "name", "range", "meaning")

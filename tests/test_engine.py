@@ -78,3 +78,33 @@ def test_same_seeds_give_the_same_initial_states_and_outcomes_with_one_and_two_w
     for a, b in zip(eef1, eef2):
         np.testing.assert_array_equal(a, b)
     assert not np.array_equal(states1[0], states1[1])
+
+
+def test_a_simulation_that_blows_up_is_unstable_and_never_a_success(monkeypatch):
+    import os
+
+    from roboscribe_mcp.sim import envs
+    from roboscribe_mcp.sim.worker import EpisodeTask, PipeFlag, Worker
+
+    real_reset = envs.reset_with_seed
+
+    def exploding_reset(env, seed):
+        obs = real_reset(env, seed)
+        env.sim.data.qvel[:] = 1e12  # what a diverging contact does to the state, a step early
+        return obs
+
+    monkeypatch.setattr(envs, "reset_with_seed", exploding_reset)
+    read_fd, write_fd = os.pipe()
+    worker = Worker(PipeFlag(read_fd))
+    try:
+        task = EpisodeTask(eval_id="unstable", index=0, seed=0, config=EnvConfig(env="Lift", horizon=20),
+                           code=policy_code("idle.py"), filename="idle.py", success_hold=1, step_timeout_s=2.0,
+                           import_timeout_s=20.0, episode_timeout_s=60.0)
+        result, trace, _ = worker.run_episode(task)
+    finally:
+        worker.close_sandbox()
+        worker.close_spare()
+        os.close(read_fd)
+        os.close(write_fd)
+    assert result["outcome"] == "unstable" and not result["success"]
+    assert "unstable" in result["error"] and result["failure_step"] == 0
