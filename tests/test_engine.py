@@ -80,7 +80,7 @@ def test_same_seeds_give_the_same_initial_states_and_outcomes_with_one_and_two_w
     assert not np.array_equal(states1[0], states1[1])
 
 
-def test_a_simulation_that_blows_up_is_unstable_and_never_a_success(monkeypatch):
+def test_a_simulation_that_blows_up_is_unstable_and_never_a_success(monkeypatch, tmp_path):
     import os
 
     from roboscribe_mcp.sim import envs
@@ -94,6 +94,7 @@ def test_a_simulation_that_blows_up_is_unstable_and_never_a_success(monkeypatch)
         return obs
 
     monkeypatch.setattr(envs, "reset_with_seed", exploding_reset)
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs the warning to MUJOCO_LOG.TXT in the cwd
     read_fd, write_fd = os.pipe()
     worker = Worker(PipeFlag(read_fd))
     try:

@@ -109,6 +109,8 @@ class _WorkerHandle:
                 [sys.executable, "-m", "roboscribe_mcp.sim.worker", *map(str, child_fds)],
                 stdin=subprocess.DEVNULL, stdout=sys.stderr.fileno() if _has_fileno(sys.stderr) else subprocess.DEVNULL,
                 pass_fds=child_fds, env=env,
+                # MuJoCo writes MUJOCO_LOG.TXT into the cwd on warnings: keep it out of the user's folders.
+                cwd=str(_worker_dir()),
             )
         finally:
             for fd in child_fds:
@@ -197,7 +199,7 @@ class Engine:
     def __init__(self, workers: int | None = None, runs_dir: Path | None = None, limits: SandboxLimits | None = None) -> None:
         os.environ.setdefault("MUJOCO_GL", "egl")
         self.workers = max(1, workers or os.cpu_count() or 1)
-        self.runs_dir = Path(runs_dir) if runs_dir else cache_dir() / "runs"
+        self.runs_dir = (Path(runs_dir) if runs_dir else cache_dir() / "runs").resolve()
         self.limits = limits or SandboxLimits()
         self._queue: queue.Queue = queue.Queue()
         self._handles = [_WorkerHandle(i) for i in range(self.workers)]
@@ -303,7 +305,7 @@ class Engine:
         """An mp4 of a whole episode (written to a temporary name, then renamed)."""
         report, trace = self._load_episode(run_id, episode)
         result = report.episodes[episode]
-        target_dir = Path(out_dir) if out_dir else self.runs_dir / run_id
+        target_dir = (Path(out_dir) if out_dir else self.runs_dir / run_id).resolve()
         target_dir.mkdir(parents=True, exist_ok=True)
         target = target_dir / f"{run_id}_episode_{episode}.mp4"
         fd, tmp = tempfile.mkstemp(suffix=".mp4", dir=target_dir, prefix=".partial-")
@@ -533,6 +535,12 @@ class Engine:
         runs = sorted(p for p in self.runs_dir.iterdir() if p.is_dir())
         for old in runs[:-keep]:
             shutil.rmtree(old, ignore_errors=True)
+
+
+def _worker_dir() -> Path:
+    path = cache_dir() / "worker"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
 
 
 def _new_run_id() -> str:
