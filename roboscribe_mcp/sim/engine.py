@@ -8,6 +8,7 @@ concurrent evaluations queue on the pool and each still gets its own report.
 from __future__ import annotations
 
 import atexit
+import itertools
 import os
 import queue
 import secrets
@@ -17,6 +18,7 @@ import sys
 import tempfile
 import threading
 import time
+import weakref
 from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass, field
@@ -34,6 +36,15 @@ from roboscribe_mcp.sim.sandbox import SandboxLimits
 from roboscribe_mcp.sim.worker import EpisodeTask, Trace
 
 WORKER_START_TIMEOUT_S = 120.0
+KEEP_FINISHED_JOBS = 64
+_STOP, _RENDER, _EPISODE = 0, 1, 2
+_OPEN_ENGINES: "weakref.WeakSet[Engine]" = weakref.WeakSet()
+
+
+@atexit.register
+def _close_open_engines() -> None:
+    for engine in list(_OPEN_ENGINES):
+        engine.close()
 
 
 class EngineError(Exception):
@@ -201,13 +212,18 @@ class Engine:
         self.workers = max(1, workers or os.cpu_count() or 1)
         self.runs_dir = (Path(runs_dir) if runs_dir else cache_dir() / "runs").resolve()
         self.limits = limits or SandboxLimits()
-        self._queue: queue.Queue = queue.Queue()
+        # Renders (show_episode, videos) jump the queue of episodes; the stop sentinel jumps both.
+        self._queue: queue.PriorityQueue = queue.PriorityQueue()
+        self._seq = itertools.count()
         self._handles = [_WorkerHandle(i) for i in range(self.workers)]
         self._threads: list[threading.Thread] = []
         self._jobs: dict[str, EvalJob] = {}
         self._closed = False
         self._lock = threading.Lock()
-        atexit.register(self.close)
+        _OPEN_ENGINES.add(self)
+
+    def _put(self, priority: int, item) -> None:
+        self._queue.put((priority, next(self._seq), item))
 
     # lifecycle
     def start(self) -> None:
@@ -227,7 +243,7 @@ class Engine:
             return
         self._closed = True
         for _ in self._threads:
-            self._queue.put(None)
+            self._put(_STOP, None)
         for thread in self._threads:
             thread.join(timeout=10)
         for handle in self._handles:
@@ -252,7 +268,7 @@ class Engine:
         with self._lock:
             self._jobs[job.id] = job
         for index, seed in enumerate(seeds):
-            self._queue.put(("episode", job, index, seed))
+            self._put(_EPISODE, ("episode", job, index, seed))
         return job
 
     def evaluate(self, policy: PolicySource, request: EvalRequest,
@@ -283,7 +299,7 @@ class Engine:
                 handle.request_cancel()
 
     # frames and video
-    def render_contact_sheet(self, run_id: str, episode: int, camera: str = "frontview", size: int = 256) -> tuple[bytes, str, Path]:
+    def render_contact_sheet(self, run_id: str, episode: int, camera: str = "frontview", size: int = 192) -> tuple[bytes, str, Path]:
         """PNG contact sheet of an episode's key frames, replayed from its seed and actions."""
         from roboscribe_mcp.sim.media import contact_sheet
 
@@ -324,7 +340,7 @@ class Engine:
         args = dict(cfg=report.config, seed=result.seed, actions=trace.actions, steps=steps, camera=camera, size=size,
                     video_path=video_path, fps=report.config.control_freq)
         self.start()
-        self._queue.put(("render", args, future))
+        self._put(_RENDER, ("render", args, future))
         return future.result()
 
     def load_report(self, run_id: str) -> EvalReport:
@@ -357,7 +373,7 @@ class Engine:
         open_job: EvalJob | None = None
         while True:
             try:
-                item = self._queue.get(timeout=0.2 if open_job is not None else None)
+                _, _, item = self._queue.get(timeout=0.2 if open_job is not None else None)
             except queue.Empty:
                 # Idle with a sandbox still loaded: the job has no more episodes for us, so let it go.
                 self._end_eval(handle)
@@ -449,7 +465,24 @@ class Engine:
         except BaseException as exc:  # noqa: BLE001 - handed to whoever waits on the job
             job.error = exc
         finally:
+            # The traces are on disk now; keep only the report in memory, and only for recent jobs.
+            job.traces.clear()
+            job.init_states.clear()
             job.done.set()
+            self._prune_jobs()
+
+    def _prune_jobs(self) -> None:
+        with self._lock:
+            finished = [j for j in self._jobs.values() if j.done.is_set()]
+            for old in finished[:-KEEP_FINISHED_JOBS]:
+                del self._jobs[old.id]
+
+    def forget(self, job_id: str) -> None:
+        """Drop a finished job from memory (its run stays on disk)."""
+        with self._lock:
+            job = self._jobs.get(job_id)
+            if job is not None and job.done.is_set():
+                del self._jobs[job_id]
 
     def _build_report(self, job: EvalJob) -> EvalReport:
         results = [job.results[i] for i in range(job.total)]

@@ -25,7 +25,7 @@ def contact_sheet(frames: list[tuple[np.ndarray, str]], title: str, columns: int
         x = pad + c * (w + pad)
         sheet[y:y + h, x:x + w] = image[:, :, :3]
         cv2.putText(sheet, caption[: max(10, w // 7)], (x + 2, y + h + 15), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (20, 20, 120), 1, cv2.LINE_AA)
-    ok, png = cv2.imencode(".png", cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR))
+    ok, png = cv2.imencode(".png", cv2.cvtColor(sheet, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9])
     if not ok:
         raise RuntimeError("PNG encoding failed")
     return png.tobytes()

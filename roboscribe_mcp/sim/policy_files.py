@@ -1,4 +1,4 @@
-"""Reading a policy file from disk into a PolicySource, with the checks every caller needs."""
+"""Reading a policy file from disk into a PolicySource, with the checks every caller needs (CLI, server, benches)."""
 
 from __future__ import annotations
 
@@ -12,33 +12,62 @@ MAX_POLICY_BYTES = 1_000_000
 
 
 class PolicyFileError(ValueError):
-    """Raised when a policy path is missing, not a regular .py file, too large, not UTF-8, or outside its root."""
+    """Base class: raised when a policy file cannot be read or a submission cannot be written."""
 
 
-def load_policy_file(path: str | os.PathLike[str], root: Path | None = None) -> PolicySource:
-    """Read `path` as a policy; with `root`, refuse anything whose real path is not inside `root`."""
-    text = os.fspath(path)
-    if not text or "\x00" in text:
-        raise PolicyFileError("the policy path is empty or contains a NUL byte; give the path of a .py file")
-    candidate = Path(text).expanduser()
-    if root is not None and not candidate.is_absolute():
-        candidate = root / candidate
+class PathNotAllowed(PolicyFileError):
+    """Raised when `path` arguments are turned off (HTTP) or the path lies outside the allowed tree."""
+
+
+class BadPolicyFile(PolicyFileError):
+    """Raised when a path names a directory, a non-.py file, a missing file, a file too large or not UTF-8."""
+
+
+def load_policy_file(path: str | os.PathLike[str], root: Path | None = None, max_bytes: int = MAX_POLICY_BYTES) -> PolicySource:
+    """Read a .py policy file; with `root`, refuse anything whose real path could reach outside it."""
+    path = os.fspath(path)
+    if not path or "\0" in path:
+        raise BadPolicyFile("path is empty or contains a NUL byte; pass a relative path such as 'policies/lift.py'")
+    candidate = Path(os.path.expanduser(path)) if path.startswith("~") else Path(path)
+    if not candidate.is_absolute():
+        candidate = (root or Path.cwd()) / candidate
     try:
         real = candidate.resolve(strict=True)
-    except (OSError, RuntimeError):
-        raise PolicyFileError(f"no policy file at {text!r}; check the path (relative paths start at {root or Path.cwd()})") from None
+    except FileNotFoundError:
+        raise BadPolicyFile(f"no file {path!r} under {root or Path.cwd()}; relative paths start at the working directory") from None
+    except (OSError, RuntimeError) as exc:  # RuntimeError: a symlink loop
+        raise BadPolicyFile(f"cannot resolve {path!r}: {exc}") from exc
+    # Compare by path component after resolving symlinks, so '/work/main2' is not inside '/work/main'
+    # and a link that points out of the tree is refused.
     if root is not None and not real.is_relative_to(root.resolve()):
-        raise PolicyFileError(f"{text!r} resolves to {real}, outside {root.resolve()}; policies must live under the working directory, "
-                              "or pass the code itself instead of a path")
-    info = real.stat()
-    if not stat.S_ISREG(info.st_mode):
-        raise PolicyFileError(f"{text!r} is not a regular file; give the path of a .py file")
+        raise PathNotAllowed(
+            f"{path!r} resolves to {real}, outside the server's working directory {root}; "
+            "copy the file into it or pass its contents as code"
+        )
     if real.suffix != ".py":
-        raise PolicyFileError(f"{text!r} is not a .py file; a policy is a Python file with reset() and get_action(obs)")
-    if info.st_size > MAX_POLICY_BYTES:
-        raise PolicyFileError(f"{text!r} is {info.st_size} bytes; a policy file may be at most {MAX_POLICY_BYTES} bytes")
+        raise BadPolicyFile(f"{path!r} is not a .py file; a policy is a Python module with reset() and get_action(obs)")
     try:
-        code = real.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise PolicyFileError(f"{text!r} is not UTF-8 text") from None
+        # O_NOFOLLOW and the inode check close the gap between resolving and opening (a swapped symlink).
+        fd = os.open(real, os.O_RDONLY | os.O_NOFOLLOW | getattr(os, "O_NONBLOCK", 0))
+    except OSError as exc:
+        raise BadPolicyFile(f"cannot open {path!r}: {exc.strerror}") from exc
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise BadPolicyFile(f"{path!r} is not a regular file (a directory or device?); name a .py file")
+        before = real.stat()
+        if (before.st_dev, before.st_ino) != (info.st_dev, info.st_ino):
+            raise PathNotAllowed(f"{path!r} changed while it was opened; try again")
+        if info.st_size > max_bytes:
+            raise BadPolicyFile(f"{path!r} is {info.st_size} bytes, over the {max_bytes}-byte limit for a policy")
+        with os.fdopen(fd, "rb", closefd=False) as handle:
+            data = handle.read(max_bytes + 1)
+    finally:
+        os.close(fd)
+    if len(data) > max_bytes:
+        raise BadPolicyFile(f"{path!r} is over the {max_bytes}-byte limit for a policy")
+    try:
+        code = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise BadPolicyFile(f"{path!r} is not UTF-8 text ({exc.reason} at byte {exc.start})") from exc
     return PolicySource(code=code, filename=real.name)

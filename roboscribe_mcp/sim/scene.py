@@ -108,6 +108,23 @@ _TOOL_HANG = (
     SceneFact("tool_hole_pos", "m", "world position of the centre of the tool's hanging hole", _site_pos("tool_hole1_center")),
 )
 
+
+def _table_top_pos(env) -> np.ndarray:
+    pos = np.array(env.sim.data.body_xpos[env.sim.model.body_name2id("table")])
+    pos[2] += env.table_full_size[2] / 2
+    return pos
+
+
+_WIPE = (
+    SceneFact(
+        "table_top_pos",
+        "m",
+        "centre of the table's top surface (0.5 x 0.8 m); the dirt markers' centres are sampled within "
+        "x +-0.13 m and y +-0.22 m of it",
+        _table_top_pos,
+    ),
+)
+
 SCENE_FACTS: dict[str, tuple[SceneFact, ...]] = {
     "PickPlace": _PICK_PLACE_ALL,
     "ToolHang": _TOOL_HANG,
@@ -121,6 +138,7 @@ SCENE_FACTS: dict[str, tuple[SceneFact, ...]] = {
     "PickPlaceBread": _PICK_PLACE_SINGLE,
     "PickPlaceCereal": _PICK_PLACE_SINGLE,
     "PickPlaceCan": _PICK_PLACE_SINGLE,
+    "Wipe": _WIPE,
 }
 
 # Probes run every step, so each must stay in the tens of microseconds: ids are looked up once per

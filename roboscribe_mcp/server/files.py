@@ -1,0 +1,152 @@
+"""Policy files on disk: reading a `path` argument safely, and writing verified submissions atomically.
+
+Plain functions with no MCP in them; the tools turn their errors into tool errors.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import stat
+import tempfile
+from datetime import datetime, timezone
+from pathlib import Path
+
+from roboscribe_mcp import __version__
+from roboscribe_mcp.models.eval import EvalReport, PolicySource
+from roboscribe_mcp.models.server import Submission
+from roboscribe_mcp.sim.policy_files import BadPolicyFile, PathNotAllowed, PolicyFileError
+
+NAME_RE = re.compile(r"^[a-z0-9][a-z0-9_-]{0,63}$")
+HEADER_END = "# --- end of roboscribe-mcp header ---"
+
+
+class BadSubmissionName(PolicyFileError):
+    """Raised when a submission name is not a lowercase identifier-like name."""
+
+
+class SubmissionExists(PolicyFileError):
+    """Raised when a submission of that name exists and overwrite was not asked for."""
+
+
+def check_submission_name(name: str) -> str:
+    """`name` if it can be used as a submission file name."""
+    if not NAME_RE.fullmatch(name or ""):
+        raise BadSubmissionName(
+            f"invalid submission name {name!r}: use 1-64 characters of a-z, 0-9, '_' and '-', starting with a letter "
+            "or digit, e.g. 'lift_topdown'"
+        )
+    return name
+
+
+def submission_paths(folder: Path, name: str) -> tuple[Path, Path]:
+    """The policy file and its report beside it."""
+    return folder / f"{name}.py", folder / f"{name}.report.json"
+
+
+def check_free(folder: Path, name: str, overwrite: bool) -> None:
+    """Refuse early (before any simulation) when a submission of that name exists and may not be replaced."""
+    target, _ = submission_paths(folder, check_submission_name(name))
+    if target.exists() and not overwrite:
+        raise SubmissionExists(
+            f"a submitted policy named {name!r} already exists at {target}; pick another name or pass overwrite=true"
+        )
+
+
+def _seed_text(seeds: list[int]) -> str:
+    if seeds and seeds == list(range(seeds[0], seeds[0] + len(seeds))):
+        return f"{seeds[0]}-{seeds[-1]}" if len(seeds) > 1 else str(seeds[0])
+    return ", ".join(map(str, seeds))
+
+
+def submission_header(name: str, task: str, report: EvalReport, written_at: datetime) -> str:
+    """Comment lines stating what the file is and how well it was measured to work (comments keep line numbers honest)."""
+    cfg = report.config
+    lines = [
+        f"# roboscribe-mcp submitted policy {name!r}",
+        f"# Task: {' '.join(task.split())}",
+        f"# Env: {cfg.env}; robot: {cfg.robot}; controller: {cfg.controller} arm in robosuite's BASIC composite; "
+        f"horizon {cfg.horizon}; control_freq {cfg.control_freq} Hz",
+        f"# Measured success: {report.succeeded}/{report.requested} = {report.success_rate:.0%} "
+        f"(95% Wilson interval {report.wilson_low:.0%}-{report.wilson_high:.0%}) on seeds {_seed_text(report.seeds)}",
+        f"# Verified: {written_at:%Y-%m-%d %H:%M} UTC, roboscribe-mcp {__version__}, robosuite {report.robosuite_version}, "
+        f"run {report.run_id}",
+        f"# Policy sha256 (of the code below this header): {report.policy_sha256}",
+        f"# Full report: {name}.report.json. Needs only robosuite and numpy: reset() and get_action(obs).",
+        HEADER_END,
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _write_new(folder: Path, target: Path, data: bytes, overwrite: bool) -> None:
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{target.name}.", suffix=".partial")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+            handle.flush()
+            os.fsync(handle.fileno())
+        if overwrite:
+            os.replace(tmp, target)
+        else:
+            # link() fails if the target exists, so two submissions of one name cannot both win.
+            os.link(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def write_submission(
+    folder: Path, name: str, task: str, policy: PolicySource, report: EvalReport, overwrite: bool
+) -> Submission:
+    """Write `<name>.py` (header + code) and `<name>.report.json` atomically; never replace without overwrite."""
+    check_submission_name(name)
+    folder.mkdir(parents=True, exist_ok=True)
+    target, report_path = submission_paths(folder, name)
+    written_at = datetime.now(timezone.utc)
+    text = submission_header(name, task, report, written_at) + policy.code
+    try:
+        _write_new(folder, target, text.encode("utf-8"), overwrite)
+    except FileExistsError:
+        raise SubmissionExists(
+            f"a submitted policy named {name!r} appeared at {target} while this one was being verified; "
+            f"the verification run is {report.run_id}: submit again with another name or overwrite=true"
+        ) from None
+    _write_new(folder, report_path, report.model_dump_json(indent=1).encode("utf-8"), overwrite=True)
+    cfg = report.config
+    return Submission(
+        name=name,
+        path=str(target),
+        report_path=str(report_path),
+        resource_uri=f"roboscribe://policies/{name}",
+        task=task,
+        env=cfg.env,
+        robot=cfg.robot,
+        controller=cfg.controller,
+        horizon=cfg.horizon,
+        succeeded=report.succeeded,
+        episodes=report.requested,
+        success_rate=report.success_rate,
+        wilson_low=report.wilson_low,
+        wilson_high=report.wilson_high,
+        seeds=report.seeds,
+        policy_sha256=report.policy_sha256,
+        run_id=report.run_id,
+        written_at=written_at.isoformat(timespec="seconds"),
+    )
+
+
+def read_submission(folder: Path, name: str) -> str:
+    """The text of a submitted policy."""
+    check_submission_name(name)
+    target, _ = submission_paths(folder, name)
+    try:
+        return target.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise BadPolicyFile(f"no submitted policy named {name!r}; list resources to see the submitted ones") from None
+
+
+def list_submissions(folder: Path) -> list[str]:
+    """Names of the submitted policies, sorted."""
+    if not folder.is_dir():
+        return []
+    return sorted(p.stem for p in folder.glob("*.py") if NAME_RE.fullmatch(p.stem))

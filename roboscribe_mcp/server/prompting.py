@@ -1,0 +1,133 @@
+"""Prompt texts: templates in prompts/*.md filled with the env card, the constraints and the report.
+
+Plain functions with no MCP in them, so the agent layer and tests can render the same texts.
+"""
+
+from __future__ import annotations
+
+import functools
+import re
+from pathlib import Path
+from string import Template
+
+from roboscribe_mcp.models.env import EnvCard
+from roboscribe_mcp.paths import resources_dir
+
+PROMPTS_DIR = Path(__file__).resolve().parent / "prompts"
+
+
+@functools.cache
+def _template(name: str) -> Template:
+    return Template((PROMPTS_DIR / f"{name}.md").read_text(encoding="utf-8"))
+
+
+def render(name: str, **values: str) -> str:
+    """Fill prompts/<name>.md; a placeholder without a value is an error, not a silent gap."""
+    return _template(name).substitute(values).strip() + "\n"
+
+
+def instructions() -> str:
+    """The server instructions a client's model reads at connection."""
+    return (PROMPTS_DIR / "instructions.md").read_text(encoding="utf-8").strip()
+
+
+def snake(env: str) -> str:
+    """'NutAssemblySquare' -> 'nut_assembly_square': how reference policies and templates are named."""
+    return re.sub(r"(?<!^)(?=[A-Z])", "_", env).lower()
+
+
+def py_files(kind: str) -> dict[str, Path]:
+    """Reference policies ('policies') or templates ('templates') shipped in resources/, by file stem."""
+    folder = resources_dir() / kind
+    if not folder.is_dir():
+        return {}
+    return {p.stem: p for p in sorted(folder.glob("*.py")) if p.is_file() and not p.name.startswith(("_", "."))}
+
+
+def constraints_path() -> Path:
+    return resources_dir() / "constraints.md"
+
+
+def constraints_text() -> str | None:
+    path = constraints_path()
+    return path.read_text(encoding="utf-8") if path.is_file() else None
+
+
+def card_text(card: EnvCard) -> str:
+    """The parts of an env card a policy writer needs, as compact markdown (keywords and aliases only serve detect_env)."""
+    lines = [f"{card.name}: {card.description}" + (" (two arms)" if card.two_arm else ""), f"Success: {card.success}",
+             "Objects:"]
+    lines += [f"- {o.name}{f' ({o.colour})' if o.colour else ''}: {o.description}" for o in card.objects]
+    lines.append("Observation keys:")
+    for k in card.obs_keys:
+        shape = "scalar, read with float(obs[key])" if k.scalar else f"shape {k.shape}"
+        lines.append(f"- {k.key} ({shape}, {k.unit}): {k.meaning}")
+    if card.geometry:
+        lines.append("Fixed scene geometry (not in the observations):")
+        lines += [f"- {g.name} = {g.value} {g.unit}: {g.description}" for g in card.geometry]
+    if card.scene_facts:
+        lines.append("Scene facts a policy may request by listing them in EXTRA_OBS: " + ", ".join(card.scene_facts))
+    if card.pitfalls:
+        lines.append("Pitfalls:")
+        lines += [f"- {p}" for p in card.pitfalls]
+    lines.append(f"Default horizon: {card.default_horizon} steps at 20 Hz.")
+    return "\n".join(lines)
+
+
+def env_section(card: EnvCard | None) -> str:
+    if card is None:
+        return "No env has been chosen yet: call detect_env with the task description, then inspect_env on the best match."
+    return f"Env card (roboscribe://envs/{card.name}):\n{card_text(card)}"
+
+
+def constraints_section() -> str:
+    text = constraints_text()
+    if text is None:
+        return ("The domain constraints (roboscribe://constraints) are not available on this server yet; "
+                "take the action format, frames and gripper sign from inspect_env.")
+    return f"Domain constraints (roboscribe://constraints):\n{text.strip()}"
+
+
+def reference_section(env: str) -> str:
+    uris = []
+    stem = snake(env)
+    if stem in py_files("policies"):
+        uris.append(f"roboscribe://reference/{stem} (a reference policy with its measured success rate)")
+    if stem in py_files("templates"):
+        uris.append(f"roboscribe://templates/{stem} (a template with the critical math filled in)")
+    if not uris:
+        return "There is no reference policy or template for this env; the reference policies of other envs show the expected file shape."
+    return "Read before writing: " + "; ".join(uris) + ". Use them to learn the file shape and the math; do not copy them blindly."
+
+
+def design_phases(task: str, card: EnvCard | None) -> str:
+    return render("design_phases", task=task, env_section=env_section(card), constraints_section=constraints_section())
+
+
+def write_policy(task: str, card: EnvCard, robot: str, controller: str, plan: str | None) -> str:
+    plan_section = (f"The approved phase plan:\n{plan.strip()}" if plan and plan.strip()
+                    else "No phase plan was given: design the phases first (reach, grasp, ... each with an exit condition).")
+    return render(
+        "write_policy",
+        task=task,
+        env=card.name,
+        robot=robot,
+        controller=controller,
+        plan_section=plan_section,
+        env_section=env_section(card),
+        constraints_section=constraints_section(),
+        reference_section=reference_section(card.name),
+    )
+
+
+def revise_policy(diagnosis: str, code: str | None, card: EnvCard | None) -> str:
+    report_section = f"The evaluation report:\n{diagnosis.strip()}"
+    code_section = (f"The policy as tested:\n```python\n{code.rstrip()}\n```" if code
+                    else "The policy code is not attached: work from the version you tested.")
+    return render(
+        "revise_policy",
+        report_section=report_section,
+        code_section=code_section,
+        env_section=env_section(card) if card is not None else "",
+        constraints_section=constraints_section(),
+    )

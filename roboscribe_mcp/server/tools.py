@@ -1,0 +1,371 @@
+"""The MCP tools: each validates its arguments, calls sim, and shapes the result with a short text beside it."""
+
+from __future__ import annotations
+
+import base64
+import inspect
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Annotated, Literal
+
+import anyio.to_thread
+from mcp.server.mcpserver import Context, MCPServer
+from mcp.server.mcpserver.exceptions import ToolError
+from mcp.types import CallToolResult, ImageContent, TextContent, ToolAnnotations
+from pydantic import BaseModel, Field
+
+from roboscribe_mcp.models.common import ARM_CONTROLLERS, DEFAULT_CONTROLLER, DEFAULT_ROBOT, SUPPORTED_ROBOTS, EnvConfig
+from roboscribe_mcp.models.env import Introspection
+from roboscribe_mcp.models.eval import EvalReport, EvalRequest, PolicySource
+from roboscribe_mcp.models.server import EnvDetection, EnvList, JobStatus
+from roboscribe_mcp.models.source import SourceChunk, SourceSearch
+from roboscribe_mcp.server import text
+from roboscribe_mcp.server.files import check_free, check_submission_name, write_submission
+from roboscribe_mcp.sim.policy_files import PathNotAllowed, PolicyFileError, load_policy_file
+from roboscribe_mcp.server.jobs import JobRecord, TooManyJobs, UnknownJob, wait_for
+from roboscribe_mcp.server.settings import ServerSettings
+from roboscribe_mcp.server.state import ServerState, state
+from roboscribe_mcp.sim import registry, source
+from roboscribe_mcp.sim.engine import EngineError
+from roboscribe_mcp.sim.envs import ConfigError
+from roboscribe_mcp.sim.introspect import IntrospectionError, introspect
+from roboscribe_mcp.sim.registry import UnknownEnvError
+
+# Failures the caller can act on; their messages already say what to do next.
+_EXPECTED = (UnknownEnvError, ConfigError, IntrospectionError, source.SourceAccessError, EngineError, PolicyFileError,
+             UnknownJob, TooManyJobs)
+CANCEL_WAIT_S = 15.0
+
+EnvName = Annotated[str, Field(description="robosuite env name as list_envs shows it, e.g. 'Lift' (case is forgiven)")]
+Robot = Annotated[Literal[SUPPORTED_ROBOTS], Field(description="robot model")]
+Controller = Annotated[
+    Literal[ARM_CONTROLLERS],
+    Field(description="arm controller inside robosuite's BASIC composite controller; OSC_POSE takes eef deltas"),
+]
+PolicyCode = Annotated[
+    str | None,
+    Field(description="the policy file's full Python source: a module with reset() and get_action(obs) returning the "
+                      "action as a numpy array, ideally updating a module-level PHASE string. Give code or path."),
+]
+PolicyPath = Annotated[
+    str | None,
+    Field(description="stdio only: path of a .py policy file inside the server's working directory, instead of code"),
+]
+Seeds = Annotated[
+    list[int] | None,
+    Field(description="explicit episode seeds (then episodes is their count); default seed_start, seed_start+1, ..."),
+]
+SeedStart = Annotated[int, Field(ge=0, le=2**31 - 1, description="first seed when seeds is not given")]
+Horizon = Annotated[
+    int | None, Field(ge=1, le=10_000, description="maximum steps per episode; default the env card's default_horizon")
+]
+SuccessHold = Annotated[
+    int, Field(ge=1, le=200, description="count success only once the success check has held this many steps in a row")
+]
+WaitS = Annotated[
+    float | None,
+    Field(ge=0, description="seconds to wait for the job to finish before answering with its status as it is; "
+                            "default and maximum the server's wait budget"),
+]
+JobId = Annotated[str, Field(max_length=64, description="job_id returned by test_policy or submit_policy")]
+RunId = Annotated[str, Field(max_length=64, description="run_id of a test_policy report (the same as its job_id)")]
+
+READ_ONLY = ToolAnnotations(read_only_hint=True, destructive_hint=False, idempotent_hint=True, open_world_hint=False)
+SEEDED_RUN = ToolAnnotations(read_only_hint=False, destructive_hint=False, idempotent_hint=True, open_world_hint=False)
+CONTROL = ToolAnnotations(read_only_hint=False, destructive_hint=False, idempotent_hint=True, open_world_hint=False)
+WRITES_FILE = ToolAnnotations(read_only_hint=False, destructive_hint=True, idempotent_hint=False, open_world_hint=False)
+
+
+@contextmanager
+def _tool_errors() -> Iterator[None]:
+    try:
+        yield
+    except _EXPECTED as exc:
+        raise ToolError(str(exc)) from exc
+
+
+def _result(model: BaseModel, summary: str) -> CallToolResult:
+    return CallToolResult(content=[TextContent(type="text", text=summary)], structured_content=model.model_dump(mode="json"))
+
+
+def _policy(st: ServerState, code: str | None, path: str | None) -> PolicySource:
+    if (code is None) == (path is None):
+        raise ToolError("give exactly one of code (the policy source) or path (a .py file, stdio only)")
+    if path is not None:
+        if st.path_root is None:
+            raise PathNotAllowed("path arguments are not accepted by this server (HTTP); pass the file's contents as code")
+        return load_policy_file(path, st.path_root, st.settings.max_policy_bytes)
+    if len(code.encode("utf-8")) > st.settings.max_policy_bytes:
+        raise ToolError(f"code is over the {st.settings.max_policy_bytes}-byte limit for a policy; shorten it")
+    if not code.strip():
+        raise ToolError("code is empty; pass the policy module's source with reset() and get_action(obs)")
+    return PolicySource(code=code)
+
+
+def _request(st: ServerState, env: str, robot: str, controller: str, horizon: int | None, episodes: int,
+             seeds: list[int] | None, seed_start: int, success_hold: int) -> EvalRequest:
+    card = registry.get_card(env)
+    if card.two_arm:
+        # The engine builds one single-arm robot per env (EnvConfig has one robot), so these would only crash.
+        raise ToolError(f"{card.name} is a two-arm task, and the evaluation engine runs single-arm envs only for now; "
+                        "pick an env that list_envs shows without two_arm")
+    if seeds is not None:
+        if not seeds:
+            raise ToolError("seeds is empty; leave it out to use seed_start, seed_start+1, ...")
+        if len(set(seeds)) != len(seeds) or min(seeds) < 0:
+            raise ToolError("seeds must be distinct non-negative integers")
+        episodes = len(seeds)
+    if episodes > st.settings.max_episodes:
+        raise ToolError(f"{episodes} episodes is more than this server runs in one call ({st.settings.max_episodes}); "
+                        "ask for fewer")
+    config = EnvConfig(env=card.name, robot=robot, controller=controller, horizon=horizon or card.default_horizon)
+    return EvalRequest(config=config, episodes=episodes, seeds=seeds, seed_start=seed_start, success_hold=success_hold)
+
+
+def _reporter(ctx: Context):
+    async def report(done: int, total: int, successes: int) -> None:
+        await ctx.report_progress(done, total, f"{done}/{total} episodes done, {successes} succeeded")
+
+    return report
+
+
+async def _status(ctx: Context, record: JobRecord, wait_s: float) -> CallToolResult:
+    await wait_for(record, wait_s, _reporter(ctx))
+    status = record.status(state(ctx).settings.job_ttl_s)
+    return _result(status, text.job_status(status))
+
+
+async def list_envs() -> Annotated[CallToolResult, EnvList]:
+    """List every robosuite task env this server supports, with a one-line description each.
+
+    Call it when detect_env finds nothing or to choose an env yourself; then call inspect_env on your choice.
+    """
+    result = EnvList(envs=registry.list_envs())
+    return _result(result, text.env_list(result))
+
+
+async def detect_env(
+    description: Annotated[str, Field(min_length=1, max_length=2000, description="the task in plain language")],
+    top_k: Annotated[int, Field(ge=1, le=17, description="how many candidates to return")] = 5,
+) -> Annotated[CallToolResult, EnvDetection]:
+    """Match a plain-language task ('stack the red cube on the green one') to robosuite envs, best first.
+
+    Each candidate carries the words that matched. Call this first for a new task, then inspect_env on the best
+    candidate; when two score alike, ask the user which task they mean.
+    """
+    result = EnvDetection(description=description, candidates=registry.detect_env(description, top_k))
+    return _result(result, text.detection(result))
+
+
+async def inspect_env(
+    env: EnvName,
+    robot: Robot = DEFAULT_ROBOT,
+    controller: Controller = DEFAULT_CONTROLLER,
+    horizon: Horizon = None,
+) -> Annotated[CallToolResult, Introspection]:
+    """Build the env once and report what a policy sees and sends.
+
+    Returns every observation key with its shape, unit and meaning; the action vector entry by entry (frame,
+    scaling, gripper sign); the source of the success check and reward; fixed scene geometry; and the scene facts a
+    policy may request through EXTRA_OBS. Call it before writing a policy for an env. Results are cached: the first
+    call for an env, robot and controller takes a few seconds, later ones are instant.
+    """
+    with _tool_errors():
+        info = await anyio.to_thread.run_sync(lambda: introspect(env, robot, controller, horizon))
+    return _result(info, text.introspection(info))
+
+
+async def read_robosuite_source(
+    target: Annotated[str, Field(max_length=source.MAX_TARGET_CHARS, description=(
+        "a file path relative to the robosuite package ('environments/manipulation/lift.py') or a dotted name "
+        "('robosuite.environments.manipulation.lift.Lift._check_success')"))],
+    start_line: Annotated[int | None, Field(ge=1, description="first line to show; pass next_start_line to page on")] = None,
+    max_lines: Annotated[int, Field(ge=1, le=source.MAX_LINES, description="most lines to show")] = 200,
+) -> Annotated[CallToolResult, SourceChunk]:
+    """Read robosuite's installed source, with line numbers: a whole file page by page, or one class or function.
+
+    Use it to check how success, rewards or observations are computed when the env card leaves a question open.
+    Long objects come in pages: when truncated is true, call again with start_line=next_start_line.
+    """
+    with _tool_errors():
+        chunk = await anyio.to_thread.run_sync(lambda: source.read_source(target, start_line, max_lines))
+    return _result(chunk, text.source_chunk(chunk))
+
+
+async def search_robosuite_source(
+    pattern: Annotated[str, Field(max_length=source.MAX_PATTERN_CHARS, description="text to find (a regex when regex is true)")],
+    regex: Annotated[bool, Field(description="treat pattern as a Python regular expression")] = False,
+    path_glob: Annotated[str | None, Field(max_length=source.MAX_GLOB_CHARS, description=(
+        "only search files whose path relative to the package matches, e.g. 'environments/**/*.py'"))] = None,
+    max_hits: Annotated[int, Field(ge=1, le=source.MAX_HITS, description="most matching lines to return")] = 50,
+    context: Annotated[int, Field(ge=0, le=source.MAX_CONTEXT, description="lines of context around each hit")] = 1,
+) -> Annotated[CallToolResult, SourceSearch]:
+    """Search robosuite's source for a string, or a regex with regex=true, and return matching lines with context.
+
+    Use it to find where something is defined or used ('def _check_success', 'cube_pos'); then read_robosuite_source
+    on a hit's path and line.
+    """
+    with _tool_errors():
+        result = await anyio.to_thread.run_sync(
+            lambda: source.search_source(pattern, regex=regex, path_glob=path_glob, max_hits=max_hits, context=context)
+        )
+    return _result(result, text.source_search(result))
+
+
+async def test_policy(
+    ctx: Context,
+    env: EnvName,
+    code: PolicyCode = None,
+    path: PolicyPath = None,
+    episodes: Annotated[int, Field(ge=1, le=1000, description="episodes to run (each a seeded random scene)")] = 10,
+    seeds: Seeds = None,
+    seed_start: SeedStart = 0,
+    horizon: Horizon = None,
+    robot: Robot = DEFAULT_ROBOT,
+    controller: Controller = DEFAULT_CONTROLLER,
+    success_hold: SuccessHold = 1,
+    wait_s: WaitS = None,
+) -> Annotated[CallToolResult, JobStatus]:
+    """Run a policy in the simulator over seeded randomized episodes and return its report.
+
+    The report gives the success rate with its 95% interval, a diagnosis of where and why episodes failed, failure
+    clusters and one line per episode. Pass the policy's full source as code, or over stdio the path of a .py file
+    in the working directory. The same code, env and seeds always give the same result. The call waits up to
+    {budget} s; a longer run returns status 'running' with a job_id: call get_test_result(job_id) to wait more (the
+    handle stays valid {ttl} s after the job ends). Progress notifications count episodes done and successes.
+    Next: read the diagnosis, call show_episode on a failed episode, revise the policy, and test again on the same
+    seeds.
+    """
+    st = state(ctx)
+    with _tool_errors():
+        policy = _policy(st, code, path)
+        request = _request(st, env, robot, controller, horizon, episodes, seeds, seed_start, success_hold)
+        record = st.jobs.submit(policy, request, "test")
+        return await _status(ctx, record, st.wait_budget(wait_s))
+
+
+async def get_test_result(ctx: Context, job_id: JobId, wait_s: WaitS = None) -> Annotated[CallToolResult, JobStatus]:
+    """Wait for a test_policy or submit_policy job and return its status, with the report once it has finished.
+
+    Waits up to wait_s (at most {budget} s) and returns as soon as the job ends; call again while status is
+    'running'. For a submission, 'submission' says where the file went. Handles expire {ttl} s after the job ends.
+    """
+    st = state(ctx)
+    with _tool_errors():
+        record = st.jobs.get(job_id)
+        return await _status(ctx, record, st.wait_budget(wait_s))
+
+
+async def cancel_test(ctx: Context, job_id: JobId) -> Annotated[CallToolResult, JobStatus]:
+    """Stop a running test_policy or submit_policy job and return its report so far.
+
+    Queued episodes are skipped and running ones stop at their next step; the report counts them as 'cancelled'.
+    Use it when a run is clearly failing or was started with the wrong arguments. Cancelling a finished job does
+    nothing.
+    """
+    st = state(ctx)
+    with _tool_errors():
+        record = st.jobs.get(job_id)
+        if not record.finished.is_set():
+            st.jobs.cancel(record)
+        return await _status(ctx, record, min(CANCEL_WAIT_S, max(st.settings.wait_budget_s, 1.0)))
+
+
+async def show_episode(
+    ctx: Context,
+    run_id: RunId,
+    episode: Annotated[int, Field(ge=0, description="episode index within the run, as in the report's episodes list")],
+) -> list[TextContent | ImageContent]:
+    """Show the key frames of one episode of a finished run as an image, with a one-line caption.
+
+    The contact sheet shows the start, each phase change, the failure point and the end. Call it on a failed
+    episode named in a test_policy report to see what went wrong. The episode is replayed from its seed and
+    actions, which takes a few seconds. For the whole episode as an mp4, read the resource
+    roboscribe://runs/<run_id>/videos/<episode>.
+    """
+    st = state(ctx)
+    with _tool_errors():
+        png, caption, _ = await anyio.to_thread.run_sync(lambda: st.engine.render_contact_sheet(run_id, episode))
+    image = ImageContent(type="image", data=base64.b64encode(png).decode("ascii"), mime_type="image/png")
+    return [image, TextContent(type="text", text=caption)]
+
+
+async def submit_policy(
+    ctx: Context,
+    env: EnvName,
+    name: Annotated[str, Field(max_length=64, description=(
+        "file name without .py: 1-64 of a-z, 0-9, '_' and '-', starting with a letter or digit, e.g. 'lift_topdown'"))],
+    code: PolicyCode = None,
+    path: PolicyPath = None,
+    task: Annotated[str | None, Field(max_length=500, description=(
+        "the task in plain language, for the file's header; default the env card's description"))] = None,
+    episodes: Annotated[int | None, Field(ge=1, le=1000, description=(
+        "verification episodes; default the server's submit_episodes setting (20 unless configured)"))] = None,
+    seed_start: Annotated[int | None, Field(ge=0, le=2**31 - 1, description=(
+        "first verification seed; default the server's submit_seed_start (10000 unless configured), away from the "
+        "test seeds 0, 1, ..."))] = None,
+    horizon: Horizon = None,
+    robot: Robot = DEFAULT_ROBOT,
+    controller: Controller = DEFAULT_CONTROLLER,
+    success_hold: SuccessHold = 1,
+    overwrite: Annotated[bool, Field(description="replace an existing submission of the same name")] = False,
+    wait_s: WaitS = None,
+) -> Annotated[CallToolResult, JobStatus]:
+    """Verify a policy on fresh seeds and save it as a standalone file with its measured success.
+
+    Runs the policy on {submit_episodes} episodes (by default) with seeds from {submit_seed} on, never the test
+    seeds, then writes <name>.py into the submissions folder with a header stating the task, env, robot,
+    controller, measured success with its seeds, date, package version and policy hash, and <name>.report.json
+    beside it. It never replaces an existing submission unless overwrite is true. Waits up to {budget} s; if
+    verification takes longer it returns a job_id: call get_test_result(job_id) until status is 'done' and read
+    'submission' for where the file went. Call it once test_policy shows a success rate you are happy with.
+    """
+    st = state(ctx)
+    folder = st.submissions_dir
+    with _tool_errors():
+        check_free(folder, check_submission_name(name), overwrite)
+        policy = _policy(st, code, path)
+        card = registry.get_card(env)
+        request = _request(st, card.name, robot, controller, horizon, episodes or st.settings.submit_episodes, None,
+                           st.settings.submit_seed_start if seed_start is None else seed_start, success_hold)
+        task_text = task or card.description
+
+        def finish(report: EvalReport):
+            return write_submission(folder, name, task_text, policy, report, overwrite)
+
+        record = st.jobs.submit(policy, request, "submit", on_finish=finish)
+        return await _status(ctx, record, st.wait_budget(wait_s))
+
+
+_TOOLS = (
+    (list_envs, "List envs", READ_ONLY),
+    (detect_env, "Detect the env for a task", READ_ONLY),
+    (inspect_env, "Inspect an env", READ_ONLY),
+    (read_robosuite_source, "Read robosuite source", READ_ONLY),
+    (search_robosuite_source, "Search robosuite source", READ_ONLY),
+    (test_policy, "Test a policy", SEEDED_RUN),
+    (get_test_result, "Get a test result", READ_ONLY),
+    (cancel_test, "Cancel a test", CONTROL),
+    (show_episode, "Show an episode's key frames", READ_ONLY),
+    (submit_policy, "Verify and save a policy", WRITES_FILE),
+)
+
+
+def _describe(doc: str, settings: ServerSettings) -> str:
+    values = {
+        "budget": f"{settings.wait_budget_s:g}",
+        "ttl": f"{settings.job_ttl_s:g}",
+        "submit_episodes": str(settings.submit_episodes),
+        "submit_seed": str(settings.submit_seed_start),
+    }
+    # Docstrings are wrapped for the source; the description unwraps each paragraph into one line.
+    paragraphs = [" ".join(p.split()) for p in inspect.cleandoc(doc).split("\n\n")]
+    doc = "\n\n".join(p for p in paragraphs if p)
+    for key, value in values.items():
+        doc = doc.replace("{" + key + "}", value)
+    return doc
+
+
+def register_tools(server: MCPServer, settings: ServerSettings) -> None:
+    for fn, title, hints in _TOOLS:
+        server.add_tool(fn, title=title, description=_describe(fn.__doc__ or "", settings), annotations=hints)
