@@ -28,6 +28,8 @@ err = Console(stderr=True)
 
 
 def _fail(message: str, code: int = 2) -> None:
+    # Shared error texts speak in MCP tool names; on the command line, name the command instead.
+    message = message.replace("Call list_envs for all.", "Run `roboscribe-mcp envs` for all.")
     err.print(f"[red]error:[/red] {message}", highlight=False)
     raise typer.Exit(code)
 

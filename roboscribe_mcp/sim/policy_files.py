@@ -34,7 +34,7 @@ def load_policy_file(path: str | os.PathLike[str], root: Path | None = None, max
     try:
         real = candidate.resolve(strict=True)
     except FileNotFoundError:
-        raise BadPolicyFile(f"no file {path!r} under {root or Path.cwd()}; relative paths start at the working directory") from None
+        raise BadPolicyFile((f"no file at {path!r}" if Path(path).is_absolute() else f"no file {path!r} under {root or Path.cwd()}; relative paths start at the working directory")) from None
     except (OSError, RuntimeError) as exc:  # RuntimeError: a symlink loop
         raise BadPolicyFile(f"cannot resolve {path!r}: {exc}") from exc
     # Compare by path component after resolving symlinks, so '/work/main2' is not inside '/work/main'
