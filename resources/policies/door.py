@@ -1,0 +1,149 @@
+"""Reference policy: Door (Panda, OSC_POSE, control_freq 20, horizon 500).
+
+Measured: 50/50 seeds 0-49 succeeded (100%, Wilson 95% CI 92.9-100%), mean 113 steps to success
+(107-118), 0.8-1.5 s per episode on this shared 2-core machine, 2026-12-13, robosuite 1.5.2, mujoco 3.9.0.
+
+Phases: approach -> insert -> grasp -> turn_latch -> pull -> done.
+Strategy: the handle is a horizontal bar on a latch that turns about door_latch_axis (the door's normal,
+pointing into the door) through door_latch_pos (a scene fact added for this policy). handle_qpos is the
+latch angle (> 0: the bar's free end down), hinge_qpos the door's angle about door_hinge_axis (0..0.4,
+opening toward the robot). The latch holds the door shut until |handle_qpos| > ~1.25 rad, either way
+(measured: latch held at 1.2, the door stops at 0.1; at 1.3 it swings free); success is hinge_qpos > 0.3.
+The gripper points into the door along the latch axis with its fingers closing vertically across the
+bar (pointing down, the hand would hit the door), so turning the latch is a roll of the wrist: it turns
+the way that leaves joint 7 room. Every step the goal frame is rebuilt from the live latch axis and bar
+direction (so it follows the handle and the door), turned a little further about the latch axis, the
+grasp point carried along the same arc; once the latch is open, the grasp point and frame are carried
+along the door's arc about the hinge while the latch is held turned.
+"""
+
+import numpy as np
+
+ENV = "Door"
+ROBOT = "Panda"
+CONTROLLER = "OSC_POSE"
+HORIZON = 500
+EXTRA_OBS = ["door_hinge_pos", "door_hinge_axis", "door_latch_axis", "door_latch_pos"]
+
+KP_POS = 10.0        # action per metre of position error (1.0 = 5 cm step)
+KP_ROT = 3.0         # action per radian of orientation error (1.0 = 0.5 rad step)
+GRASP_R = 0.10       # grasp the bar this far from the latch pivot (the handle site is at 0.125 m)
+BACKOFF = 0.08       # pre-grasp distance out from the bar along the latch axis (m)
+POS_TOL, ROT_TOL = 0.008, 0.05
+GRASP_STEPS = 10
+LATCH_STEP = 0.25    # turn the latch target this far ahead of handle_qpos each step (rad)
+LATCH_OPEN = 1.35    # |handle_qpos| at which the latch has cleared the frame (it catches below ~1.25)
+LATCH_HOLD = 1.45    # keep |handle_qpos| at this while pulling (joint limit 1.57)
+HINGE_STEP = 0.12    # carry the grasp point this far ahead along the door's arc each step (rad)
+
+PHASE = "approach"
+_state = {}
+
+
+def reset():
+    global PHASE
+    PHASE = "approach"
+    _state.clear()
+    _state["t"] = 0
+
+
+def quat_to_mat(q):
+    x, y, z, w = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def rot(axis, angle):
+    """Rotation matrix of `angle` about unit vector `axis` (Rodrigues)."""
+    k = np.asarray(axis) / np.linalg.norm(axis)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def axis_angle(R):
+    """Axis-angle vector of rotation matrix R (angles below pi)."""
+    angle = np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))
+    if angle < 1e-6:
+        return np.zeros(3)
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    return v / (2 * np.sin(angle)) * angle
+
+
+def action(obs, target_pos, R_goal, grip):
+    R = quat_to_mat(obs["robot0_eef_quat"])
+    dpos = KP_POS * (np.asarray(target_pos) - obs["robot0_eef_pos"])
+    drot = KP_ROT * axis_angle(R_goal @ R.T)   # world-frame rotation taking current to goal
+    return np.concatenate([np.clip(dpos, -1, 1), np.clip(drot, -1, 1), [grip]])
+
+
+def handle_frame(obs):
+    """Grasp point and gripper frame on the bar as it is now: z into the door, fingers across the bar."""
+    n, pivot = obs["door_latch_axis"], obs["door_latch_pos"]
+    d = obs["handle_pos"] - pivot
+    d_n = (d @ n) * n                   # the bar stands out from the door along -n
+    b = (d - d_n) / np.linalg.norm(d - d_n)   # bar direction, pivot -> free end
+    grasp = pivot + d_n + GRASP_R * b
+    R_bar = np.column_stack([b, np.cross(n, b), n])
+    # the gripper is symmetric under a half turn about its axis: take the nearer of the two frames
+    R = quat_to_mat(obs["robot0_eef_quat"])
+    flipped = R_bar @ np.diag([-1.0, -1.0, 1.0])
+    if np.trace(flipped @ R.T) > np.trace(R_bar @ R.T):
+        R_bar = flipped
+    return grasp, R_bar, n, pivot
+
+
+def turned(point, R_goal, pivot, n, angle):
+    """Carry a target point and frame `angle` further about the latch axis."""
+    Rn = rot(n, angle)
+    return pivot + Rn @ (point - pivot), Rn @ R_goal
+
+
+def get_action(obs):
+    global PHASE
+    _state["t"] += 1
+    eef = obs["robot0_eef_pos"]
+    q_latch, q_hinge = float(obs["handle_qpos"]), float(obs["hinge_qpos"])
+    grasp, R_bar, n, pivot = handle_frame(obs)
+    R = quat_to_mat(obs["robot0_eef_quat"])
+    rot_err = np.linalg.norm(axis_angle(R_bar @ R.T))
+
+    # approach: in front of the bar, gripper aligned
+    if PHASE == "approach":
+        target = grasp - BACKOFF * n
+        if np.linalg.norm(target - eef) < 2 * POS_TOL and rot_err < ROT_TOL:
+            PHASE = "insert"
+        return action(obs, target, R_bar, -1)
+
+    # insert: move in along the latch axis until the bar is between the fingers
+    if PHASE == "insert":
+        if np.linalg.norm(grasp - eef) < POS_TOL:
+            PHASE, _state["t0"] = "grasp", _state["t"]
+        return action(obs, grasp, R_bar, -1)
+
+    # grasp: close in place
+    if PHASE == "grasp":
+        if _state["t"] - _state["t0"] >= GRASP_STEPS:
+            # the latch opens turned either way; turning by +a about the latch axis (the eef's own z) turns
+            # joint 7 by about +a, so turn away from the end of joint 7's +-2.9 rad range it is nearer to
+            PHASE, _state["dir"] = "turn_latch", (-1.0 if obs["robot0_joint_pos"][6] > 0 else 1.0)
+        return action(obs, grasp, R_bar, 1)
+
+    # turn_latch: roll the wrist about the latch axis, the grasp point riding the bar's arc
+    if PHASE == "turn_latch":
+        if _state["dir"] * q_latch > LATCH_OPEN:
+            PHASE = "pull"
+        target, R_goal = turned(grasp, R_bar, pivot, n, _state["dir"] * LATCH_STEP)
+        return action(obs, target, R_goal, 1)
+
+    # pull: keep the latch turned, carry the grasp point along the door's arc about the hinge
+    hold = np.clip(_state["dir"] * LATCH_HOLD - q_latch, -LATCH_STEP, LATCH_STEP)
+    target, R_goal = turned(grasp, R_bar, pivot, n, hold)
+    Rh = rot(obs["door_hinge_axis"], HINGE_STEP)
+    hinge = obs["door_hinge_pos"]
+    target, R_goal = hinge + Rh @ (target - hinge), Rh @ R_goal
+    if q_hinge > 0.3:
+        PHASE = "done"
+    return action(obs, target, R_goal, 1)

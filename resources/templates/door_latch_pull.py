@@ -1,0 +1,151 @@
+"""Template: turn a latch handle, then pull a door open about its hinge (runs as a Door policy).
+
+Copy, then adapt the lines marked `# TUNE:`. As it stands it is a working Door policy (Panda, OSC_POSE,
+control_freq 20, horizon 500; the reference, resources/policies/door.py, measured 50/50 seeds).
+
+Phases: approach -> insert -> grasp -> turn_latch -> pull -> done.
+The geometry, recomputed every step from the obs and the scene facts (closed loop):
+- n = door_latch_axis (the door's normal, into the door), p = door_latch_pos (the latch pivot);
+  d = handle_pos - p splits into d_n = (d . n) n (the bar's stand-off from the door) and the bar
+  direction b = (d - d_n) / |d - d_n|; grasp point g = p + d_n + GRASP_R b;
+- gripper frame: x = b, y = n x b (the fingers close across the bar, vertically), z = n (pointing into
+  the door); the gripper is symmetric under a half turn about z, so take whichever of the two frames is
+  nearer the current eef orientation (from robot0_eef_quat, (x, y, z, w));
+- turning: goal point p + R(n, a) (g - p) and goal frame R(n, a) R_bar, a = LATCH_STEP ahead of where the
+  handle is now, until |handle_qpos| passes LATCH_OPEN (Door: the latch catches the frame below ~1.25 rad);
+- pulling: the same goal rotated by R(door_hinge_axis, HINGE_STEP) about door_hinge_pos, the latch held
+  turned; success is hinge_qpos > 0.3 (the door's angle; handle_qpos is the latch's, a different joint).
+OSC_POSE rotation deltas are axis-angle in the base frame (world orientation here), applied on the left:
+the action's rotation part is the axis-angle of R_goal R^T, scaled.
+"""
+
+import numpy as np
+
+ENV = "Door"
+ROBOT = "Panda"
+CONTROLLER = "OSC_POSE"
+HORIZON = 500
+EXTRA_OBS = ["door_hinge_pos", "door_hinge_axis", "door_latch_axis", "door_latch_pos"]
+
+KP_POS = 10.0        # action per metre of position error (1.0 = 5 cm step)
+KP_ROT = 3.0         # action per radian of orientation error (1.0 = 0.5 rad step)
+GRASP_R = 0.10       # TUNE: grasp the bar this far from the latch pivot (the handle site is at 0.125 m)
+BACKOFF = 0.08       # TUNE: pre-grasp distance out from the bar along the latch axis (m)
+POS_TOL, ROT_TOL = 0.008, 0.05
+GRASP_STEPS = 10
+LATCH_STEP = 0.25    # TUNE: turn the latch target this far ahead of handle_qpos each step (rad)
+LATCH_OPEN = 1.35    # TUNE: |handle_qpos| at which the latch has cleared the frame (it catches below ~1.25)
+LATCH_HOLD = 1.45    # TUNE: keep |handle_qpos| at this while pulling (joint limit 1.57)
+HINGE_STEP = 0.12    # TUNE: carry the grasp point this far ahead along the door's arc each step (rad)
+
+PHASE = "approach"
+_state = {}
+
+
+def reset():
+    global PHASE
+    PHASE = "approach"
+    _state.clear()
+    _state["t"] = 0
+
+
+def quat_to_mat(q):
+    x, y, z, w = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def rot(axis, angle):
+    """Rotation matrix of `angle` about unit vector `axis` (Rodrigues)."""
+    k = np.asarray(axis) / np.linalg.norm(axis)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+def axis_angle(R):
+    """Axis-angle vector of rotation matrix R (angles below pi)."""
+    angle = np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))
+    if angle < 1e-6:
+        return np.zeros(3)
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    return v / (2 * np.sin(angle)) * angle
+
+
+def action(obs, target_pos, R_goal, grip):
+    R = quat_to_mat(obs["robot0_eef_quat"])
+    dpos = KP_POS * (np.asarray(target_pos) - obs["robot0_eef_pos"])
+    drot = KP_ROT * axis_angle(R_goal @ R.T)   # world-frame rotation taking current to goal
+    return np.concatenate([np.clip(dpos, -1, 1), np.clip(drot, -1, 1), [grip]])
+
+
+def handle_frame(obs):
+    """Grasp point and gripper frame on the bar as it is now: z into the door, fingers across the bar."""
+    n, pivot = obs["door_latch_axis"], obs["door_latch_pos"]
+    d = obs["handle_pos"] - pivot
+    d_n = (d @ n) * n                   # the bar stands out from the door along -n
+    b = (d - d_n) / np.linalg.norm(d - d_n)   # bar direction, pivot -> free end
+    grasp = pivot + d_n + GRASP_R * b
+    R_bar = np.column_stack([b, np.cross(n, b), n])
+    # the gripper is symmetric under a half turn about its axis: take the nearer of the two frames
+    R = quat_to_mat(obs["robot0_eef_quat"])
+    flipped = R_bar @ np.diag([-1.0, -1.0, 1.0])
+    if np.trace(flipped @ R.T) > np.trace(R_bar @ R.T):
+        R_bar = flipped
+    return grasp, R_bar, n, pivot
+
+
+def turned(point, R_goal, pivot, n, angle):
+    """Carry a target point and frame `angle` further about the latch axis."""
+    Rn = rot(n, angle)
+    return pivot + Rn @ (point - pivot), Rn @ R_goal
+
+
+def get_action(obs):
+    global PHASE
+    _state["t"] += 1
+    eef = obs["robot0_eef_pos"]
+    q_latch, q_hinge = float(obs["handle_qpos"]), float(obs["hinge_qpos"])
+    grasp, R_bar, n, pivot = handle_frame(obs)
+    R = quat_to_mat(obs["robot0_eef_quat"])
+    rot_err = np.linalg.norm(axis_angle(R_bar @ R.T))
+
+    # approach: in front of the bar, gripper aligned
+    if PHASE == "approach":
+        target = grasp - BACKOFF * n
+        if np.linalg.norm(target - eef) < 2 * POS_TOL and rot_err < ROT_TOL:
+            PHASE = "insert"
+        return action(obs, target, R_bar, -1)
+
+    # insert: move in along the latch axis until the bar is between the fingers
+    if PHASE == "insert":
+        if np.linalg.norm(grasp - eef) < POS_TOL:
+            PHASE, _state["t0"] = "grasp", _state["t"]
+        return action(obs, grasp, R_bar, -1)
+
+    # grasp: close in place
+    if PHASE == "grasp":
+        if _state["t"] - _state["t0"] >= GRASP_STEPS:
+            # the latch opens turned either way; turning by +a about the latch axis (the eef's own z) turns
+            # joint 7 by about +a, so turn away from the end of joint 7's +-2.9 rad range it is nearer to
+            PHASE, _state["dir"] = "turn_latch", (-1.0 if obs["robot0_joint_pos"][6] > 0 else 1.0)
+        return action(obs, grasp, R_bar, 1)
+
+    # turn_latch: roll the wrist about the latch axis, the grasp point riding the bar's arc
+    if PHASE == "turn_latch":
+        if _state["dir"] * q_latch > LATCH_OPEN:
+            PHASE = "pull"
+        target, R_goal = turned(grasp, R_bar, pivot, n, _state["dir"] * LATCH_STEP)
+        return action(obs, target, R_goal, 1)
+
+    # pull: keep the latch turned, carry the grasp point along the door's arc about the hinge
+    hold = np.clip(_state["dir"] * LATCH_HOLD - q_latch, -LATCH_STEP, LATCH_STEP)
+    target, R_goal = turned(grasp, R_bar, pivot, n, hold)
+    Rh = rot(obs["door_hinge_axis"], HINGE_STEP)
+    hinge = obs["door_hinge_pos"]
+    target, R_goal = hinge + Rh @ (target - hinge), Rh @ R_goal
+    if q_hinge > 0.3:   # TUNE: the env's success angle
+        PHASE = "done"
+    return action(obs, target, R_goal, 1)
