@@ -19,6 +19,8 @@ The geometry, all recomputed every step from the current obs (closed loop):
 import numpy as np
 
 ENV = "NutAssemblySquare"   # TUNE: env
+# The tasks this pattern serves (set OBJ, TARGET and HANDLE for the round nut: RoundNut, peg2_pos).
+APPLIES_TO = ("NutAssemblySquare", "NutAssemblyRound", "NutAssembly")
 ROBOT = "Panda"
 CONTROLLER = "OSC_POSE"
 HORIZON = 500

@@ -5,6 +5,8 @@ Plain functions with no MCP in them, so the agent layer and tests can render the
 
 from __future__ import annotations
 
+import ast
+
 import functools
 import re
 from pathlib import Path
@@ -88,16 +90,47 @@ def constraints_section() -> str:
     return f"Domain constraints (roboscribe://constraints):\n{text.strip()}"
 
 
+def _declared_envs(path: Path) -> set[str]:
+    """The envs a shipped policy or template says it is for: its ENV constant and its APPLIES_TO tuple."""
+    envs: set[str] = set()
+    try:
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+    except (OSError, SyntaxError, UnicodeDecodeError):
+        return envs
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(node.targets[0], ast.Name):
+            if node.targets[0].id in {"ENV", "APPLIES_TO"}:
+                try:
+                    value = ast.literal_eval(node.value)
+                except ValueError:
+                    continue
+                envs.update([value] if isinstance(value, str) else [str(v) for v in value])
+    return envs
+
+
+def templates_for(env: str) -> list[Path]:
+    """Templates whose ENV or APPLIES_TO names `env`."""
+    return [path for path in py_files("templates").values() if env in _declared_envs(path)]
+
+
 def reference_section(env: str) -> str:
-    uris = []
-    stem = snake(env)
-    if stem in py_files("policies"):
-        uris.append(f"roboscribe://reference/{stem} (a reference policy with its measured success rate)")
-    if stem in py_files("templates"):
-        uris.append(f"roboscribe://templates/{stem} (a template with the critical math filled in)")
-    if not uris:
+    """Point to the env's reference policy, and inline the template with the critical math for it."""
+    parts = []
+    reference = py_files("policies").get(snake(env))
+    if reference is not None:
+        parts.append(f"A reference policy for {env} exists: roboscribe://reference/{reference.stem} (its header states its measured "
+                     "success). Read it when the task is this env's standard task; adapt it when the task differs.")
+    templates = templates_for(env)
+    for template in templates[:1]:
+        code = template.read_text(encoding="utf-8").rstrip()
+        parts.append(f"Start from this template (roboscribe://templates/{template.stem}): the geometry is already right; "
+                     f"tune only the lines marked TUNE unless the task needs more.\n```python\n{code}\n```")
+    others = [f"roboscribe://templates/{t.stem}" for t in templates[1:]]
+    if others:
+        parts.append("Other templates for this env: " + ", ".join(others))
+    if not parts:
         return "There is no reference policy or template for this env; the reference policies of other envs show the expected file shape."
-    return "Read before writing: " + "; ".join(uris) + ". Use them to learn the file shape and the math; do not copy them blindly."
+    return "\n\n".join(parts)
 
 
 def design_phases(task: str, card: EnvCard | None) -> str:
