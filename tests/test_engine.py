@@ -109,3 +109,10 @@ def test_a_simulation_that_blows_up_is_unstable_and_never_a_success(monkeypatch,
         os.close(write_fd)
     assert result["outcome"] == "unstable" and not result["success"]
     assert "unstable" in result["error"] and result["failure_step"] == 0
+
+
+def test_a_roboscribe_style_policy_class_that_imports_robosuite_utils_runs_unchanged(engine):
+    report = engine.evaluate(PolicySource(code=policy_code("roboscribe_style_lift.py")), _lift(episodes=1))
+    episode = report.episodes[0]
+    assert episode.success, report.diagnosis
+    assert [p.name for p in episode.phases] == ["approach", "lower", "close", "lift"]

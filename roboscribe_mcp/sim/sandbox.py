@@ -70,6 +70,7 @@ class Sandbox:
     levels: dict = field(default_factory=dict)
     output_text: str = ""
     output_chars: int = 0
+    warmed: bool = False
 
     @classmethod
     def spawn(cls, limits: SandboxLimits) -> "Sandbox":
@@ -79,7 +80,8 @@ class Sandbox:
         from_child_r, from_child_w = os.pipe()
         config = {"rfd": to_child_r, "wfd": from_child_w, "workdir": workdir, "limits": limits.__dict__}
         env = {key: os.environ[key] for key in _ENV_PASSTHROUGH if key in os.environ}
-        env.update(OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", HOME=workdir, TMPDIR=workdir, PYTHONDONTWRITEBYTECODE="1")
+        env.update(OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", HOME=workdir, TMPDIR=workdir, PYTHONDONTWRITEBYTECODE="1",
+                   NUMBA_CACHE_DIR=os.path.join(workdir, ".numba"), NUMBA_NUM_THREADS="1")
         env.setdefault("MUJOCO_GL", "egl")
         try:
             process = subprocess.Popen(
@@ -138,6 +140,7 @@ class Sandbox:
         self._send(("step", obs))
         deadline = time.monotonic() + timeout
         reply = self._recv(deadline, want_payload=True)
+        self.warmed = True
         if reply["t"] == "error":
             raise PolicyFailed(reply)
         if reply["t"] != "action":

@@ -286,7 +286,9 @@ class Worker:
                     break
                 if facts:
                     obs.update(scene.compute_extra_obs(env, facts))
-                raw, phase = sandbox.act(obs, task.step_timeout_s)
+                # The first call may JIT-compile (numba in robosuite.utils.transform_utils): give it the import budget.
+                budget = task.step_timeout_s if sandbox.warmed else max(task.step_timeout_s, task.import_timeout_s)
+                raw, phase = sandbox.act(obs, budget)
                 problem = _action_problem(raw, low.size)
                 if problem:
                     recorder.record(t, obs, np.zeros(low.size), phase)
@@ -320,8 +322,9 @@ class Worker:
         except PolicyFailed as exc:
             fields = _failure_fields(exc.info, "step") | {"failure_step": steps}
         except SandboxTimeout:
+            limit = task.step_timeout_s if steps else max(task.step_timeout_s, task.import_timeout_s)
             fields = {"outcome": "step_timeout", "failure_step": steps,
-                      "error": f"step {steps}: get_action did not return within {task.step_timeout_s:g} s (phase {phase!r}); the policy process was killed"}
+                      "error": f"step {steps}: get_action did not return within {limit:g} s (phase {phase!r}); the policy process was killed"}
             self.sandbox = None
         except SandboxDied as exc:
             fields = {"outcome": "crash", "signal": exc.signal_name, "failure_step": steps, "error": f"step {steps}: {exc}"}
