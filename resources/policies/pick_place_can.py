@@ -1,0 +1,138 @@
+"""Reference policy: PickPlaceCan (Panda, OSC_POSE, control_freq 20, horizon 500).
+
+Measured: 50/50 seeds 0-49 succeeded (100%, Wilson 95% CI 92.9-100%), mean 147 steps to success,
+1.2 s of simulation per episode on this shared 2-core machine, 2026-12-13, robosuite 1.5.2, mujoco 3.9.0.
+
+Phases: reach -> descend -> grasp -> lift -> carry -> lower -> release -> retreat
+(-> reach again if the can slipped out of the gripper on the way).
+Strategy: the can (5 cm across, 8 cm tall, origin at its centre) starts anywhere in bin1; its target is
+the centre of its bin2 quadrant (scene fact target_bin_pos), ~0.87 m from the robot's base at carry
+height, beyond the Panda's reach pointing down, so the can is put down PLACE_SHIFT from it, toward the
+robot (still 5 cm inside the quadrant). Grasp the can from above 1.5 cm over its centre (round, so no
+yaw; the hand is 3.1 cm above the eef and would land on the can's top from lower), lift it straight up
+until its centre is CARRY_DZ above the bin base (clear of the 10 cm bin walls and the bin2 dividers),
+steer the can itself over the target, lower it until its bottom is RELEASE_GAP above the bin floor,
+open, and go straight up. Success = can inside its quadrant and the eef more than 4.3 cm from it.
+"""
+
+import numpy as np
+
+ENV = "PickPlaceCan"
+ROBOT = "Panda"
+CONTROLLER = "OSC_POSE"
+HORIZON = 500
+EXTRA_OBS = ["target_bin_pos"]
+PHASE = "reach"
+
+OBJ = "Can"
+OBJ_REST_DZ = 0.04  # the can's origin (obs Can_pos) sits this far above the floor it stands on (m)
+FLOOR_DZ = 0.02  # bin floor top above target_bin_pos z (m)
+KP_POS = 10.0  # action per metre of position error
+KP_ORI = 2.0  # action per radian of orientation error
+HOVER = 0.10  # reach this far above the can's centre before descending (m)
+GRASP_DZ = 0.015  # eef above the can's origin when closing: the hand is 3.1 cm above the eef (m)
+XY_TOL = 0.01  # xy error to leave reach (m)
+Z_TOL = 0.01  # z error to close the gripper (m)
+GRASP_STEPS = 15  # steps with the gripper closing before lifting
+CARRY_DZ = 0.20  # carry the can's centre this far above target_bin_pos z (m)
+PLACE_SHIFT = np.array([-0.045, -0.06])  # aim this far from the quadrant centre, toward the robot: the centre
+#   (0.20, 0.40) is ~0.87 m from the robot base at carry height, beyond the Panda's reach pointing down (m)
+CARRY_TOL = 0.01  # xy error over the target to start lowering (m)
+RELEASE_GAP = 0.02  # open when the can's bottom is this far above the bin floor (m)
+RELEASE_STEPS = 10  # steps with the gripper opening before retreating
+SLIP_DIST = 0.03  # can moved this far from where it sat in the gripper at grasp time = lost it (m)
+
+_s = {}
+
+
+def reset():
+    global PHASE
+    PHASE = "reach"
+    _s.clear()
+    _s.update(count=0, grasp_pos=None, rel=np.zeros(3))
+
+
+def _quat2mat(q):
+    x, y, z, w = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def _action(obs, pos_err, grip, psi=0.0):
+    """P-control on a position error; gripper held pointing straight down at yaw psi."""
+    R = _quat2mat(obs["robot0_eef_quat"])
+    c, s = np.cos(psi), np.sin(psi)
+    Rd = np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
+    ori_err = 0.5 * sum(np.cross(R[:, i], Rd[:, i]) for i in range(3))
+    pos = np.clip(KP_POS * np.asarray(pos_err), -1, 1)
+    rot = np.clip(KP_ORI * ori_err, -1, 1)
+    return np.concatenate([pos, rot, [grip]])
+
+
+def get_action(obs):
+    global PHASE
+    eef, obj = obs["robot0_eef_pos"], obs[OBJ + "_pos"]
+    goal = obs["target_bin_pos"] + np.append(PLACE_SHIFT, 0.0)
+    carry_z = goal[2] + CARRY_DZ
+    release_z = goal[2] + FLOOR_DZ + OBJ_REST_DZ + RELEASE_GAP
+
+    if PHASE in ("lift", "carry", "lower") and np.linalg.norm(obj - eef - _s["rel"]) > SLIP_DIST:
+        PHASE = "reach"
+
+    # reach: above the can (rise first if below the hover height, so we never sweep through a wall)
+    if PHASE == "reach":
+        err = obj + [0, 0, HOVER] - eef
+        if err[2] > 0.03:
+            err[:2] *= 0.2
+        if np.linalg.norm(err[:2]) < XY_TOL and abs(err[2]) < 0.02:
+            PHASE = "descend"
+        return _action(obs, err, -1)
+
+    # descend
+    if PHASE == "descend":
+        err = obj + [0, 0, GRASP_DZ] - eef
+        if abs(err[2]) < Z_TOL:
+            PHASE, _s["count"], _s["grasp_pos"] = "grasp", 0, eef.copy()
+            _s["rel"] = obj - eef
+        return _action(obs, err, -1)
+
+    # grasp
+    if PHASE == "grasp":
+        _s["count"] += 1
+        if _s["count"] >= GRASP_STEPS:
+            PHASE = "lift"
+        return _action(obs, _s["grasp_pos"] - eef, 1)
+
+    # lift: straight up out of bin1
+    if PHASE == "lift":
+        err = np.array([0, 0, carry_z - obj[2]])
+        if err[2] < 0.03:
+            PHASE = "carry"
+        return _action(obs, err, 1)
+
+    # carry: steer the can over its target quadrant
+    if PHASE == "carry":
+        err = np.array([goal[0] - obj[0], goal[1] - obj[1], carry_z - obj[2]])
+        if np.linalg.norm(err[:2]) < CARRY_TOL:
+            PHASE = "lower"
+        return _action(obs, err, 1)
+
+    # lower
+    if PHASE == "lower":
+        err = np.array([goal[0] - obj[0], goal[1] - obj[1], release_z - obj[2]])
+        if abs(err[2]) < 0.01:
+            PHASE, _s["count"] = "release", 0
+        return _action(obs, err, 1)
+
+    # release
+    if PHASE == "release":
+        _s["count"] += 1
+        if _s["count"] >= RELEASE_STEPS:
+            PHASE = "retreat"
+        return _action(obs, [0, 0, 0], -1)
+
+    # retreat
+    return _action(obs, [0, 0, 0.5], -1)

@@ -1,0 +1,169 @@
+"""Template: grasp an object, carry it above a target, lower, release, retreat (runs as Stack).
+
+Copy, then adapt the lines marked `# TUNE:`. As it stands it is a working Stack policy (Panda, OSC_POSE,
+control_freq 20, horizon 500; the tuned reference, resources/policies/stack.py, measured 50/50 seeds).
+For PickPlace<Obj>: OBJ = "Can" (or Milk, Bread, Cereal), TARGET = "target_bin_pos" (a scene fact, so
+EXTRA_OBS = [TARGET]), PLACE_DZ = 0.02 (floor) + the object's origin height above its bottom + 0.02
+(drop gap), CARRY_DZ = 0.20-0.24 (the bin walls are 10 cm tall), CARRY_TOL = PLACE_TOL = 0.01, and see
+resources/policies/pick_place_*.py for each object's grasp height, yaw and reach limit (TARGET_SHIFT).
+Set up that way for the can (YAW_PERIOD None, GRASP_DZ 0.015, PLACE_DZ 0.08, CARRY_DZ 0.20, TARGET_SHIFT
+[-0.045, -0.06, 0]) it placed the can on 5/5 seeds (0-4); as Stack it stacked 50/50 (seeds 0-49).
+
+Phases: reach -> descend -> grasp -> lift -> carry -> lower -> release -> retreat
+(-> reach again if the object slipped out of the gripper before it was placed).
+The pattern, all recomputed every step from the current obs (closed loop):
+- grasp as in reach_grasp_lift.py, and remember where the object sits in the gripper (obj - eef);
+- once lifted, steer the OBJECT, not the eef: the position action is KP_POS * (object target - obj_pos),
+  which is the same as moving the eef by that error while the grip holds, and it absorbs where in the
+  fingers the object ended up;
+- carry at CARRY_DZ above the target until the object is within CARRY_TOL of it in xy, then lower it
+  to PLACE_DZ above the target (bottom just clear of the surface), open for RELEASE_STEPS, go up;
+- with the object symmetric under quarter turns, of the yaws that close on a pair of faces take the one
+  whose finger axis is most perpendicular to the direction of the target: a finger that opens toward a
+  nearby target (Stack: cubeB next to cubeA) lands on it.
+"""
+
+import numpy as np
+
+ENV = "Stack"  # TUNE: env
+APPLIES_TO = ("Stack", "PickPlaceCan", "PickPlaceMilk", "PickPlaceBread", "PickPlaceCereal")
+ROBOT = "Panda"
+CONTROLLER = "OSC_POSE"
+HORIZON = 500
+OBJ = "cubeA"  # TUNE: obs prefix of the object to move (<OBJ>_pos, <OBJ>_quat)
+TARGET = "cubeB_pos"  # TUNE: obs key or scene fact of the place target
+EXTRA_OBS = []  # TUNE: list TARGET here when it is a scene fact
+TARGET_SHIFT = np.zeros(3)  # TUNE: aim this far from TARGET (PickPlaceCan: [-0.045, -0.06, 0]: its quadrant's
+#   centre is ~0.87 m from the robot base at carry height, beyond the Panda's reach pointing down) (m)
+
+KP_POS = 10.0  # TUNE: action per metre of position error (1.0 = 5 cm goal step)
+KP_ORI = 2.0  # TUNE: action per radian of orientation error (1.0 = 0.5 rad goal step)
+YAW_PERIOD = np.pi / 2  # TUNE: object symmetry about z: pi/2 cube, pi box, None = ignore yaw
+HOVER = 0.08  # TUNE: reach this far above the object's origin (m)
+GRASP_DZ = 0.0  # TUNE: eef above the object's origin when closing (m)
+XY_TOL, Z_TOL, YAW_TOL = 0.01, 0.01, 0.1  # reach / descend thresholds (m, m, rad)
+GRASP_STEPS = 15  # TUNE: steps with the gripper closing before lifting
+CARRY_DZ = 0.10  # TUNE: carry the object's origin this far above the target (m)
+CARRY_TOL = 0.006  # TUNE: xy error over the target to start lowering (m)
+PLACE_DZ = 0.05  # TUNE: open when the object's origin is this far above the target: Stack 0.045
+#   (cube half sizes 0.02 + 0.025) + 5 mm gap (m)
+PLACE_TOL = 0.003  # z error at which to open (m)
+RELEASE_STEPS = 10  # TUNE: steps with the gripper opening before retreating
+SLIP_DIST = 0.03  # object moved this far from where it sat in the gripper = lost it (m)
+
+PHASE = "reach"
+_s = {}
+
+
+def reset():
+    global PHASE
+    PHASE = "reach"
+    _s.clear()
+    _s.update(count=0, grasp_pos=None, rel=None, psi=0.0)
+
+
+def quat_to_mat(q):
+    """Rotation matrix of a robosuite (x, y, z, w) quaternion."""
+    x, y, z, w = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def yaw_of(q):
+    """Yaw (rotation about world z) of an (x, y, z, w) quaternion."""
+    x, y, z, w = q
+    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def wrap(a, period):
+    """a folded into [-period/2, period/2)."""
+    return (a + period / 2) % period - period / 2
+
+
+def action(obs, pos_err, psi, grip):
+    """7-d OSC_POSE action: P-control on a position error, gripper pointing down at yaw psi."""
+    R = quat_to_mat(obs["robot0_eef_quat"])
+    c, s = np.cos(psi), np.sin(psi)
+    R_goal = np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
+    ori_err = 0.5 * sum(np.cross(R[:, i], R_goal[:, i]) for i in range(3))
+    pos = np.clip(KP_POS * np.asarray(pos_err, dtype=float), -1, 1)
+    rot = np.clip(KP_ORI * ori_err, -1, 1)
+    return np.concatenate([pos, rot, [grip]])
+
+
+def grasp_yaw(obs, obj, target):
+    """Yaw closing on a pair of faces, finger axis (sin psi, -cos psi) turned away from the target."""
+    if YAW_PERIOD is None:
+        return 0.0
+    psi0 = wrap(yaw_of(obs[OBJ + "_quat"]), YAW_PERIOD)
+    if YAW_PERIOD < np.pi - 1e-6:
+        d = (target - obj)[:2] / (np.linalg.norm((target - obj)[:2]) + 1e-9)
+        psi1 = wrap(psi0 + np.pi / 2, np.pi)
+        return min((psi0, psi1), key=lambda p: abs(np.sin(p) * d[0] - np.cos(p) * d[1]))
+    return psi0
+
+
+def get_action(obs):
+    global PHASE
+    eef, obj, target = obs["robot0_eef_pos"], obs[OBJ + "_pos"], obs[TARGET] + TARGET_SHIFT
+    psi = grasp_yaw(obs, obj, target)
+
+    if PHASE in ("lift", "carry", "lower") and np.linalg.norm(obj - eef - _s["rel"]) > SLIP_DIST:
+        PHASE = "reach"
+
+    # reach
+    if PHASE == "reach":
+        err = obj + [0, 0, HOVER] - eef
+        yaw_err = 0.0 if YAW_PERIOD is None else abs(wrap(psi - yaw_of(obs["robot0_eef_quat"]), np.pi))
+        if np.linalg.norm(err[:2]) < XY_TOL and abs(err[2]) < 0.02 and yaw_err < YAW_TOL:
+            PHASE = "descend"
+        return action(obs, err, psi, -1)
+
+    # descend
+    if PHASE == "descend":
+        err = obj + [0, 0, GRASP_DZ] - eef
+        if abs(err[2]) < Z_TOL:
+            PHASE, _s["count"] = "grasp", 0
+            _s["grasp_pos"], _s["rel"], _s["psi"] = eef.copy(), obj - eef, psi
+        return action(obs, err, psi, -1)
+
+    # grasp
+    if PHASE == "grasp":
+        _s["count"] += 1
+        if _s["count"] >= GRASP_STEPS:
+            PHASE = "lift"
+        return action(obs, _s["grasp_pos"] - eef, _s["psi"], 1)
+
+    # lift: straight up to the carry height
+    if PHASE == "lift":
+        err = np.array([0.0, 0.0, target[2] + CARRY_DZ - obj[2]])
+        if err[2] < 0.02:
+            PHASE = "carry"
+        return action(obs, err, _s["psi"], 1)
+
+    # carry: steer the object over the target
+    if PHASE == "carry":
+        err = target + [0, 0, CARRY_DZ] - obj
+        if np.linalg.norm(err[:2]) < CARRY_TOL and abs(err[2]) < 0.02:
+            PHASE = "lower"
+        return action(obs, err, _s["psi"], 1)
+
+    # lower
+    if PHASE == "lower":
+        err = target + [0, 0, PLACE_DZ] - obj
+        if abs(err[2]) < PLACE_TOL:
+            PHASE, _s["count"] = "release", 0
+        return action(obs, err, _s["psi"], 1)
+
+    # release
+    if PHASE == "release":
+        _s["count"] += 1
+        if _s["count"] >= RELEASE_STEPS:
+            PHASE = "retreat"
+        return action(obs, [0, 0, 0], _s["psi"], -1)
+
+    # retreat
+    return action(obs, [0, 0, 0.5], _s["psi"], -1)
