@@ -1,0 +1,57 @@
+"""Every shipped reference policy and template succeeds on a few fixed seeds, through the engine as a user runs it."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+from roboscribe_mcp.models import EnvConfig
+from roboscribe_mcp.models.eval import EvalRequest
+from roboscribe_mcp.paths import resources_dir
+from roboscribe_mcp.sim.engine import Engine
+from roboscribe_mcp.sim.policy_files import load_policy_file
+from roboscribe_mcp.sim.registry import get_card
+
+# Measured 50/50 on seeds 0-49 for every policy (PickPlaceBread: all but seed 6), so any two of those will do.
+SEEDS = [3, 7]
+FILES = sorted((resources_dir() / "policies").glob("*.py")) + sorted((resources_dir() / "templates").glob("*.py"))
+
+
+def _constants(path: Path) -> dict[str, object]:
+    found = {}
+    for node in ast.parse(path.read_text(encoding="utf-8")).body:
+        if isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(node.targets[0], ast.Name):
+            try:
+                found[node.targets[0].id] = ast.literal_eval(node.value)
+            except ValueError:
+                pass
+    return found
+
+
+@pytest.fixture(scope="module")
+def engine(tmp_path_factory):
+    with Engine(workers=2, runs_dir=tmp_path_factory.mktemp("runs")) as eng:
+        yield eng
+
+
+def test_every_env_with_a_card_and_a_reference_policy_is_covered():
+    stems = {p.stem for p in FILES}
+    for required in ("lift", "stack", "pick_place_can", "pick_place_milk", "pick_place_bread", "pick_place_cereal",
+                     "nut_assembly_square", "nut_assembly_round", "nut_assembly", "door", "wipe"):
+        assert required in stems
+
+
+@pytest.mark.parametrize("path", FILES, ids=lambda p: f"{p.parent.name}/{p.stem}")
+def test_shipped_policy_states_its_measured_success_and_succeeds_on_fixed_seeds(engine, path):
+    consts = _constants(path)
+    card = get_card(str(consts["ENV"]))
+    if path.parent.name == "policies":
+        assert "Measured:" in (ast.get_docstring(ast.parse(path.read_text(encoding="utf-8"))) or "")
+    seeds = SEEDS if path.parent.name == "policies" else SEEDS[:1]
+    cfg = EnvConfig(env=card.name, robot=str(consts.get("ROBOT", "Panda")), controller=str(consts.get("CONTROLLER", "OSC_POSE")),
+                    horizon=int(consts.get("HORIZON", card.default_horizon)))
+    report = engine.evaluate(load_policy_file(path), EvalRequest(config=cfg, seeds=seeds, episodes=len(seeds)))
+    assert report.succeeded == len(seeds), report.diagnosis
+    assert all(e.phases and e.phases[0].name != "-" for e in report.episodes), "reference policies name their phases"
