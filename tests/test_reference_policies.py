@@ -54,4 +54,5 @@ def test_shipped_policy_states_its_measured_success_and_succeeds_on_fixed_seeds(
                     horizon=int(consts.get("HORIZON", card.default_horizon)))
     report = engine.evaluate(load_policy_file(path), EvalRequest(config=cfg, seeds=seeds, episodes=len(seeds)))
     assert report.succeeded == len(seeds), report.diagnosis
+    assert report.extra_obs == list(consts.get("EXTRA_OBS", []))
     assert all(e.phases and e.phases[0].name != "-" for e in report.episodes), "reference policies name their phases"

@@ -73,8 +73,11 @@ def submission_header(name: str, task: str, report: EvalReport, written_at: date
         f"run {report.run_id}",
         f"# Policy sha256 (of the code below this header): {report.policy_sha256}",
         f"# Full report: {name}.report.json. Needs only robosuite and numpy: reset() and get_action(obs).",
-        HEADER_END,
     ]
+    if report.extra_obs:
+        lines.append(f"# It reads scene facts (EXTRA_OBS: {', '.join(report.extra_obs)}): roboscribe-mcp test/record compute them; "
+                     "elsewhere, add them to obs as roboscribe_mcp.sim.scene does.")
+    lines.append(HEADER_END)
     return "\n".join(lines) + "\n"
 
 

@@ -513,6 +513,7 @@ class Engine:
             phase_stats=stats,
             failure_clusters=clusters,
             sandbox=sandbox,
+            extra_obs=list(job.levels.get("extra_obs", [])),
             wall_seconds=time.perf_counter() - job.started,
             sim_steps=sum(r.steps for r in results),
             workers=self.workers,

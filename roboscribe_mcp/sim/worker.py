@@ -232,7 +232,7 @@ class Worker:
         self.prepare_spare(task.limits)
         self.sandbox, self.spare = self.spare, None
         self.sandbox.load(task.code, task.filename, task.import_timeout_s)
-        self.levels = self.sandbox.levels
+        self.levels = dict(self.sandbox.levels, extra_obs=list(self.sandbox.extra_obs))
         return self.sandbox
 
     # episodes
