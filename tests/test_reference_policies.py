@@ -54,5 +54,7 @@ def test_shipped_policy_states_its_measured_success_and_succeeds_on_fixed_seeds(
                     horizon=int(consts.get("HORIZON", card.default_horizon)))
     report = engine.evaluate(load_policy_file(path), EvalRequest(config=cfg, seeds=seeds, episodes=len(seeds)))
     assert report.succeeded == len(seeds), report.diagnosis
-    assert report.extra_obs == list(consts.get("EXTRA_OBS", []))
+    if "EXTRA_OBS" in consts:  # a literal list; templates may build theirs from named tunables
+        assert report.extra_obs == list(consts["EXTRA_OBS"])
+    assert set(report.extra_obs) <= set(card.scene_facts)
     assert all(e.phases and e.phases[0].name != "-" for e in report.episodes), "reference policies name their phases"

@@ -171,3 +171,13 @@ def test_door_card_hinge_keys_are_zero_dimensional(live):
     assert np.ndim(obs["hinge_qpos"]) == 0 and np.ndim(obs["handle_qpos"]) == 0
     specs = {s.key: s for s in get_card("Door").obs_keys}
     assert specs["hinge_qpos"].scalar and specs["handle_qpos"].scalar
+
+
+def test_every_card_lists_exactly_the_scene_facts_and_probes_the_worker_provides():
+    from roboscribe_mcp.sim import scene
+    from roboscribe_mcp.sim.registry import get_card, list_envs
+
+    for summary in list_envs():
+        card = get_card(summary.name)
+        assert card.scene_facts == [f.name for f in scene.scene_facts(card.name)], card.name
+        assert card.probes == [p.name for p in scene.probes(card.name)], card.name
