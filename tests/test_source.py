@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import shutil
 import socket
 import stat
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -181,30 +183,23 @@ def test_refusal_of_an_escape_says_what_to_give_instead(fake_root: Path) -> None
     assert "robosuite.environments.manipulation.lift.Lift" in message
 
 
-def test_socket_inside_the_tree_is_not_a_file(tmp_path: Path) -> None:
-    root = tmp_path / "p"
-    root.mkdir()
-    sock_path = root / "s.py"
-    if len(str(sock_path)) > 100:
-        pytest.skip("temporary path too long for a unix socket")
+def test_socket_inside_the_tree_is_not_a_file() -> None:
+    # A short folder of its own: pytest's tmp_path can exceed the 108-byte limit of a unix socket path.
+    root = Path(tempfile.mkdtemp(prefix="rs-sock-", dir="/tmp"))
     server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     try:
-        server.bind(str(sock_path))
+        server.bind(str(root / "s.py"))
         with pytest.raises(NotAFile, match="socket"):
             read_source("s.py", root=root)
     finally:
         server.close()
+        shutil.rmtree(root, ignore_errors=True)
 
 
-def test_device_node_inside_the_tree_is_not_a_file(tmp_path: Path) -> None:
-    root = tmp_path / "p"
-    root.mkdir()
-    try:
-        os.mknod(root / "null.py", 0o600 | stat.S_IFCHR, os.makedev(1, 3))
-    except (PermissionError, OSError):
-        pytest.skip("cannot create device nodes here")
+def test_device_node_inside_the_tree_is_not_a_file() -> None:
+    # /dev as the root makes the real /dev/null a device inside the tree, with no privilege needed to create one.
     with pytest.raises(NotAFile, match="device"):
-        read_source("null.py", root=root)
+        read_source("null", root=Path("/dev"))
 
 
 def test_directory_refusal_lists_what_it_contains(fake_root: Path) -> None:
