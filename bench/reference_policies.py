@@ -9,7 +9,6 @@ Prints a Markdown table: success rate, Wilson 95% interval, mean steps to succes
 from __future__ import annotations
 
 import argparse
-import ast
 import os
 import platform
 import time
@@ -21,21 +20,7 @@ from roboscribe_mcp.models import EnvConfig  # noqa: E402
 from roboscribe_mcp.models.eval import EvalRequest  # noqa: E402
 from roboscribe_mcp.paths import resources_dir  # noqa: E402
 from roboscribe_mcp.sim.engine import Engine  # noqa: E402
-from roboscribe_mcp.sim.policy_files import load_policy_file  # noqa: E402
-
-
-def policy_constants(path: Path) -> dict[str, object]:
-    """The module-level ENV, ROBOT, CONTROLLER and HORIZON of a reference policy, read without importing it."""
-    found: dict[str, object] = {}
-    for node in ast.parse(path.read_text(encoding="utf-8")).body:
-        if isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(node.targets[0], ast.Name):
-            name = node.targets[0].id
-            if name in {"ENV", "ROBOT", "CONTROLLER", "HORIZON"}:
-                try:
-                    found[name] = ast.literal_eval(node.value)
-                except ValueError:
-                    pass
-    return found
+from roboscribe_mcp.sim.policy_files import load_policy_file, policy_constants  # noqa: E402
 
 
 def main() -> None:
@@ -55,7 +40,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|")
     with Engine(workers=args.workers) as engine:
         for path in paths:
-            consts = policy_constants(path)
+            consts = policy_constants(path.read_text(encoding="utf-8"))
             if "ENV" not in consts:
                 continue
             cfg = EnvConfig(env=str(consts["ENV"]), robot=str(consts.get("ROBOT", "Panda")),

@@ -11,23 +11,12 @@ from roboscribe_mcp.models import EnvConfig
 from roboscribe_mcp.models.eval import EvalRequest
 from roboscribe_mcp.paths import resources_dir
 from roboscribe_mcp.sim.engine import Engine
-from roboscribe_mcp.sim.policy_files import load_policy_file
+from roboscribe_mcp.sim.policy_files import load_policy_file, policy_constants
 from roboscribe_mcp.sim.registry import get_card
 
 # Measured 50/50 on seeds 0-49 for every policy (PickPlaceBread: all but seed 6), so any two of those will do.
 SEEDS = [3, 7]
 FILES = sorted((resources_dir() / "policies").glob("*.py")) + sorted((resources_dir() / "templates").glob("*.py"))
-
-
-def _constants(path: Path) -> dict[str, object]:
-    found = {}
-    for node in ast.parse(path.read_text(encoding="utf-8")).body:
-        if isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(node.targets[0], ast.Name):
-            try:
-                found[node.targets[0].id] = ast.literal_eval(node.value)
-            except ValueError:
-                pass
-    return found
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +34,7 @@ def test_every_env_with_a_card_and_a_reference_policy_is_covered():
 
 @pytest.mark.parametrize("path", FILES, ids=lambda p: f"{p.parent.name}/{p.stem}")
 def test_shipped_policy_states_its_measured_success_and_succeeds_on_fixed_seeds(engine, path):
-    consts = _constants(path)
+    consts = policy_constants(path.read_text(encoding="utf-8"))
     card = get_card(str(consts["ENV"]))
     if path.parent.name == "policies":
         assert "Measured:" in (ast.get_docstring(ast.parse(path.read_text(encoding="utf-8"))) or "")

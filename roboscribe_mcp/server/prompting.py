@@ -5,7 +5,6 @@ Plain functions with no MCP in them, so the agent layer and tests can render the
 
 from __future__ import annotations
 
-import ast
 
 import functools
 import re
@@ -14,6 +13,7 @@ from string import Template
 
 from roboscribe_mcp.models.env import EnvCard
 from roboscribe_mcp.paths import resources_dir
+from roboscribe_mcp.sim.policy_files import policy_constants
 
 PROMPTS_DIR = Path(__file__).resolve().parent / "prompts"
 
@@ -92,19 +92,17 @@ def constraints_section() -> str:
 
 def _declared_envs(path: Path) -> set[str]:
     """The envs a shipped policy or template says it is for: its ENV constant and its APPLIES_TO tuple."""
-    envs: set[str] = set()
     try:
-        tree = ast.parse(path.read_text(encoding="utf-8"))
-    except (OSError, SyntaxError, UnicodeDecodeError):
-        return envs
-    for node in tree.body:
-        if isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(node.targets[0], ast.Name):
-            if node.targets[0].id in {"ENV", "APPLIES_TO"}:
-                try:
-                    value = ast.literal_eval(node.value)
-                except ValueError:
-                    continue
-                envs.update([value] if isinstance(value, str) else [str(v) for v in value])
+        consts = policy_constants(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError):
+        return set()
+    envs: set[str] = set()
+    for key in ("ENV", "APPLIES_TO"):
+        value = consts.get(key)
+        if isinstance(value, str):
+            envs.add(value)
+        elif isinstance(value, (list, tuple)):
+            envs.update(str(v) for v in value)
     return envs
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ast
 import os
 import stat
 from pathlib import Path
@@ -71,3 +72,22 @@ def load_policy_file(path: str | os.PathLike[str], root: Path | None = None, max
     except UnicodeDecodeError as exc:
         raise BadPolicyFile(f"{path!r} is not UTF-8 text ({exc.reason} at byte {exc.start})") from exc
     return PolicySource(code=code, filename=real.name)
+
+
+def policy_constants(code: str) -> dict[str, object]:
+    """A policy file's module-level constants (ENV, HORIZON, EXTRA_OBS, APPLIES_TO, ...), read without running it.
+
+    Only assignments of literals count; a file that does not parse has none.
+    """
+    try:
+        tree = ast.parse(code)
+    except SyntaxError:
+        return {}
+    found: dict[str, object] = {}
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(node.targets[0], ast.Name):
+            try:
+                found[node.targets[0].id] = ast.literal_eval(node.value)
+            except ValueError:
+                pass
+    return found
