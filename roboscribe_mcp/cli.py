@@ -13,6 +13,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from roboscribe_mcp import __version__
+from roboscribe_mcp.errors import RoboscribeError
 from roboscribe_mcp.models.common import DEFAULT_CONTROLLER, DEFAULT_ROBOT, EnvConfig
 from roboscribe_mcp.models.eval import EvalReport, EvalRequest
 
@@ -27,9 +28,8 @@ out = Console()
 err = Console(stderr=True)
 
 
-def _fail(message: str, code: int = 2) -> None:
-    # Shared error texts speak in MCP tool names; on the command line, name the command instead.
-    message = message.replace("Call list_envs for all.", "Run `roboscribe-mcp envs` for all.")
+def _fail(problem: "str | RoboscribeError", code: int = 2) -> None:
+    message = problem.describe("cli") if isinstance(problem, RoboscribeError) else problem
     err.print(f"[red]error:[/red] {message}", highlight=False)
     raise typer.Exit(code)
 
@@ -91,13 +91,12 @@ def inspect(
     """Introspect an environment: observation keys, action meaning, success source, scene facts."""
     from roboscribe_mcp.sim.envs import ConfigError
     from roboscribe_mcp.sim.introspect import IntrospectionError, introspect
-    from roboscribe_mcp.sim.registry import UnknownEnvError
-
+    
     try:
         with err.status(f"introspecting {env} ..."):
             info = introspect(env, robot=robot, controller=controller, horizon=horizon)
-    except (UnknownEnvError, ConfigError, IntrospectionError) as exc:
-        _fail(str(exc))
+    except (UnknownEnv, ConfigError, IntrospectionError) as exc:
+        _fail(exc)
     if as_json:
         print(info.model_dump_json(indent=1))
         return
@@ -155,7 +154,7 @@ def source(
             _fail("give a dotted name or a path, or --search PATTERN")
         chunk = read_source(target, start_line=start_line, max_lines=max_lines)
     except SourceAccessError as exc:
-        _fail(str(exc))
+        _fail(exc)
     out.print(chunk.text.rstrip("\n"), highlight=False, markup=False)
     if chunk.message:
         err.print(chunk.message, highlight=False)
@@ -180,7 +179,7 @@ def test(
     from roboscribe_mcp.sim.engine import Engine
     from roboscribe_mcp.sim.envs import ConfigError, controller_config
     from roboscribe_mcp.sim.policy_files import PolicyFileError, load_policy_file
-    from roboscribe_mcp.sim.registry import UnknownEnvError, get_card, resolve_env
+    from roboscribe_mcp.sim.registry import get_card, resolve_env
 
     try:
         name = resolve_env(env)
@@ -193,8 +192,8 @@ def test(
             config=EnvConfig(env=name, robot=robot, controller=controller, horizon=horizon or card.default_horizon),
             episodes=episodes, seed_start=seed_start, frames=frames, step_timeout_s=step_timeout,
         )
-    except (UnknownEnvError, ConfigError, PolicyFileError, ValueError) as exc:
-        _fail(str(exc))
+    except (UnknownEnv, ConfigError, PolicyFileError, ValueError) as exc:
+        _fail(exc)
     with Engine(workers=workers) as engine:
         report = _run_with_progress(engine, source, request)
         if video is not None:

@@ -15,7 +15,7 @@ from roboscribe_mcp.models.common import EnvConfig
 from roboscribe_mcp.sim import introspect as introspect_module
 from roboscribe_mcp.sim.envs import ConfigError
 from roboscribe_mcp.sim.introspect import IntrospectionError, cache_key, introspect
-from roboscribe_mcp.sim.registry import UnknownEnvError, get_card
+from roboscribe_mcp.sim.registry import UnknownEnv, get_card
 
 REPO = Path(roboscribe_mcp.__file__).resolve().parent.parent
 # A fresh interpreter, so "mujoco was never imported" means something (pytest may have imported it).
@@ -112,7 +112,7 @@ def test_door_introspection_flags_hinge_qpos_as_scalar(cache):
 
 def test_unknown_env_raises_before_spawning(cache, monkeypatch):
     monkeypatch.setattr(introspect_module, "_run_in_child", _no_spawn)
-    with pytest.raises(UnknownEnvError, match="did you mean 'Lift'"):
+    with pytest.raises(UnknownEnv, match="did you mean 'Lift'"):
         introspect("Lfit")
 
 

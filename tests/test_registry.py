@@ -11,7 +11,7 @@ from roboscribe_mcp.models.common import EnvConfig
 from roboscribe_mcp.models.env import EnvCard
 from roboscribe_mcp.paths import resources_dir
 from roboscribe_mcp.sim import scene
-from roboscribe_mcp.sim.registry import UnknownEnvError, detect_env, get_card, list_envs, resolve_env
+from roboscribe_mcp.sim.registry import UnknownEnv, detect_env, get_card, list_envs, resolve_env
 
 CARD_FILES = sorted((resources_dir() / "envs").glob("*.json"))
 NAMES = [path.stem for path in CARD_FILES]
@@ -74,14 +74,14 @@ def test_resolve_env_ignores_case_spaces_and_punctuation():
 
 
 def test_unknown_env_error_names_the_closest_env():
-    with pytest.raises(UnknownEnvError) as info:
+    with pytest.raises(UnknownEnv) as info:
         resolve_env("Lfit")
     assert str(info.value) == "unknown env 'Lfit'; did you mean 'Lift'? Call list_envs for all."
-    assert isinstance(info.value, ValueError)
+    assert info.value.describe("cli") == "unknown env 'Lfit'; did you mean 'Lift'? Run `roboscribe-mcp envs` for all."
 
 
 def test_unknown_env_error_without_a_close_match_still_points_to_list_envs():
-    with pytest.raises(UnknownEnvError, match=r"^unknown env 'qqqq'\. Call list_envs for all\.$"):
+    with pytest.raises(UnknownEnv, match=r"^unknown env 'qqqq'\. Call list_envs for all\.$"):
         get_card("qqqq")
 
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import pytest
 
+from roboscribe_mcp.errors import RoboscribeError
 from roboscribe_mcp.sim.source import (
     MAX_FILE_BYTES,
     MAX_LINES,
@@ -170,7 +171,7 @@ def test_hostile_target_is_refused_with_its_named_error(fake_root: Path, target:
     with pytest.raises(error) as caught:
         read_source(target, root=fake_root)
     assert type(caught.value) is error
-    assert isinstance(caught.value, ValueError)
+    assert isinstance(caught.value, RoboscribeError)
     assert "SECRET_TOKEN_OUTSIDE" not in str(caught.value)
 
 

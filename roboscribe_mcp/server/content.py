@@ -15,14 +15,13 @@ from mcp.types import Resource as MCPResource
 from pydantic import Field
 
 from roboscribe_mcp.models.env import EnvCard
+from roboscribe_mcp.errors import EngineError, PolicyFileError, UnknownEnv
 from roboscribe_mcp.models.server import EnvList
 from roboscribe_mcp.server import prompting
-from roboscribe_mcp.server.files import PolicyFileError, list_submissions, read_submission
+from roboscribe_mcp.server.files import list_submissions, read_submission
 from roboscribe_mcp.server.settings import ServerSettings
 from roboscribe_mcp.server.state import state
 from roboscribe_mcp.sim import registry
-from roboscribe_mcp.sim.engine import EngineError
-from roboscribe_mcp.sim.registry import UnknownEnvError
 
 PYTHON = "text/x-python"
 _RUN_ID_RE = re.compile(r"^\d{8}-\d{6}-[0-9a-f]{6}$")
@@ -37,7 +36,7 @@ def env_card(env: str) -> str:
     """The env card: goal, success criterion, observation keys with units, fixed geometry and pitfalls (JSON)."""
     try:
         return registry.get_card(env).model_dump_json(indent=1)
-    except UnknownEnvError as exc:
+    except UnknownEnv as exc:
         raise ResourceNotFoundError(f"{exc} Read roboscribe://envs for the list.") from exc
 
 
@@ -154,7 +153,7 @@ def _card(env: str | None) -> EnvCard | None:
         return None
     try:
         return registry.get_card(env)
-    except UnknownEnvError as exc:
+    except UnknownEnv as exc:
         raise MCPError(code=INVALID_PARAMS, message=str(exc)) from exc
 
 

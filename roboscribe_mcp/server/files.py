@@ -16,17 +16,10 @@ from roboscribe_mcp import __version__
 from roboscribe_mcp.models.eval import EvalReport, PolicySource
 from roboscribe_mcp.models.server import Submission
 from roboscribe_mcp.sim.policy_files import BadPolicyFile, PathNotAllowed, PolicyFileError
+from roboscribe_mcp.errors import BadSubmissionName, SubmissionExists
 
 NAME_RE = re.compile(r"^[a-z0-9][a-z0-9_-]{0,63}$")
 HEADER_END = "# --- end of roboscribe-mcp header ---"
-
-
-class BadSubmissionName(PolicyFileError):
-    """Raised when a submission name is not a lowercase identifier-like name."""
-
-
-class SubmissionExists(PolicyFileError):
-    """Raised when a submission of that name exists and overwrite was not asked for."""
 
 
 def check_submission_name(name: str) -> str:

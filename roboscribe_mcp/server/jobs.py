@@ -20,6 +20,7 @@ import anyio.to_thread
 from roboscribe_mcp.models.eval import EpisodeResult, EvalReport, EvalRequest, PolicySource
 from roboscribe_mcp.models.server import JobKind, JobStatus, PolicyReport, Submission
 from roboscribe_mcp.sim.engine import Engine, EvalJob
+from roboscribe_mcp.errors import UnknownJob, TooManyJobs
 
 # A waiting call wakes at least this often, so a thread abandoned by a cancelled call ends soon.
 _POLL_S = 1.0
@@ -28,14 +29,6 @@ _FINISHED = object()
 ProgressFn = Callable[[int, int, int], Awaitable[None]]
 # Runs in the job's watcher thread once the report exists (submit_policy writes its file here).
 FinishFn = Callable[[EvalReport], Submission]
-
-
-class UnknownJob(LookupError):
-    """Raised when a job id names no live job (never started, or its handle expired)."""
-
-
-class TooManyJobs(RuntimeError):
-    """Raised when max_active_jobs evaluations are already queued or running."""
 
 
 @dataclass

@@ -19,21 +19,16 @@ from roboscribe_mcp.models.env import Introspection
 from roboscribe_mcp.models.eval import EvalReport, EvalRequest, PolicySource
 from roboscribe_mcp.models.server import EnvDetection, EnvList, JobStatus
 from roboscribe_mcp.models.source import SourceChunk, SourceSearch
+from roboscribe_mcp.errors import PathNotAllowed, RoboscribeError
 from roboscribe_mcp.server import text
 from roboscribe_mcp.server.files import check_free, check_submission_name, write_submission
-from roboscribe_mcp.sim.policy_files import PathNotAllowed, PolicyFileError, load_policy_file
-from roboscribe_mcp.server.jobs import JobRecord, TooManyJobs, UnknownJob, wait_for
+from roboscribe_mcp.server.jobs import JobRecord, wait_for
 from roboscribe_mcp.server.settings import ServerSettings
 from roboscribe_mcp.server.state import ServerState, state
 from roboscribe_mcp.sim import registry, source
-from roboscribe_mcp.sim.engine import EngineError
-from roboscribe_mcp.sim.envs import ConfigError
-from roboscribe_mcp.sim.introspect import IntrospectionError, introspect
-from roboscribe_mcp.sim.registry import UnknownEnvError
+from roboscribe_mcp.sim.introspect import introspect
+from roboscribe_mcp.sim.policy_files import load_policy_file
 
-# Failures the caller can act on; their messages already say what to do next.
-_EXPECTED = (UnknownEnvError, ConfigError, IntrospectionError, source.SourceAccessError, EngineError, PolicyFileError,
-             UnknownJob, TooManyJobs)
 CANCEL_WAIT_S = 15.0
 
 EnvName = Annotated[str, Field(description="robosuite env name as list_envs shows it, e.g. 'Lift' (case is forgiven)")]
@@ -80,8 +75,8 @@ WRITES_FILE = ToolAnnotations(read_only_hint=False, destructive_hint=True, idemp
 def _tool_errors() -> Iterator[None]:
     try:
         yield
-    except _EXPECTED as exc:
-        raise ToolError(str(exc)) from exc
+    except RoboscribeError as exc:
+        raise ToolError(exc.describe("mcp")) from exc
 
 
 def _result(model: BaseModel, summary: str) -> CallToolResult:

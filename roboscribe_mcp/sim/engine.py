@@ -34,6 +34,7 @@ from roboscribe_mcp.paths import cache_dir
 from roboscribe_mcp.sim import diagnostics
 from roboscribe_mcp.sim.sandbox import SandboxLimits
 from roboscribe_mcp.sim.worker import EpisodeTask, Trace
+from roboscribe_mcp.errors import EngineError, UnknownRun, UnknownEpisode, WorkerFailed
 
 WORKER_START_TIMEOUT_S = 120.0
 KEEP_FINISHED_JOBS = 64
@@ -45,22 +46,6 @@ _OPEN_ENGINES: "weakref.WeakSet[Engine]" = weakref.WeakSet()
 def _close_open_engines() -> None:
     for engine in list(_OPEN_ENGINES):
         engine.close()
-
-
-class EngineError(Exception):
-    """Base of the errors the engine raises to its callers."""
-
-
-class UnknownRun(EngineError):
-    """Raised when a run id names no stored run."""
-
-
-class UnknownEpisode(EngineError):
-    """Raised when a run has no episode with the given index."""
-
-
-class WorkerFailed(EngineError):
-    """Raised when a simulation worker could not start or failed a request."""
 
 
 @dataclass

@@ -11,14 +11,11 @@ from typing import Any
 import numpy as np
 
 from roboscribe_mcp.models.common import ARM_CONTROLLERS, SUPPORTED_ROBOTS, EnvConfig
+from roboscribe_mcp.errors import ConfigError
 
 # These envs randomize scene geometry in _load_model (Wipe: table height), so only a hard reset
 # gives every seed its own scene and makes a seed's scene independent of the worker's history.
 HARD_RESET_ENVS = frozenset({"Wipe"})
-
-
-class ConfigError(ValueError):
-    """Raised when a robot or controller name is not one robosuite can build."""
 
 
 def quiet_robosuite() -> None:

@@ -35,6 +35,7 @@ from roboscribe_mcp.models.env import (
 from roboscribe_mcp.paths import cache_dir
 from roboscribe_mcp.sim.envs import ConfigError
 from roboscribe_mcp.sim.registry import get_card, resolve_env
+from roboscribe_mcp.errors import IntrospectionError
 
 # Bump when the Introspection model or what the child collects changes, so old cache files are ignored.
 CACHE_FORMAT = 1
@@ -43,10 +44,6 @@ SAMPLE_LEN = 8
 SOURCE_METHODS = ("reward", "_check_success", "staged_rewards")
 # Classes whose reward/_check_success are abstract stubs or generic helpers, not task definitions.
 _GENERIC_CLASSES = frozenset({"MujocoEnv", "RobotEnv", "ManipulationEnv", "TwoArmEnv"})
-
-
-class IntrospectionError(RuntimeError):
-    """Raised when the introspection child process crashes, times out or dies; carries the child's message."""
 
 
 def introspect(

@@ -8,20 +8,9 @@ import stat
 from pathlib import Path
 
 from roboscribe_mcp.models.eval import PolicySource
+from roboscribe_mcp.errors import PolicyFileError, PathNotAllowed, BadPolicyFile
 
 MAX_POLICY_BYTES = 1_000_000
-
-
-class PolicyFileError(ValueError):
-    """Base class: raised when a policy file cannot be read or a submission cannot be written."""
-
-
-class PathNotAllowed(PolicyFileError):
-    """Raised when `path` arguments are turned off (HTTP) or the path lies outside the allowed tree."""
-
-
-class BadPolicyFile(PolicyFileError):
-    """Raised when a path names a directory, a non-.py file, a missing file, a file too large or not UTF-8."""
 
 
 def load_policy_file(path: str | os.PathLike[str], root: Path | None = None, max_bytes: int = MAX_POLICY_BYTES) -> PolicySource:

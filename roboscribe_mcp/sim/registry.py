@@ -13,14 +13,7 @@ from pydantic import ValidationError
 
 from roboscribe_mcp.models.env import EnvCandidate, EnvCard, EnvSummary
 from roboscribe_mcp.paths import resources_dir
-
-
-class UnknownEnvError(ValueError):
-    """Raised when a name matches no env card."""
-
-
-class EnvCardError(ValueError):
-    """Raised when a shipped env card cannot be read or does not match its file name."""
+from roboscribe_mcp.errors import UnknownEnv, EnvCardError
 
 
 @functools.cache
@@ -62,7 +55,7 @@ def resolve_env(name: str) -> str:
         return found
     close = difflib.get_close_matches(_squash(name), list(by_squashed), n=1, cutoff=0.6)
     hint = f"; did you mean {by_squashed[close[0]]!r}?" if close else "."
-    raise UnknownEnvError(f"unknown env {name!r}{hint} Call list_envs for all.")
+    raise UnknownEnv(f"unknown env {name!r}{hint}")
 
 
 def get_card(name: str) -> EnvCard:

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from roboscribe_mcp.errors import SandboxDied, SandboxTimeout, PolicyFailed
+
 _HEADER = struct.Struct("<I")
 _MAX_HEADER = 64 * 1024
 _MAX_PAYLOAD = 4096 * 8
@@ -34,27 +36,6 @@ class SandboxLimits:
     cpu_seconds: int = 3600
     file_size_bytes: int = 16 * 1024**2
     open_files: int = 256
-
-
-class SandboxDied(Exception):
-    """Raised when the sandbox process exits, is killed, or breaks the protocol."""
-
-    def __init__(self, message: str, signal_name: str | None = None, exit_code: int | None = None) -> None:
-        super().__init__(message)
-        self.signal_name = signal_name
-        self.exit_code = exit_code
-
-
-class SandboxTimeout(Exception):
-    """Raised when the sandbox does not answer before its deadline (it has been killed)."""
-
-
-class PolicyFailed(Exception):
-    """Raised when policy code raised (or returned garbage); carries the sandbox's evidence."""
-
-    def __init__(self, info: dict) -> None:
-        super().__init__(info.get("message", ""))
-        self.info = info
 
 
 @dataclass

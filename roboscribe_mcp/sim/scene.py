@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from roboscribe_mcp.errors import UnknownSceneFact
+
 
 @dataclass(frozen=True)
 class SceneFact:
@@ -365,10 +367,6 @@ PROBES: dict[str, tuple[Probe, ...]] = {
     "ToolHang": _tool_hang_probes(),
     "TwoArmLift": _two_arm_lift_probes(),
 }
-
-
-class UnknownSceneFact(KeyError):
-    """Raised when a policy's EXTRA_OBS names a fact its env does not provide."""
 
 
 def scene_facts(env_name: str) -> tuple[SceneFact, ...]:

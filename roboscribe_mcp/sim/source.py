@@ -21,6 +21,20 @@ from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 
 from roboscribe_mcp.models.source import SourceChunk, SourceHit, SourceKind, SourceSearch
+from roboscribe_mcp.errors import (
+    FileTooLarge,
+    InvalidPattern,
+    InvalidTarget,
+    LineOutOfRange,
+    NameNotFound,
+    NotAFile,
+    NotTextFile,
+    PathNotFound,
+    PathOutsidePackage,
+    RobosuiteNotFound,
+    SourceAccessError,
+    UnsupportedFileType,
+)
 
 try:  # Python >= 3.11
     from re import _parser as _sre_parse
@@ -57,54 +71,6 @@ _DRIVE_RE = re.compile(r"^[A-Za-z]:")
 _URL_RE = re.compile(r"^[A-Za-z][A-Za-z0-9+.\-]*://|^file:", re.IGNORECASE)
 _LINE_SPLIT_RE = re.compile(r"\r\n|\r|\n")
 _REPEAT_OPS = frozenset({"MAX_REPEAT", "MIN_REPEAT", "POSSESSIVE_REPEAT"})
-
-
-class SourceAccessError(ValueError):
-    """Base class: raised when robosuite source cannot be read or searched as asked."""
-
-
-class RobosuiteNotFound(SourceAccessError):
-    """Raised when the robosuite package cannot be located in this Python environment."""
-
-
-class InvalidTarget(SourceAccessError):
-    """Raised when a target is malformed: empty, too long, control characters, backslashes, a URL, a drive letter or a bad identifier."""
-
-
-class PathOutsidePackage(SourceAccessError):
-    """Raised when a path is absolute outside the package, uses '..' or '~', or resolves (through a symlink) outside it."""
-
-
-class PathNotFound(SourceAccessError):
-    """Raised when a relative path names nothing inside the robosuite package."""
-
-
-class NotAFile(SourceAccessError):
-    """Raised when a path is a directory, device, FIFO or socket instead of a regular file."""
-
-
-class UnsupportedFileType(SourceAccessError):
-    """Raised when a file's suffix is not one of the text formats served (.py, .xml, .json, ...)."""
-
-
-class FileTooLarge(SourceAccessError):
-    """Raised when a file is bigger than MAX_FILE_BYTES."""
-
-
-class NotTextFile(SourceAccessError):
-    """Raised when a file contains NUL bytes or is not valid UTF-8."""
-
-
-class NameNotFound(SourceAccessError):
-    """Raised when a dotted name does not resolve to a module, class, function or assignment in robosuite."""
-
-
-class LineOutOfRange(SourceAccessError):
-    """Raised when start_line lies outside the file or object being read."""
-
-
-class InvalidPattern(SourceAccessError):
-    """Raised when a search pattern or path_glob is empty, too long, an invalid regex or prone to catastrophic backtracking."""
 
 
 def robosuite_root() -> Path:

@@ -1,0 +1,227 @@
+"""Every error roboscribe-mcp raises on purpose: one tree, one root.
+
+A surface (the MCP server, the CLI) catches `RoboscribeError` once and words it for its audience with
+`describe`: the message says what went wrong, and `next_step` names what to do about it as an action,
+which the server words as a tool call and the CLI as a command. Anything else that escapes is a bug.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+Surface = Literal["mcp", "cli"]
+
+
+@dataclass(frozen=True)
+class Action:
+    """Something a user can do next, as each surface names it."""
+
+    tool: str
+    command: str
+
+
+ACTIONS: dict[str, Action] = {
+    "list_envs": Action("call list_envs", "run `roboscribe-mcp envs`"),
+    "detect_env": Action("call detect_env", "run `roboscribe-mcp detect`"),
+    "inspect_env": Action("call inspect_env", "run `roboscribe-mcp inspect ENV`"),
+    "test_policy": Action("call test_policy", "run `roboscribe-mcp test POLICY.py --env ENV`"),
+    "get_test_result": Action("call get_test_result", "wait for `roboscribe-mcp test` to finish"),
+    "read_source": Action("call read_robosuite_source", "run `roboscribe-mcp source TARGET`"),
+    "search_source": Action("call search_robosuite_source", "run `roboscribe-mcp source --search PATTERN`"),
+    "list_submissions": Action("list the server's resources", "look in the submissions folder"),
+    "install": Action("ask the user to reinstall", "reinstall"),
+}
+
+
+@dataclass(frozen=True)
+class NextStep:
+    """What to do about an error: an action key of ACTIONS and what it is for ("for the list")."""
+
+    action: str
+    purpose: str = ""
+
+    def render(self, surface: Surface) -> str:
+        known = ACTIONS.get(self.action)
+        verb = (known.tool if surface == "mcp" else known.command) if known else self.action
+        text = f"{verb} {self.purpose}".strip()
+        return text[0].upper() + text[1:] + "."
+
+
+class RoboscribeError(Exception):
+    """Root of every error raised on purpose; its message is for the user, `next_step` says what to do."""
+
+    next_step: NextStep | None = None
+
+    def __init__(self, message: str = "", next_step: NextStep | None = None) -> None:
+        super().__init__(message)
+        self.message = message
+        if next_step is not None:
+            self.next_step = next_step
+
+    def describe(self, surface: Surface) -> str:
+        """The message with the next step worded for `surface`."""
+        if self.next_step is None:
+            return self.message
+        return f"{self.message.rstrip()} {self.next_step.render(surface)}"
+
+    def __str__(self) -> str:
+        return self.describe("mcp")
+
+
+# configuration ---------------------------------------------------------------------------------------------------
+class ConfigError(RoboscribeError):
+    """Raised when an env, robot, controller or evaluation setting is unknown or cannot be combined."""
+
+
+class UnknownEnv(ConfigError):
+    """Raised when an env name matches no supported env."""
+
+    next_step = NextStep("list_envs", "for all")
+
+
+class EnvCardError(ConfigError):
+    """Raised when a shipped env card is missing or does not parse (a broken install)."""
+
+    next_step = NextStep("install")
+
+
+class IntrospectionError(RoboscribeError):
+    """Raised when building an env to describe it failed."""
+
+
+# robosuite source ------------------------------------------------------------------------------------------------
+class SourceAccessError(RoboscribeError):
+    """Raised when robosuite source cannot be read or searched as asked."""
+
+
+class RobosuiteNotFound(SourceAccessError):
+    """Raised when the robosuite package cannot be located in this Python environment."""
+
+
+class InvalidTarget(SourceAccessError):
+    """Raised when a target is malformed: empty, too long, control characters, backslashes, a URL, a drive letter or a bad identifier."""
+
+
+class PathOutsidePackage(SourceAccessError):
+    """Raised when a path is absolute outside the package, uses '..' or '~', or resolves (through a symlink) outside it."""
+
+
+class PathNotFound(SourceAccessError):
+    """Raised when a relative path names nothing inside the robosuite package."""
+
+
+class NotAFile(SourceAccessError):
+    """Raised when a path is a directory, device, FIFO or socket instead of a regular file."""
+
+
+class UnsupportedFileType(SourceAccessError):
+    """Raised when a file's suffix is not one of the text formats served (.py, .xml, .json, ...)."""
+
+
+class FileTooLarge(SourceAccessError):
+    """Raised when a file is bigger than MAX_FILE_BYTES."""
+
+
+class NotTextFile(SourceAccessError):
+    """Raised when a file contains NUL bytes or is not valid UTF-8."""
+
+
+class NameNotFound(SourceAccessError):
+    """Raised when a dotted name does not resolve to a module, class, function or assignment in robosuite."""
+
+
+class LineOutOfRange(SourceAccessError):
+    """Raised when start_line lies outside the file or object being read."""
+
+
+class InvalidPattern(SourceAccessError):
+    """Raised when a search pattern or path_glob is empty, too long, an invalid regex or prone to catastrophic backtracking."""
+
+
+# policy files and submissions ------------------------------------------------------------------------------------
+class PolicyFileError(RoboscribeError):
+    """Raised when a policy file or submission cannot be read or written as asked."""
+
+
+class PathNotAllowed(PolicyFileError):
+    """Raised when a policy path is outside the allowed root, or paths are not accepted at all (HTTP)."""
+
+
+class BadPolicyFile(PolicyFileError):
+    """Raised when a policy file is missing, not a .py file, too large, or not UTF-8 text."""
+
+
+class BadSubmissionName(PolicyFileError):
+    """Raised when a submission name is not 1-64 of a-z, 0-9, '_' and '-'."""
+
+
+class SubmissionExists(PolicyFileError):
+    """Raised when a submission of that name exists and overwrite was not asked for."""
+
+
+class UnknownSceneFact(RoboscribeError):
+    """Raised when a policy's EXTRA_OBS names a scene fact the env does not provide."""
+
+
+# runs and jobs ---------------------------------------------------------------------------------------------------
+class EngineError(RoboscribeError):
+    """Raised when the evaluation engine cannot do what was asked (closed, or its workers failed)."""
+
+
+class UnknownRun(EngineError):
+    """Raised when a run id names no stored run."""
+
+    next_step = NextStep("test_policy", "and use the run_id of its report")
+
+
+class RunStillRunning(EngineError):
+    """Raised when a run's stored results are asked for while its evaluation is still going."""
+
+    next_step = NextStep("get_test_result", "to wait for it")
+
+
+class UnknownEpisode(EngineError):
+    """Raised when a run has no episode with the given index, or the episode has nothing to show."""
+
+
+class WorkerFailed(EngineError):
+    """Raised when a simulation worker could not start or failed a request."""
+
+
+class UnknownJob(RoboscribeError):
+    """Raised when a job id names no live job (never started, or its handle expired)."""
+
+
+class TooManyJobs(RoboscribeError):
+    """Raised when max_active_jobs evaluations are already queued or running."""
+
+
+class BadRequest(RoboscribeError):
+    """Raised when a request's arguments do not fit together (code and path both, empty seeds, over a limit)."""
+
+
+# the policy sandbox (worker-internal: each becomes an episode outcome, never reaches a user as an exception) -------
+class SandboxError(RoboscribeError):
+    """Raised inside a worker when the policy sandbox fails; the worker turns it into an episode outcome."""
+
+
+class SandboxDied(SandboxError):
+    """Raised when the sandbox process exits or is killed (signal_name says which signal)."""
+
+    def __init__(self, message: str = "", signal_name: str | None = None, exit_code: int | None = None) -> None:
+        super().__init__(message)
+        self.signal_name = signal_name
+        self.exit_code = exit_code
+
+
+class SandboxTimeout(SandboxError):
+    """Raised when the sandbox does not answer within its deadline (it has been killed)."""
+
+
+class PolicyFailed(SandboxError):
+    """Raised when the policy raised inside the sandbox; info carries the type, message and policy line."""
+
+    def __init__(self, info: dict) -> None:
+        super().__init__(str(info.get("message", "")))
+        self.info = info
