@@ -134,26 +134,37 @@ def _print_introspection(info) -> None:
 
 @app.command()
 def source(
-    target: Annotated[Optional[str], typer.Argument(help="Dotted name or path inside robosuite.")] = None,
-    start_line: Annotated[Optional[int], typer.Option("--start", help="First line to show.")] = None,
-    max_lines: Annotated[int, typer.Option("--lines", help="How many lines.")] = 200,
+    target: Annotated[Optional[str], typer.Argument(help="Dotted name or path inside robosuite (a folder with --list).")] = None,
+    start_line: Annotated[Optional[int], typer.Option("--start", help="First line (with --list, first entry) to show.")] = None,
+    max_lines: Annotated[int, typer.Option("--lines", help="How many lines (with --list, entries).")] = 200,
     search: Annotated[Optional[str], typer.Option("--search", help="Search the robosuite tree for this text instead.")] = None,
     regex: Annotated[bool, typer.Option("--regex", help="Treat --search as a regular expression.")] = False,
+    path_glob: Annotated[Optional[str], typer.Option("--glob", help="Search only files matching this glob, e.g. 'models/assets/**/*.xml'.")] = None,
+    context: Annotated[int, typer.Option("--context", "-C", help="Lines of context around each search hit.")] = 0,
+    list_folder: Annotated[bool, typer.Option("--list", help="List the folder TARGET (default the package root) with file sizes.")] = False,
+    recursive: Annotated[bool, typer.Option("--recursive", "-r", help="With --list, every file below the folder.")] = False,
 ) -> None:
-    """Read robosuite's source by dotted name or path, or search it with --search."""
-    from roboscribe_mcp.sim.source import SourceAccessError, read_source, search_source
+    """Read robosuite's source by dotted name or path, list a folder with --list, or search it with --search."""
+    from roboscribe_mcp.sim.source import hit_block, list_source, read_source, search_source
 
     try:
         if search is not None:
-            found = search_source(search, regex=regex)
+            found = search_source(search, regex=regex, path_glob=path_glob, context=context)
             for hit in found.hits:
-                out.print(f"{hit.path}:{hit.line}: {hit.text}", highlight=False, markup=False)
-            err.print(f"{found.total_hits} hits" + (" (truncated)" if found.truncated else ""))
+                out.print(hit_block(hit), highlight=False, markup=False)
+            err.print(found.message, highlight=False)
+            return
+        if list_folder:
+            listing = list_source(target or "", recursive=recursive, start=start_line or 1, max_entries=max_lines)
+            for entry in listing.entries:
+                size = f"{entry.size_bytes:>10}" if entry.size_bytes is not None else f"{'folder':>10}"
+                out.print(f"{size}  {entry.path}", highlight=False, markup=False)
+            err.print(listing.message, highlight=False)
             return
         if not target:
-            _fail("give a dotted name or a path, or --search PATTERN")
+            _fail("give a dotted name or a path, --list [FOLDER], or --search PATTERN")
         chunk = read_source(target, start_line=start_line, max_lines=max_lines)
-    except SourceAccessError as exc:
+    except RoboscribeError as exc:
         _fail(exc)
     out.print(chunk.text.rstrip("\n"), highlight=False, markup=False)
     if chunk.message:

@@ -29,6 +29,7 @@ ACTIONS: dict[str, Action] = {
     "get_test_result": Action("call get_test_result", "wait for `roboscribe-mcp test` to finish"),
     "read_source": Action("call read_robosuite_source", "run `roboscribe-mcp source TARGET`"),
     "search_source": Action("call search_robosuite_source", "run `roboscribe-mcp source --search PATTERN`"),
+    "list_source": Action("call list_robosuite_source", "run `roboscribe-mcp source FOLDER --list`"),
     "list_submissions": Action("list the server's resources", "look in the submissions folder"),
     "install": Action("ask the user to reinstall", "reinstall"),
 }
@@ -115,6 +116,10 @@ class NotAFile(SourceAccessError):
     """Raised when a path is a directory, device, FIFO or socket instead of a regular file."""
 
 
+class NotAFolder(SourceAccessError):
+    """Raised when a folder listing is asked for a path that is a file or other non-directory."""
+
+
 class UnsupportedFileType(SourceAccessError):
     """Raised when a file's suffix is not one of the text formats served (.py, .xml, .json, ...)."""
 
@@ -136,7 +141,7 @@ class LineOutOfRange(SourceAccessError):
 
 
 class InvalidPattern(SourceAccessError):
-    """Raised when a search pattern or path_glob is empty, too long, an invalid regex or prone to catastrophic backtracking."""
+    """Raised when a search pattern or path_glob is empty, too long, an invalid regex, or a regex that timed out backtracking."""
 
 
 # policy files and submissions ------------------------------------------------------------------------------------

@@ -24,8 +24,10 @@ LIFT_BASIC = (POLICIES / "lift_basic.py").read_text(encoding="utf-8")
 IDLE = (POLICIES / "idle.py").read_text(encoding="utf-8")
 
 DATA_TOOLS = {"list_envs", "detect_env", "inspect_env", "read_robosuite_source", "search_robosuite_source",
+              "list_robosuite_source",
               "test_policy", "get_test_result", "cancel_test", "submit_policy"}
 READ_ONLY_TOOLS = {"list_envs", "detect_env", "inspect_env", "read_robosuite_source", "search_robosuite_source",
+                   "list_robosuite_source",
                    "show_episode", "get_test_result"}
 
 
@@ -173,6 +175,24 @@ async def test_search_robosuite_source_finds_where_success_is_defined(client: Cl
 async def test_invalid_regex_is_a_tool_error(client: Client) -> None:
     result = await client.call_tool("search_robosuite_source", {"pattern": "(unclosed", "regex": True})
     assert result.is_error
+    assert "invalid regex '(unclosed': missing ) at position 9" in text_of(result)
+
+
+async def test_search_robosuite_source_text_shows_the_context_asked_for(client: Client) -> None:
+    result = await client.call_tool("search_robosuite_source", {
+        "pattern": "def _check_success", "path_glob": "environments/manipulation/lift.py", "context": 2})
+    (hit,) = result.structured_content["hits"]
+    assert text_of(result).splitlines()[1:] == [
+        f"{hit['path']}:{hit['line']}", *hit["before"], f"{hit['line']:>5}> {hit['text']}", *hit["after"]]
+
+
+async def test_list_robosuite_source_lists_a_gripper_folder_in_one_call(client: Client) -> None:
+    result = await client.call_tool("list_robosuite_source", {"folder": "models/assets/grippers"})
+    paths = [entry["path"] for entry in result.structured_content["entries"]]
+    assert "models/assets/grippers/panda_gripper.xml" in paths
+    assert "models/assets/grippers/panda_gripper.xml" in text_of(result)
+    refused = await client.call_tool("list_robosuite_source", {"folder": "../.."})
+    assert refused.is_error and "outside the robosuite package" in text_of(refused)
 
 
 # --- test_policy, jobs and progress ---

@@ -10,15 +10,18 @@ import stat
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import pytest
 
-from roboscribe_mcp.errors import RoboscribeError
+from roboscribe_mcp.errors import NotAFolder, RoboscribeError
+from roboscribe_mcp.server import text
 from roboscribe_mcp.sim.source import (
     MAX_FILE_BYTES,
     MAX_LINES,
     MAX_TEXT_BYTES,
+    MATCH_TIMEOUT_S,
     FileTooLarge,
     InvalidPattern,
     InvalidTarget,
@@ -30,6 +33,7 @@ from roboscribe_mcp.sim.source import (
     PathOutsidePackage,
     SourceAccessError,
     UnsupportedFileType,
+    list_source,
     read_source,
     robosuite_root,
     search_source,
@@ -232,7 +236,8 @@ def test_method_with_decorators_returns_exactly_its_lines(fake_root: Path) -> No
     assert lines[chunk.end_line - 1].strip() == "return 1"
     assert chunk.kind == "function"
     assert not chunk.truncated and chunk.next_start_line is None
-    assert "also bound at line" in chunk.message
+    setter = lines.index("    @value.setter") + 1
+    assert f"Its setter is at line {setter}." in chunk.message
 
 
 def test_nested_class_method_resolves(fake_root: Path) -> None:
@@ -265,9 +270,25 @@ def test_unknown_attribute_error_names_the_closest_member(fake_root: Path) -> No
         read_source("robosuite.mod.Thing.valeu", root=fake_root)
 
 
-def test_unknown_module_error_names_the_closest_submodule(fake_root: Path) -> None:
-    with pytest.raises(NameNotFound, match=r"did you mean 'robosuite\.mod'"):
+def test_wrong_module_error_names_where_the_last_name_is_defined(fake_root: Path) -> None:
+    with pytest.raises(NameNotFound) as caught:
         read_source("robosuite.mdo.Thing", root=fake_root)
+    assert str(caught.value) == "robosuite has no 'mdo'; did you mean 'robosuite.mod.Thing' (mod.py, line 16)?"
+
+
+def test_unknown_name_falls_back_to_the_closest_submodule(fake_root: Path) -> None:
+    with pytest.raises(NameNotFound, match=r"robosuite has no 'mdo'; did you mean 'robosuite\.mod'\?"):
+        read_source("robosuite.mdo.Nothing", root=fake_root)
+
+
+def test_name_defined_nowhere_says_to_search_for_it(fake_root: Path) -> None:
+    with pytest.raises(NameNotFound) as caught:
+        read_source("robosuite.mod.Nope", root=fake_root)
+    assert caught.value.describe("mcp") == (
+        "robosuite.mod has no 'Nope', and robosuite defines nothing named 'Nope'. "
+        "Call search_robosuite_source for 'Nope' to find where it is written."
+    )
+    assert "Run `roboscribe-mcp source --search PATTERN` for 'Nope'" in caught.value.describe("cli")
 
 
 def test_start_line_outside_the_file_is_refused_with_the_valid_range(fake_root: Path) -> None:
@@ -308,6 +329,80 @@ def test_empty_file_reads_as_an_empty_chunk(tmp_path: Path) -> None:
     (tmp_path / "empty.py").write_text("", encoding="utf-8")
     chunk = read_source("empty.py", root=tmp_path)
     assert (chunk.total_lines, chunk.end_line, chunk.text, chunk.truncated) == (0, 0, "", False)
+
+
+# ---------------------------------------------------------------- folder listings
+
+# Path escapes are refused by the listing exactly as by the reader; dotted names and '' mean something else there.
+HOSTILE_FOLDERS = [
+    (target, error) for target, error in HOSTILE_TARGETS
+    if error in (InvalidTarget, PathOutsidePackage) and target.strip() and not target.startswith(("robosuite.", "-"))
+]
+
+
+@pytest.mark.parametrize(("folder", "error"), HOSTILE_FOLDERS, ids=[repr(t[:40]) for t, _ in HOSTILE_FOLDERS])
+def test_hostile_folder_is_refused_with_its_named_error(fake_root: Path, folder: str, error: type[SourceAccessError]) -> None:
+    folder = folder.replace("{outside}", str(fake_root.parent / "outside.py"))
+    with pytest.raises(error) as caught:
+        list_source(folder, root=fake_root)
+    assert type(caught.value) is error and "SECRET_TOKEN_OUTSIDE" not in str(caught.value)
+
+
+def test_listing_a_folder_gives_its_files_and_folders_with_sizes(fake_root: Path) -> None:
+    listing = list_source("sub", root=fake_root)
+    assert [(e.path, e.kind, e.size_bytes, e.readable) for e in listing.entries] == [
+        ("sub/__init__.py", "file", 0, True),
+        ("sub/a.py", "file", len("def a():\n    return 'a'\n"), True),
+        ("sub/lib.so", "file", 4, False),
+    ]
+    assert listing.message.startswith("Showing 1-3 of 3 entries in sub.") and not listing.truncated
+
+
+def test_listing_leaves_out_symlinks_and_special_files(fake_root: Path) -> None:
+    paths = {entry.path for entry in list_source("", root=fake_root).entries}
+    assert {"mod.py", "sub/", "dir.py/", "big.py"} <= paths
+    assert not paths & {"link_out.py", "link_dir_out/", "in_link.py", "fifo.py", "loop_a.py", "etc_link.py"}
+    assert next(e for e in list_source(".", root=fake_root).entries if e.path == "sub/").entries == 5
+
+
+def test_recursive_listing_pages_over_every_file_once(fake_root: Path) -> None:
+    page = list_source("robosuite", recursive=True, max_entries=3, root=fake_root)
+    seen = [entry.path for entry in page.entries]
+    while page.next_start is not None:
+        assert f"start={page.next_start}" in page.message
+        page = list_source("", recursive=True, start=page.next_start, max_entries=3, root=fake_root)
+        seen += [entry.path for entry in page.entries]
+    assert seen == sorted(seen) and len(seen) == len(set(seen)) == page.total_entries
+    assert "sub/a.py" in seen and all(entry.kind == "file" for entry in page.entries)
+
+
+def test_listing_a_file_says_to_read_it(fake_root: Path) -> None:
+    with pytest.raises(NotAFolder) as caught:
+        list_source("sub/a.py", root=fake_root)
+    assert caught.value.describe("mcp") == "'sub/a.py' is a file, not a folder. Call read_robosuite_source on 'sub/a.py' to read it."
+
+
+def test_missing_folder_suggests_the_closest_and_lists_its_parent(fake_root: Path) -> None:
+    with pytest.raises(PathNotFound) as caught:
+        list_source("sbu", root=fake_root)
+    assert caught.value.describe("mcp") == (
+        "'sbu' does not exist in the robosuite package; did you mean 'sub'? Call list_robosuite_source on '.' to see the files there."
+    )
+
+
+def test_reading_a_folder_says_to_list_it(fake_root: Path) -> None:
+    with pytest.raises(NotAFile) as caught:
+        read_source("sub", root=fake_root)
+    assert caught.value.describe("mcp").endswith("Call list_robosuite_source on 'sub' to see its files with their sizes.")
+    assert caught.value.describe("cli").endswith("Run `roboscribe-mcp source FOLDER --list` on 'sub' to see its files with their sizes.")
+
+
+def test_listing_text_shows_sizes_and_folders(fake_root: Path) -> None:
+    rows = text.source_listing(list_source("", root=fake_root)).splitlines()
+    big_kb = (fake_root / "big.py").stat().st_size / 1024
+    assert "    folder  sub/ (5 entries)" in rows
+    assert f"{f'{big_kb:.1f} KB':>10}  big.py (not served: binary or too large)" in rows
+    assert f"{f'{len(FAKE_MOD)} B':>10}  mod.py" in rows
 
 
 # ---------------------------------------------------------------- the installed robosuite
@@ -388,12 +483,33 @@ def test_misspelled_method_suggests_check_success() -> None:
 
 
 @needs_robosuite
+def test_class_under_the_wrong_package_suggests_where_it_is_defined() -> None:
+    with pytest.raises(NameNotFound) as caught:
+        read_source("robosuite.models.objects.primitive.hollow_cylinder.HollowCylinderObject")
+    message = str(caught.value)
+    assert message.startswith("robosuite.models.objects.primitive has no 'hollow_cylinder'; did you mean "
+                              "'robosuite.models.objects.composite.hollow_cylinder.HollowCylinderObject' "
+                              "(models/objects/composite/hollow_cylinder.py, line ")
+    chunk = read_source("robosuite.models.objects.composite.hollow_cylinder.HollowCylinderObject", max_lines=1)
+    assert f"line {chunk.start_line})" in message and "class HollowCylinderObject" in chunk.text
+
+
+@needs_robosuite
+def test_gripper_folder_lists_its_mjcf_files_with_sizes() -> None:
+    listing = list_source("models/assets/grippers")
+    panda = next(entry for entry in listing.entries if entry.path == "models/assets/grippers/panda_gripper.xml")
+    assert panda.readable and panda.size_bytes > 0
+    assert "grip_site" in read_source(panda.path).text
+
+
+@needs_robosuite
 def test_reading_source_never_imports_robosuite_or_mujoco() -> None:
     code = (
         "import sys\n"
-        "from roboscribe_mcp.sim.source import read_source, search_source\n"
+        "from roboscribe_mcp.sim.source import list_source, read_source, search_source\n"
         "read_source('robosuite.environments.manipulation.door.Door._check_success')\n"
         "search_source('def _check_success', path_glob='environments/**/*.py')\n"
+        "list_source('models/assets/grippers', recursive=True)\n"
         "assert 'robosuite' not in sys.modules and 'mujoco' not in sys.modules, sorted(sys.modules)\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, timeout=60)
@@ -426,10 +542,38 @@ def test_regex_search_returns_line_and_context() -> None:
 
 
 @needs_robosuite
-def test_xml_is_searched_only_when_path_glob_asks() -> None:
-    assert all(hit.path.endswith(".py") for hit in search_source("<mujoco", max_hits=1000).hits)
-    xml = search_source("<mujoco", path_glob="*.xml")
-    assert xml.hits and all(hit.path.endswith(".xml") for hit in xml.hits)
+def test_search_covers_mjcf_assets_and_a_glob_can_target_them() -> None:
+    assert any(hit.path.endswith(".xml") for hit in search_source("<mujoco", max_hits=1000).hits)
+    grippers = search_source('name="grip_site"', path_glob="models/assets/grippers/**/*.xml", max_hits=1000)
+    assert "models/assets/grippers/panda_gripper.xml" in {hit.path for hit in grippers.hits}
+    assert all(hit.path.startswith("models/assets/grippers/") and hit.path.endswith(".xml") for hit in grippers.hits)
+
+
+def test_search_covers_asset_text_files_but_not_binaries(tmp_path: Path) -> None:
+    (tmp_path / "assets").mkdir()
+    (tmp_path / "assets" / "hand.xml").write_text('<site name="grip_site"/>\n', encoding="utf-8")
+    (tmp_path / "assets" / "cfg.yaml").write_text("grip_site: 1\n", encoding="utf-8")
+    (tmp_path / "assets" / "mesh.stl").write_text("grip_site\n", encoding="utf-8")
+    (tmp_path / "code.py").write_text("SITE = 'grip_site'\n", encoding="utf-8")
+    assert [hit.path for hit in search_source("grip_site", root=tmp_path).hits] == ["assets/cfg.yaml", "assets/hand.xml", "code.py"]
+    assert [hit.path for hit in search_source("grip_site", path_glob="assets/**/*.xml", root=tmp_path).hits] == ["assets/hand.xml"]
+
+
+@pytest.mark.parametrize(
+    ("glob", "matched"),
+    [
+        ("*.py", ["a.py", "sub/deep/b.py"]),
+        ("sub/*.py", []),
+        ("sub/**/*.py", ["sub/deep/b.py"]),
+        ("**/b.py", ["sub/deep/b.py"]),
+        ("robosuite/sub/**", ["sub/deep/b.py", "sub/deep/c.xml"]),
+    ],
+)
+def test_path_glob_star_stays_in_a_folder_and_globstar_crosses_them(tmp_path: Path, glob: str, matched: list[str]) -> None:
+    (tmp_path / "sub" / "deep").mkdir(parents=True)
+    for rel in ("a.py", "sub/deep/b.py", "sub/deep/c.xml"):
+        (tmp_path / rel).write_text("needle\n", encoding="utf-8")
+    assert [hit.path for hit in search_source("needle", path_glob=glob, root=tmp_path).hits] == matched
 
 
 def test_max_hits_truncates_but_counts_everything(fake_root: Path) -> None:
@@ -456,14 +600,26 @@ def test_search_stops_at_its_time_budget_and_says_so(fake_root: Path) -> None:
 
 
 def test_invalid_regex_error_names_the_problem() -> None:
-    with pytest.raises(InvalidPattern, match=r"invalid regex '\(def': missing \), unterminated subpattern at position 0"):
+    with pytest.raises(InvalidPattern, match=r"invalid regex '\(def': missing \) at position 4; fix it, or search for the literal text"):
         search_source("(def", regex=True)
 
 
-@pytest.mark.parametrize("pattern", ["(a+)+$", "(\\w*\\s?)*x", "(?:x|y+)+z", "((ab)*)*"])
-def test_nested_repetition_regex_is_refused(pattern: str) -> None:
-    with pytest.raises(InvalidPattern, match="exponential"):
-        search_source(pattern, regex=True)
+def test_catastrophically_backtracking_regex_is_stopped_fast_with_a_clear_error(tmp_path: Path) -> None:
+    (tmp_path / "a.py").write_text("x = 1\n" + "a" * 40 + "!\n", encoding="utf-8")
+    started = time.monotonic()
+    with pytest.raises(InvalidPattern) as caught:
+        search_source("(a|aa)+$", regex=True, root=tmp_path)
+    assert time.monotonic() - started < 5 * MATCH_TIMEOUT_S + 1
+    assert str(caught.value).startswith(
+        f"regex '(a|aa)+$' was still matching line 2 of a.py after {MATCH_TIMEOUT_S:g} s, so it backtracks catastrophically"
+    )
+
+
+@pytest.mark.parametrize("pattern", ["(a+)+$", "(\\w*\\s?)*x", "(?:x|y+)+z", "((ab)*)*$"])
+def test_nested_repetition_that_the_engine_matches_quickly_is_searched(tmp_path: Path, pattern: str) -> None:
+    (tmp_path / "a.py").write_text("a" * 40 + "!\n" + "y" * 40 + "!\n" + "aaa\n", encoding="utf-8")
+    result = search_source(pattern, regex=True, root=tmp_path)
+    assert not result.timed_out and result.files_searched == 1
 
 
 @pytest.mark.parametrize(
@@ -481,3 +637,18 @@ def test_nested_repetition_regex_is_refused(pattern: str) -> None:
 def test_bad_pattern_or_glob_is_refused(fake_root: Path, pattern: str, kwargs: dict[str, str]) -> None:
     with pytest.raises(InvalidPattern):
         search_source(pattern, root=fake_root, **kwargs)
+
+
+def test_search_text_shows_the_context_lines_asked_for(tmp_path: Path) -> None:
+    (tmp_path / "m.py").write_text("one\ntwo\nneedle\nfour\nfive\n", encoding="utf-8")
+    summary = text.source_search(search_source("needle", context=1, root=tmp_path))
+    assert summary.splitlines()[1:] == ["m.py:3", "    2| two", "    3> needle", "    4| four"]
+    bare = text.source_search(search_source("needle", root=tmp_path))
+    assert bare.splitlines()[1:] == ["m.py:3: needle"]
+
+
+def test_search_text_stops_at_its_line_budget_and_points_at_the_rest(tmp_path: Path) -> None:
+    (tmp_path / "m.py").write_text("needle\n" * 100, encoding="utf-8")
+    summary = text.source_search(search_source("needle", context=2, max_hits=100, root=tmp_path))
+    assert len(summary.splitlines()) <= text.MAX_SOURCE_LINES_IN_TEXT + 1
+    assert summary.splitlines()[-1].endswith("more hits in the structured result")

@@ -59,3 +59,30 @@ class SourceSearch(BaseModel):
     truncated: bool = Field(description="True when more matches exist than are listed in hits")
     timed_out: bool = Field(description="True when the search stopped at its time budget before covering every file")
     message: str = Field(description="one line summarising the result and what to do next")
+
+
+class SourceEntry(BaseModel):
+    """One file or folder in a listing of robosuite's package directory."""
+
+    model_config = ConfigDict(frozen=True)
+
+    path: str = Field(description="path relative to the robosuite package root; a folder's ends in '/'")
+    kind: Literal["file", "directory"]
+    size_bytes: int | None = Field(None, ge=0, description="a file's size")
+    entries: int | None = Field(None, ge=0, description="a folder's number of files and folders directly inside it")
+    readable: bool = Field(False, description="True for a text file read_robosuite_source serves (and searches)")
+
+
+class SourceListing(BaseModel):
+    """One page of the files and folders in a robosuite folder."""
+
+    model_config = ConfigDict(frozen=True)
+
+    folder: str = Field(description="the folder listed, relative to the package root ('' for the root)")
+    recursive: bool = Field(description="True when every file below the folder is listed, not only its direct entries")
+    entries: list[SourceEntry] = Field(description="this page's entries, in path order")
+    total_entries: int = Field(ge=0, description="entries in the whole listing, over every page")
+    start: int = Field(ge=1, description="1-based position of the first entry shown")
+    next_start: int | None = Field(None, ge=1, description="start to pass for the next page, when truncated")
+    truncated: bool = Field(description="True when entries follow this page")
+    message: str = Field(description="one line saying what is shown and what to do next")

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from roboscribe_mcp.models.env import Introspection
 from roboscribe_mcp.models.server import EnvDetection, EnvList, JobStatus
-from roboscribe_mcp.models.source import SourceChunk, SourceSearch
+from roboscribe_mcp.models.source import SourceChunk, SourceListing, SourceSearch
+from roboscribe_mcp.sim.source import hit_block
 
-MAX_SOURCE_LINES_IN_TEXT = 12
+# A search's text shows whole hits with the context asked for, up to this many lines.
+MAX_SOURCE_LINES_IN_TEXT = 150
 
 
 def env_list(result: EnvList) -> str:
@@ -56,10 +58,25 @@ def source_chunk(chunk: SourceChunk) -> str:
 
 def source_search(result: SourceSearch) -> str:
     lines = [result.message]
-    for hit in result.hits[:MAX_SOURCE_LINES_IN_TEXT]:
-        lines.append(f"{hit.path}:{hit.line}: {hit.text}")
-    if len(result.hits) > MAX_SOURCE_LINES_IN_TEXT:
-        lines.append(f"... {len(result.hits) - MAX_SOURCE_LINES_IN_TEXT} more hits in the structured result")
+    for index, hit in enumerate(result.hits):
+        block = hit_block(hit).split("\n")
+        if index and len(lines) + len(block) > MAX_SOURCE_LINES_IN_TEXT:
+            lines.append(f"... {len(result.hits) - index} more hits in the structured result")
+            break
+        lines += block
+    return "\n".join(lines)
+
+
+def source_listing(listing: SourceListing) -> str:
+    lines = [listing.message]
+    for entry in listing.entries:
+        if entry.kind == "directory":
+            size = "folder"
+            note = f" ({entry.entries} entries)" if entry.entries is not None else ""
+        else:
+            size = f"{entry.size_bytes / 1024:.1f} KB" if entry.size_bytes >= 1024 else f"{entry.size_bytes} B"
+            note = "" if entry.readable else " (not served: binary or too large)"
+        lines.append(f"{size:>10}  {entry.path}{note}")
     return "\n".join(lines)
 
 

@@ -18,7 +18,7 @@ from roboscribe_mcp.models.common import ARM_CONTROLLERS, DEFAULT_CONTROLLER, DE
 from roboscribe_mcp.models.env import Introspection
 from roboscribe_mcp.models.eval import EvalReport, EvalRequest, PolicySource
 from roboscribe_mcp.models.server import EnvDetection, EnvList, JobStatus
-from roboscribe_mcp.models.source import SourceChunk, SourceSearch
+from roboscribe_mcp.models.source import SourceChunk, SourceListing, SourceSearch
 from roboscribe_mcp.errors import PathNotAllowed, RoboscribeError
 from roboscribe_mcp.server import text
 from roboscribe_mcp.server.files import check_free, check_submission_name, write_submission
@@ -172,15 +172,17 @@ async def inspect_env(
 
 async def read_robosuite_source(
     target: Annotated[str, Field(max_length=source.MAX_TARGET_CHARS, description=(
-        "a file path relative to the robosuite package ('environments/manipulation/lift.py') or a dotted name "
+        "a file path relative to the robosuite package ('environments/manipulation/lift.py', "
+        "'models/assets/grippers/panda_gripper.xml') or a dotted name "
         "('robosuite.environments.manipulation.lift.Lift._check_success')"))],
     start_line: Annotated[int | None, Field(ge=1, description="first line to show; pass next_start_line to page on")] = None,
     max_lines: Annotated[int, Field(ge=1, le=source.MAX_LINES, description="most lines to show")] = 200,
 ) -> Annotated[CallToolResult, SourceChunk]:
     """Read robosuite's installed source, with line numbers: a whole file page by page, or one class or function.
 
-    Use it to check how success, rewards or observations are computed when the env card leaves a question open.
-    Long objects come in pages: when truncated is true, call again with start_line=next_start_line.
+    Use it to check how success, rewards or observations are computed when the env card leaves a question open,
+    and to read the MJCF of a gripper or robot (finger axes, sites, actuator ranges). Long objects come in pages:
+    when truncated is true, call again with start_line=next_start_line. For a folder, call list_robosuite_source.
     """
     with _tool_errors():
         chunk = await anyio.to_thread.run_sync(lambda: source.read_source(target, start_line, max_lines))
@@ -191,20 +193,40 @@ async def search_robosuite_source(
     pattern: Annotated[str, Field(max_length=source.MAX_PATTERN_CHARS, description="text to find (a regex when regex is true)")],
     regex: Annotated[bool, Field(description="treat pattern as a Python regular expression")] = False,
     path_glob: Annotated[str | None, Field(max_length=source.MAX_GLOB_CHARS, description=(
-        "only search files whose path relative to the package matches, e.g. 'environments/**/*.py'"))] = None,
+        "only search files whose path relative to the package matches; '**' spans folders, '*' does not, and a "
+        "glob without '/' matches file names anywhere: 'environments/**/*.py', 'models/assets/grippers/**/*.xml', "
+        "'*.xml'"))] = None,
     max_hits: Annotated[int, Field(ge=1, le=source.MAX_HITS, description="most matching lines to return")] = 50,
     context: Annotated[int, Field(ge=0, le=source.MAX_CONTEXT, description="lines of context around each hit")] = 1,
 ) -> Annotated[CallToolResult, SourceSearch]:
-    """Search robosuite's source for a string, or a regex with regex=true, and return matching lines with context.
+    """Search robosuite's code and asset files for a string, or a regex with regex=true, with context around each hit.
 
-    Use it to find where something is defined or used ('def _check_success', 'cube_pos'); then read_robosuite_source
-    on a hit's path and line.
+    Searches every text file: Python, the MJCF models (.xml) of robots, grippers, objects and arenas, and configs.
+    Use it to find where something is defined or used ('def _check_success', 'cube_pos', 'grip_site'); then
+    read_robosuite_source on a hit's path and line.
     """
     with _tool_errors():
         result = await anyio.to_thread.run_sync(
             lambda: source.search_source(pattern, regex=regex, path_glob=path_glob, max_hits=max_hits, context=context)
         )
     return _result(result, text.source_search(result))
+
+
+async def list_robosuite_source(
+    folder: Annotated[str, Field(max_length=source.MAX_TARGET_CHARS, description=(
+        "a folder relative to the robosuite package, e.g. 'models/assets/grippers'; '' for the package root"))] = "",
+    recursive: Annotated[bool, Field(description="list every file below the folder instead of its direct entries")] = False,
+    start: Annotated[int, Field(ge=1, description="1-based first entry to show; pass next_start to page on")] = 1,
+    max_entries: Annotated[int, Field(ge=1, le=source.MAX_ENTRIES, description="most entries to show")] = 200,
+) -> Annotated[CallToolResult, SourceListing]:
+    """List the files and folders in a robosuite folder, with sizes, so you can read a file without guessing its path.
+
+    Use it to find a robot's or gripper's MJCF ('models/assets/robots/panda', 'models/assets/grippers') or an env's
+    module ('environments/manipulation'); then read_robosuite_source on a file's path.
+    """
+    with _tool_errors():
+        listing = await anyio.to_thread.run_sync(lambda: source.list_source(folder, recursive, start, max_entries))
+    return _result(listing, text.source_listing(listing))
 
 
 async def test_policy(
@@ -338,6 +360,7 @@ _TOOLS = (
     (inspect_env, "Inspect an env", READ_ONLY),
     (read_robosuite_source, "Read robosuite source", READ_ONLY),
     (search_robosuite_source, "Search robosuite source", READ_ONLY),
+    (list_robosuite_source, "List robosuite source files", READ_ONLY),
     (test_policy, "Test a policy", SEEDED_RUN),
     (get_test_result, "Get a test result", READ_ONLY),
     (cancel_test, "Cancel a test", CONTROL),

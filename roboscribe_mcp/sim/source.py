@@ -1,33 +1,37 @@
-"""Reading and searching robosuite's installed source, confined to its package directory.
+"""Reading, listing and searching robosuite's installed source, confined to its package directory.
 
-Nothing here imports robosuite: the package is located with importlib.util.find_spec and dotted
-names are resolved by walking its directory and parsing files with `ast`, so reading source never
-pays robosuite's import time or initialises MuJoCo in the server process.
+Nothing here imports robosuite: the package is located with importlib.util.find_spec, and dotted names are
+resolved by griffe's static analysis of files this module has read itself, after checking each lies inside the
+package and is a small regular text file. So reading source never pays robosuite's import time, never
+initialises MuJoCo in the server process, and never opens a FIFO or a file a symlink points out to.
 """
 
 from __future__ import annotations
 
-import ast
 import difflib
-import fnmatch
+import functools
 import importlib.util
 import keyword
 import os
-import re
 import stat
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path, PurePosixPath
 
-from roboscribe_mcp.models.source import SourceChunk, SourceHit, SourceKind, SourceSearch
+import griffe
+import regex as rx
+from wcmatch import glob as wcglob
+
 from roboscribe_mcp.errors import (
     FileTooLarge,
     InvalidPattern,
     InvalidTarget,
     LineOutOfRange,
     NameNotFound,
+    NextStep,
     NotAFile,
+    NotAFolder,
     NotTextFile,
     PathNotFound,
     PathOutsidePackage,
@@ -35,14 +39,9 @@ from roboscribe_mcp.errors import (
     SourceAccessError,
     UnsupportedFileType,
 )
-
-try:  # Python >= 3.11
-    from re import _parser as _sre_parse
-except ImportError:  # pragma: no cover - Python 3.10
-    import sre_parse as _sre_parse  # type: ignore[no-redef]
+from roboscribe_mcp.models.source import SourceChunk, SourceEntry, SourceHit, SourceKind, SourceListing, SourceSearch
 
 READ_TOOL = "read_robosuite_source"
-SEARCH_TOOL = "search_robosuite_source"
 
 MAX_TARGET_CHARS = 1000
 MAX_FILE_BYTES = 2 * 1024 * 1024
@@ -54,23 +53,27 @@ MAX_PATTERN_CHARS = 500
 MAX_GLOB_CHARS = 200
 MAX_HITS = 1000
 MAX_CONTEXT = 10
+MAX_ENTRIES = 500
 SEARCH_BUDGET_S = 5.0
+# A sane regex matches a 2000-character line in microseconds; one still running after this is backtracking.
+MATCH_TIMEOUT_S = 0.2
 # Regex cost grows with line length; robosuite's longest source line is ~350 characters.
 MAX_MATCHED_LINE_CHARS = 2000
-# Bounds re-export and base-class chasing so a cyclic import graph cannot loop.
-MAX_RESOLVE_HOPS = 64
+MAX_SUGGESTIONS = 3
 
-TEXT_SUFFIXES = frozenset({".py", ".xml", ".json", ".txt", ".md", ".rst", ".yaml", ".yml", ".toml", ".cfg", ".ini"})
-DEFAULT_SEARCH_SUFFIXES = frozenset({".py"})
+# MJCF models (.xml), robot descriptions (.urdf, .xacro) and configs are served and searched next to the code.
+TEXT_SUFFIXES = frozenset(
+    {".py", ".xml", ".urdf", ".xacro", ".json", ".yaml", ".yml", ".toml", ".cfg", ".ini", ".txt", ".md", ".rst"}
+)
+GLOB_FLAGS = wcglob.GLOBSTAR | wcglob.MATCHBASE
 
 _EXAMPLES = (
     "give a path relative to it such as 'environments/manipulation/lift.py' "
     "or a dotted name like 'robosuite.environments.manipulation.lift.Lift'"
 )
-_DRIVE_RE = re.compile(r"^[A-Za-z]:")
-_URL_RE = re.compile(r"^[A-Za-z][A-Za-z0-9+.\-]*://|^file:", re.IGNORECASE)
-_LINE_SPLIT_RE = re.compile(r"\r\n|\r|\n")
-_REPEAT_OPS = frozenset({"MAX_REPEAT", "MIN_REPEAT", "POSSESSIVE_REPEAT"})
+_DRIVE_RE = rx.compile(r"^[A-Za-z]:")
+_URL_RE = rx.compile(r"^[A-Za-z][A-Za-z0-9+.\-]*://|^file:", rx.IGNORECASE)
+_LINE_SPLIT_RE = rx.compile(r"\r\n|\r|\n")
 
 
 def robosuite_root() -> Path:
@@ -96,7 +99,12 @@ def _package_root(root: Path | None) -> Path:
     return resolved
 
 
-# ---------------------------------------------------------------- target checks
+def _relative(real: Path, root: Path) -> str:
+    rel = real.relative_to(root).as_posix()
+    return "" if rel == "." else rel
+
+
+# ---------------------------------------------------------------- paths
 
 
 def _clean_target(target: object) -> str:
@@ -151,24 +159,26 @@ def _contained_real_path(target: str, root: Path) -> Path:
     return real
 
 
-def _missing_path_message(target: str, real: Path, root: Path) -> str:
+def _not_found(target: str, real: Path, root: Path) -> PathNotFound:
+    """PathNotFound naming the closest entries of the deepest folder that exists, and that folder's listing."""
     current = root
     for part in real.relative_to(root).parts:
         nxt = current / part
         if not os.path.lexists(nxt):
-            try:
-                names = sorted(os.listdir(current))
-            except OSError:
-                names = []
-            close = difflib.get_close_matches(part, names, n=3, cutoff=0.6)
-            where = current.relative_to(root).as_posix()
-            prefix = "" if where == "." else where + "/"
-            if close:
-                guesses = " or ".join(repr(prefix + name) for name in close)
-                return f"{target!r} does not exist in the robosuite package; did you mean {guesses}?"
             break
         current = nxt
-    return f"{target!r} does not exist in the robosuite package; call {SEARCH_TOOL} to find the file, or {_EXAMPLES}"
+    else:
+        return PathNotFound(f"{target!r} cannot be resolved; {_EXAMPLES}")
+    try:
+        names = sorted(os.listdir(current))
+    except OSError:
+        names = []
+    folder = _relative(current, root)
+    prefix = folder + "/" if folder else ""
+    close = difflib.get_close_matches(real.relative_to(current).parts[0], names, n=MAX_SUGGESTIONS, cutoff=0.6)
+    guess = f"; did you mean {' or '.join(repr(prefix + name) for name in close)}?" if close else "."
+    return PathNotFound(f"{target!r} does not exist in the robosuite package{guess}",
+                        next_step=NextStep("list_source", f"on {folder or '.'!r} to see the files there"))
 
 
 def _file_kind(mode: int) -> str:
@@ -183,16 +193,8 @@ def _file_kind(mode: int) -> str:
     return "special file"
 
 
-def _directory_hint(real: Path, root: Path) -> str:
-    try:
-        names = sorted(name for name in os.listdir(real) if not name.startswith((".", "__pycache__")))
-    except OSError:
-        return ""
-    rel = real.relative_to(root).as_posix()
-    prefix = "" if rel == "." else rel + "/"
-    shown = ", ".join(repr(prefix + name) for name in names[:8])
-    more = ", ..." if len(names) > 8 else ""
-    return f"; it contains {shown}{more}" if shown else ""
+def _visible(names: list[str]) -> list[str]:
+    return sorted(name for name in names if not name.startswith(".") and name != "__pycache__")
 
 
 def _read_text(real: Path, target: str, root: Path) -> str:
@@ -200,18 +202,23 @@ def _read_text(real: Path, target: str, root: Path) -> str:
     try:
         st = os.stat(real)
     except FileNotFoundError as exc:
-        raise PathNotFound(_missing_path_message(target, real, root)) from exc
+        raise _not_found(target, real, root) from exc
     except OSError as exc:
         raise PathNotFound(f"{target!r} cannot be resolved ({exc.strerror}, e.g. a symlink loop); {_EXAMPLES}") from exc
+    if stat.S_ISDIR(st.st_mode):
+        rel = _relative(real, root)
+        names = _visible(os.listdir(real))
+        shown = ", ".join(repr(f"{rel}/{name}" if rel else name) for name in names[:8])
+        hint = f"; it contains {shown}{f' and {len(names) - 8} more' if len(names) > 8 else ''}" if shown else ""
+        raise NotAFile(f"{target!r} is a directory, not a regular file{hint}.",
+                       next_step=NextStep("list_source", f"on {rel or '.'!r} to see its files with their sizes"))
     if not stat.S_ISREG(st.st_mode):
-        kind = _file_kind(st.st_mode)
-        hint = _directory_hint(real, root) if kind == "directory" else ""
-        raise NotAFile(f"{target!r} is a {kind}, not a regular file; give a source file path{hint}")
+        raise NotAFile(f"{target!r} is a {_file_kind(st.st_mode)}, not a regular file; give a source file path")
     if real.suffix.lower() not in TEXT_SUFFIXES:
-        allowed = ", ".join(sorted(TEXT_SUFFIXES))
-        raise UnsupportedFileType(f"{target!r} is not a text source file; only {allowed} files are served")
+        raise UnsupportedFileType(f"{target!r} is not a text source file; only {', '.join(sorted(TEXT_SUFFIXES))} files are served")
+    too_large = NextStep("search_source", f"with path_glob={_relative(real, root)!r} to find the lines you need in it")
     if st.st_size > MAX_FILE_BYTES:
-        raise FileTooLarge(f"{target!r} is {st.st_size} bytes (limit {MAX_FILE_BYTES}); call {SEARCH_TOOL} with a path_glob for it instead")
+        raise FileTooLarge(f"{target!r} is {st.st_size} bytes (limit {MAX_FILE_BYTES}).", next_step=too_large)
     # Binary read so size and NUL checks see raw bytes; O_NOFOLLOW/O_NONBLOCK guard against the file being
     # swapped for a symlink or FIFO between the checks above and the open.
     flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
@@ -224,7 +231,7 @@ def _read_text(real: Path, target: str, root: Path) -> str:
             raise NotAFile(f"{target!r} changed while being opened; give a regular source file")
         data = handle.read(MAX_FILE_BYTES + 1)
     if len(data) > MAX_FILE_BYTES:
-        raise FileTooLarge(f"{target!r} is over {MAX_FILE_BYTES} bytes; call {SEARCH_TOOL} with a path_glob for it instead")
+        raise FileTooLarge(f"{target!r} is over {MAX_FILE_BYTES} bytes.", next_step=too_large)
     if b"\x00" in data:
         raise NotTextFile(f"{target!r} contains NUL bytes, so it is binary, not source; give a .py, .xml or .json file")
     try:
@@ -234,7 +241,7 @@ def _read_text(real: Path, target: str, root: Path) -> str:
 
 
 def _split_lines(text: str) -> list[str]:
-    # Split only on the newlines Python's tokenizer counts, so numbers agree with ast line numbers.
+    # Split only on the newlines Python's tokenizer counts, so numbers agree with ast (and griffe) line numbers.
     lines = _LINE_SPLIT_RE.split(text)
     if lines and lines[-1] == "":
         lines.pop()
@@ -244,301 +251,109 @@ def _split_lines(text: str) -> list[str]:
 # ---------------------------------------------------------------- dotted names
 
 
-@dataclass
-class _Module:
-    parts: tuple[str, ...]  # module path below 'robosuite'
-    path: Path
-    is_package: bool
-    tree: ast.Module
-    lines: list[str]
+@dataclass(frozen=True)
+class _Package:
+    """robosuite's modules as griffe sees them, built from files read through the checks above."""
 
-    @property
-    def dotted(self) -> str:
-        return ".".join(("robosuite", *self.parts))
+    top: griffe.Module | None
+    lines: dict[Path, list[str]]
+    refused: dict[str, SourceAccessError]  # dotted module name -> why its file was not read
+    named: dict[str, list[griffe.Object]]  # lower-cased name -> every definition of that name
 
 
-@dataclass
-class _Found:
-    module: _Module
-    node: ast.stmt | None  # None: the module itself
-    qualname: tuple[str, ...] = ()
-    notes: list[str] = field(default_factory=list)
-
-    @property
-    def dotted(self) -> str:
-        return ".".join((self.module.dotted, *self.qualname))
-
-
-def _nested_bodies(stmt: ast.stmt) -> list[list[ast.stmt]]:
-    """Statement lists that still belong to the enclosing scope (if/try/with/loops), not new scopes."""
-    bodies: list[list[ast.stmt]] = []
-    for name in ("body", "orelse", "finalbody"):
-        value = getattr(stmt, name, None)
-        if isinstance(value, list):
-            bodies.append(value)
-    for handler in getattr(stmt, "handlers", []) or []:
-        bodies.append(handler.body)
-    for case in getattr(stmt, "cases", []) or []:
-        bodies.append(case.body)
-    return bodies
+def _tree_signature(root: Path) -> tuple[tuple[str, int, int, int], ...]:
+    """What the package's Python files look like on disk, so an edited tree is parsed again."""
+    entries = []
+    for dirpath, dirnames, filenames in os.walk(root):
+        dirnames[:] = _visible(dirnames)
+        for name in filenames:
+            if name.endswith(".py"):
+                path = os.path.join(dirpath, name)
+                try:
+                    st = os.lstat(path)
+                except OSError:
+                    continue
+                entries.append((path, st.st_mtime_ns, st.st_size, st.st_mode))
+    return tuple(sorted(entries))
 
 
-_SCOPE_TYPES = (ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)
+def _fresh(error: SourceAccessError) -> SourceAccessError:
+    # A cached refusal is re-raised as a new instance so tracebacks never pile up on the shared one.
+    return type(error)(error.message, error.next_step)
 
 
-def _walk_scope(body: list[ast.stmt]) -> list[ast.stmt]:
-    out: list[ast.stmt] = []
-    for stmt in body:
-        out.append(stmt)
-        if not isinstance(stmt, _SCOPE_TYPES):
-            for inner in _nested_bodies(stmt):
-                out.extend(_walk_scope(inner))
-    return out
+@functools.lru_cache(maxsize=4)
+def _load_package(root: Path, signature: tuple) -> _Package:
+    """Parse every module of the package at `root` (~0.3 s for robosuite), once per version of its files."""
+    collection = griffe.ModulesCollection()
+    lines: dict[Path, list[str]] = {}
+    refused: dict[str, SourceAccessError] = {}
+
+    def visit(parts: tuple[str, ...], rel: str, parent: griffe.Module | None) -> griffe.Module | None:
+        dotted = ".".join(("robosuite", *parts))
+        try:
+            real = _contained_real_path(rel, root)
+            text = _read_text(real, rel, root)
+            # robosuite's own invalid string escapes would otherwise warn on every parse.
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", (SyntaxWarning, DeprecationWarning))
+                module = griffe.visit(parts[-1] if parts else "robosuite", real, text, parent=parent,
+                                      modules_collection=collection)
+        except SourceAccessError as exc:
+            refused[dotted] = exc
+            return None
+        except SyntaxError as exc:
+            refused[dotted] = NameNotFound(f"{rel} does not parse ({exc.msg}, line {exc.lineno}).",
+                                           next_step=NextStep("read_source", f"on {rel!r} to read it as a file"))
+            return None
+        lines[real] = _split_lines(text)
+        if parent is not None:
+            parent.set_member(parts[-1], module)
+        return module
+
+    def walk(module: griffe.Module, directory: Path, parts: tuple[str, ...]) -> None:
+        for entry in sorted(os.scandir(directory), key=lambda e: e.name):
+            name, rel = entry.name, "/".join((*parts, entry.name))
+            if entry.is_dir(follow_symlinks=False):
+                if name.isidentifier() and os.path.lexists(os.path.join(entry.path, "__init__.py")):
+                    package = visit((*parts, name), rel + "/__init__.py", module)
+                    if package is not None:
+                        walk(package, Path(entry.path), (*parts, name))
+            elif name.endswith(".py") and name != "__init__.py" and name[:-3].isidentifier():
+                visit((*parts, name[:-3]), rel, module)
+            elif entry.is_symlink() and name.isidentifier():
+                # A linked folder is never walked (no loops); one that leaves the package is refused by name.
+                try:
+                    _contained_real_path(rel, root)
+                except PathOutsidePackage as exc:
+                    refused[".".join(("robosuite", *parts, name))] = exc
+
+    top = visit((), "__init__.py", None) if os.path.lexists(root / "__init__.py") else None
+    named: dict[str, list[griffe.Object]] = {}
+    if top is not None:
+        collection.set_member("robosuite", top)
+        walk(top, root, ())
+        loader = griffe.GriffeLoader(modules_collection=collection, allow_inspection=False)
+        loader.expand_exports(top)
+        loader.expand_wildcards(top, external=False)
+        pending = [top]
+        while pending:
+            for member in pending.pop().members.values():
+                if not member.is_alias:
+                    named.setdefault(member.name.lower(), []).append(member)
+                    if member.is_module or member.is_class:
+                        pending.append(member)
+    return _Package(top=top, lines=lines, refused=refused, named=named)
 
 
-def _bound_names(stmt: ast.stmt) -> list[str]:
-    if isinstance(stmt, _SCOPE_TYPES):
-        return [stmt.name]
-    targets: list[ast.expr] = []
-    if isinstance(stmt, ast.Assign):
-        targets = list(stmt.targets)
-    elif isinstance(stmt, (ast.AnnAssign, ast.AugAssign)):
-        targets = [stmt.target]
-    names: list[str] = []
-    while targets:
-        expr = targets.pop()
-        if isinstance(expr, ast.Name):
-            names.append(expr.id)
-        elif isinstance(expr, (ast.Tuple, ast.List)):
-            targets.extend(expr.elts)
-    return names
-
-
-def _definitions(body: list[ast.stmt], name: str) -> list[ast.stmt]:
-    return [stmt for stmt in _walk_scope(body) if not isinstance(stmt, ast.AugAssign) and name in _bound_names(stmt)]
-
-
-def _member_names(body: list[ast.stmt]) -> list[str]:
-    names: set[str] = set()
-    for stmt in _walk_scope(body):
-        names.update(_bound_names(stmt))
-        if isinstance(stmt, (ast.Import, ast.ImportFrom)):
-            for alias in stmt.names:
-                if alias.name != "*":
-                    names.add(alias.asname or alias.name.split(".")[0])
-    return sorted(names)
-
-
-def _span(node: ast.stmt) -> tuple[int, int]:
-    decorators = getattr(node, "decorator_list", []) or []
-    start = min([node.lineno, *(d.lineno for d in decorators)])
-    return start, node.end_lineno or node.lineno
-
-
-def _kind(node: ast.stmt | None) -> SourceKind:
-    if node is None:
+def _kind(obj: griffe.Object) -> SourceKind:
+    if obj.is_module:
         return "module"
-    if isinstance(node, ast.ClassDef):
+    if obj.is_class:
         return "class"
-    if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+    if obj.is_function or "property" in obj.labels:
         return "function"
     return "assignment"
-
-
-def _expr_parts(expr: ast.expr) -> list[str] | None:
-    """['a', 'b', 'C'] for the base-class expression a.b.C; None for anything that is not a plain name chain."""
-    parts: list[str] = []
-    while isinstance(expr, ast.Attribute):
-        parts.append(expr.attr)
-        expr = expr.value
-    if not isinstance(expr, ast.Name):
-        return None
-    parts.append(expr.id)
-    return parts[::-1]
-
-
-class _Resolver:
-    """Resolves dotted names within one package root; one instance per call, so its parse cache never outlives it."""
-
-    def __init__(self, root: Path, target: str) -> None:
-        self.root = root
-        self.target = target
-        self.hops = 0
-        self.modules: dict[tuple[str, ...], _Module] = {}
-
-    def _hop(self) -> None:
-        self.hops += 1
-        if self.hops > MAX_RESOLVE_HOPS:
-            raise NameNotFound(f"{self.target!r} goes through too many re-exports or base classes to follow; give the defining module's dotted name")
-
-    def module(self, parts: tuple[str, ...]) -> _Module | None:
-        if parts in self.modules:
-            return self.modules[parts]
-        base = self.root.joinpath(*parts)
-        for candidate, is_package in ((base / "__init__.py", True), (base.with_name(base.name + ".py"), False)):
-            if not parts and not is_package:
-                continue
-            if not os.path.lexists(candidate):
-                continue
-            rel = candidate.relative_to(self.root).as_posix()
-            real = _contained_real_path(rel, self.root)
-            text = _read_text(real, rel, self.root)
-            try:
-                # robosuite's own invalid string escapes would otherwise warn on every parse.
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", (SyntaxWarning, DeprecationWarning))
-                    tree = ast.parse(text, filename=rel)
-            except SyntaxError as exc:
-                raise NameNotFound(f"{rel} does not parse ({exc.msg}, line {exc.lineno}); read it as a file with {READ_TOOL}(target={rel!r})") from exc
-            module = _Module(parts=parts, path=candidate, is_package=is_package, tree=tree, lines=_split_lines(text))
-            self.modules[parts] = module
-            return module
-        return None
-
-    def resolve(self, parts: tuple[str, ...]) -> _Found:
-        self._hop()
-        for cut in range(len(parts), -1, -1):
-            module = self.module(parts[:cut])
-            if module is not None:
-                rest = parts[cut:]
-                found = _Found(module=module, node=None)
-                return self.descend(found, rest) if rest else found
-        raise NameNotFound(f"robosuite has no package __init__.py at its root; give a file path instead, {_EXAMPLES}")
-
-    def _import_source(self, module: _Module, name: str) -> str | None:
-        """Dotted name that the module-level import binding `name` refers to, if any."""
-        for stmt in _walk_scope(module.tree.body):
-            if isinstance(stmt, ast.Import):
-                for alias in stmt.names:
-                    if alias.asname == name:
-                        return alias.name
-                    if alias.asname is None and alias.name.split(".")[0] == name:
-                        return name
-            elif isinstance(stmt, ast.ImportFrom):
-                for alias in stmt.names:
-                    if alias.name != "*" and (alias.asname or alias.name) == name:
-                        origin = self._from_module(module, stmt)
-                        return f"{origin}.{alias.name}" if origin else None
-        return None
-
-    def _from_module(self, module: _Module, stmt: ast.ImportFrom) -> str | None:
-        if not stmt.level:
-            return stmt.module
-        package = module.parts if module.is_package else module.parts[:-1]
-        up = stmt.level - 1
-        if up > len(package):
-            return None
-        base = ("robosuite", *package[: len(package) - up])
-        return ".".join(base + tuple(stmt.module.split("."))) if stmt.module else ".".join(base)
-
-    def _star_sources(self, module: _Module) -> list[str]:
-        sources = []
-        for stmt in _walk_scope(module.tree.body):
-            if isinstance(stmt, ast.ImportFrom) and any(alias.name == "*" for alias in stmt.names):
-                origin = self._from_module(module, stmt)
-                if origin:
-                    sources.append(origin)
-        return sources
-
-    def _internal(self, dotted: str) -> tuple[str, ...] | None:
-        parts = tuple(dotted.split("."))
-        return parts[1:] if parts[0] == "robosuite" else None
-
-    def _module_member(self, module: _Module, name: str, rest: tuple[str, ...]) -> _Found:
-        """Look `name` up at module level: own definitions, then re-exports, then star imports."""
-        defs = _definitions(module.tree.body, name)
-        if defs:
-            found = _Found(module=module, node=defs[0], qualname=(name,))
-            if len(defs) > 1:
-                found.notes.append(f"{name} is also bound at line(s) {', '.join(str(_span(d)[0]) for d in defs[1:])}.")
-            return self.descend(found, rest) if rest else found
-        source = self._import_source(module, name)
-        if source is not None:
-            internal = self._internal(source)
-            if internal is None:
-                raise NameNotFound(f"{name!r} in {module.dotted} is imported from {source!r}, which is not part of robosuite; read that library's own documentation")
-            inner = self.resolve(internal + rest)
-            inner.notes.append(f"{module.dotted}.{name} is imported from {inner.module.dotted}.")
-            return inner
-        for star in self._star_sources(module):
-            internal = self._internal(star)
-            if internal is None:
-                continue
-            try:
-                inner = self.resolve(internal + (name,) + rest)
-            except NameNotFound:
-                continue
-            inner.notes.append(f"{module.dotted}.{name} comes from 'from {star} import *'.")
-            return inner
-        members = _member_names(module.tree.body)
-        if module.is_package:
-            members += sorted(_submodule_names(module.path.parent))
-        raise NameNotFound(self._unknown(name, module.dotted, members))
-
-    def descend(self, found: _Found, names: tuple[str, ...]) -> _Found:
-        if not names:
-            return found
-        name, rest = names[0], names[1:]
-        if found.node is None:
-            return self._module_member(found.module, name, rest)
-        node = found.node
-        if not isinstance(node, _SCOPE_TYPES):
-            raise NameNotFound(f"{found.dotted} is an assignment, so it has no member {name!r}; read {found.dotted!r} itself")
-        defs = _definitions(node.body, name)
-        if defs:
-            child = _Found(module=found.module, node=defs[0], qualname=found.qualname + (name,), notes=list(found.notes))
-            if len(defs) > 1:
-                child.notes.append(f"{name} is also bound at line(s) {', '.join(str(_span(d)[0]) for d in defs[1:])}.")
-            return self.descend(child, rest)
-        if isinstance(node, ast.ClassDef):
-            inherited = self._inherited(found, name)
-            if inherited is not None:
-                # One note for the whole chain: the intermediate classes' notes would only repeat it.
-                owner = inherited.dotted.rsplit(".", 1)[0]
-                inherited.notes = [*found.notes, f"{found.dotted} does not define {name}; it inherits it from {owner}."]
-                return self.descend(inherited, rest)
-        raise NameNotFound(self._unknown(name, found.dotted, _member_names(node.body)))
-
-    def _inherited(self, found: _Found, name: str) -> _Found | None:
-        """The first definition of `name` along the bases, depth-first left to right (close to the MRO for robosuite's single inheritance)."""
-        if not isinstance(found.node, ast.ClassDef):
-            return None
-        for base in found.node.bases:
-            parts = _expr_parts(base)
-            if parts is None:
-                continue
-            try:
-                base_found = self._module_member(found.module, parts[0], tuple(parts[1:]))
-            except NameNotFound:
-                continue
-            if not isinstance(base_found.node, ast.ClassDef):
-                continue
-            try:
-                return self.descend(_Found(module=base_found.module, node=base_found.node, qualname=base_found.qualname), (name,))
-            except NameNotFound:
-                continue
-        return None
-
-    def _unknown(self, name: str, owner: str, members: list[str]) -> str:
-        close = difflib.get_close_matches(name, members, n=3, cutoff=0.6)
-        if close:
-            guesses = " or ".join(repr(f"{owner}.{c}") for c in close)
-            return f"{owner} has no {name!r}; did you mean {guesses}?"
-        return f"{owner} has no {name!r}; call {SEARCH_TOOL} with pattern 'def {name}' or 'class {name}' to find where it is defined"
-
-
-def _submodule_names(directory: Path) -> set[str]:
-    names: set[str] = set()
-    try:
-        entries = list(os.scandir(directory))
-    except OSError:
-        return names
-    for entry in entries:
-        if entry.name.endswith(".py") and entry.name != "__init__.py":
-            names.add(entry.name[:-3])
-        elif entry.is_dir(follow_symlinks=False) and os.path.exists(os.path.join(entry.path, "__init__.py")):
-            names.add(entry.name)
-    return names
 
 
 def _dotted_parts(target: str) -> tuple[str, ...]:
@@ -550,7 +365,93 @@ def _dotted_parts(target: str) -> tuple[str, ...]:
     return tuple(parts[1:]) if parts[0] == "robosuite" else tuple(parts)
 
 
-# ---------------------------------------------------------------- chunks
+def _where(obj: griffe.Object, root: Path) -> str:
+    line = "" if obj.is_module else f", line {obj.lineno}"
+    return f"{obj.path!r} ({_relative(Path(obj.filepath), root)}{line})"
+
+
+def _name_not_found(package: _Package, root: Path, wanted: str, owner: griffe.Object, name: str) -> NameNotFound:
+    """NameNotFound suggesting where the target's last name is defined, else the owner's closest members."""
+    problem = f"{owner.path} has no {name!r}"
+    last = wanted.rsplit(".", 1)[-1]
+    closest = sorted(package.named.get(last.lower(), []), key=lambda obj: -difflib.SequenceMatcher(None, obj.path, wanted).ratio())
+    # One suggestion per definition: a module linked in under two names holds the same lines twice.
+    unique: dict[tuple, griffe.Object] = {}
+    for obj in closest:
+        unique.setdefault((obj.filepath, obj.lineno), obj)
+    defined = list(unique.values())
+    if defined:
+        more = f" (defined in {len(defined)} places; these are the closest)" if len(defined) > MAX_SUGGESTIONS else ""
+        guesses = " or ".join(_where(obj, root) for obj in defined[:MAX_SUGGESTIONS])
+        return NameNotFound(f"{problem}; did you mean {guesses}?{more}")
+    members = (owner.all_members if owner.is_class else owner.members).keys()
+    close = difflib.get_close_matches(name, list(members), n=MAX_SUGGESTIONS, cutoff=0.6)
+    if close:
+        return NameNotFound(f"{problem}; did you mean {' or '.join(repr(f'{owner.path}.{c}') for c in close)}?")
+    return NameNotFound(f"{problem}, and robosuite defines nothing named {last!r}.",
+                        next_step=NextStep("search_source", f"for {last!r} to find where it is written"))
+
+
+def _follow(package: _Package, owner: griffe.Object, name: str, alias: griffe.Alias) -> tuple[griffe.Object, str]:
+    """The definition an import, star import or inherited member stands for, and a note saying which it was."""
+    here = f"{owner.path}.{name}"
+    try:
+        target = alias.final_target
+    except (griffe.AliasResolutionError, griffe.CyclicAliasError) as exc:
+        path = alias.target_path
+        for dotted, refusal in package.refused.items():
+            if path == dotted or path.startswith(dotted + "."):
+                raise _fresh(refusal) from exc
+        if path.split(".")[0] != "robosuite":
+            raise NameNotFound(f"{here} is imported from {path!r}, which is not part of robosuite; read that library's own documentation") from exc
+        raise NameNotFound(f"{here} is imported from {path!r}, which robosuite does not define.",
+                           next_step=NextStep("search_source", f"for {path.rsplit('.', 1)[-1]!r} to find it")) from exc
+    if alias.inherited:
+        return target, f"{owner.path} does not define {name}; it inherits it from {target.parent.path}."
+    if alias.wildcard_imported:
+        return target, f"{here} comes from 'from {target.module.path} import *'."
+    return target, f"{here} is imported from {target.module.path}."
+
+
+def _resolve(package: _Package, root: Path, target: str) -> tuple[griffe.Object, list[str]]:
+    parts = _dotted_parts(target)
+    if package.top is None:
+        if "robosuite" in package.refused:
+            raise _fresh(package.refused["robosuite"])
+        raise NameNotFound("this package has no __init__.py at its root, so it has no dotted names; give a file path instead.",
+                           next_step=NextStep("list_source", "on '.' to see its files"))
+    wanted = ".".join(("robosuite", *parts))
+    obj: griffe.Object = package.top
+    notes: list[str] = []
+    for name in parts:
+        if not (obj.is_module or obj.is_class):
+            raise NameNotFound(f"{obj.path} is a {_kind(obj)}, so it has no member {name!r}.",
+                               next_step=NextStep("read_source", f"on {obj.path!r} to read it whole"))
+        member = (obj.all_members if obj.is_class else obj.members).get(name)
+        if member is None:
+            refusal = package.refused.get(f"{obj.path}.{name}")
+            raise _fresh(refusal) if refusal else _name_not_found(package, root, wanted, obj, name)
+        if member.is_alias:
+            member, note = _follow(package, obj, name, member)
+            notes.append(note)
+        obj = member
+    if getattr(obj, "setter", None) is not None:
+        notes.append(f"Its setter is at line {obj.setter.lineno}.")
+    return obj, notes
+
+
+def _object_window(obj: griffe.Object, lines: list[str]) -> tuple[int, int]:
+    if obj.is_module:
+        return 1, max(len(lines), 1)
+    first = obj.lineno or 1
+    if "property" in obj.labels:
+        # griffe starts a property at its def line; the decorators above it belong to it.
+        while first > 1 and lines[first - 2].lstrip().startswith("@"):
+            first -= 1
+    return first, obj.endlineno or first
+
+
+# ---------------------------------------------------------------- reading
 
 
 def _numbered(number: int, line: str) -> str:
@@ -568,39 +469,35 @@ def _chunk(
     start_line: int | None,
     max_lines: int,
     kind: SourceKind,
-    found: _Found | None,
+    obj: griffe.Object | None = None,
+    notes: list[str] | tuple[()] = (),
 ) -> SourceChunk:
     total = len(lines)
     first, last = window
+    qualname = obj.path if obj is not None else None
     is_object = kind not in ("file", "module")
-    label = f"{kind} {'.'.join(found.qualname)}" if is_object and found else rel
+    # 'function Thing.Inner.deep': the object's name below its module.
+    label = f"{kind} {obj.path.removeprefix(obj.module.path + '.')}" if is_object and obj is not None else rel
     if total == 0:
-        return SourceChunk(
-            target=target, path=rel, kind=kind, qualified_name=found.dotted if found else None,
-            start_line=1, end_line=0, total_lines=0, text="", truncated=False, message=f"{rel} is empty.",
-        )
+        return SourceChunk(target=target, path=rel, kind=kind, qualified_name=qualname, start_line=1, end_line=0,
+                           total_lines=0, text="", truncated=False, message=f"{rel} is empty.")
     start = first if start_line is None else start_line
     if not isinstance(start, int) or not first <= start <= last:
         raise LineOutOfRange(f"start_line={start_line} is outside {label} (lines {first}-{last}); pass a start_line in that range")
-    limit = min(max(int(max_lines), 1), MAX_LINES)
-    stop = min(last, start + limit - 1)
+    stop = min(last, start + min(max(int(max_lines), 1), MAX_LINES) - 1)
     shown: list[str] = []
     size = 0
-    byte_capped = False
     for number in range(start, stop + 1):
         row = _numbered(number, lines[number - 1])
-        row_bytes = len(row.encode("utf-8")) + 1
-        if shown and size + row_bytes > MAX_TEXT_BYTES:
-            byte_capped = True
+        size += len(row.encode("utf-8")) + 1
+        if shown and size > MAX_TEXT_BYTES:
             break
         shown.append(row)
-        size += row_bytes
     end = start + len(shown) - 1
     truncated = end < last
     next_start = end + 1 if truncated else None
     if is_object:
-        lines_word = f"line {first}" if first == last else f"lines {first}-{last}"
-        where = f"{label}, {lines_word} of {rel} ({total} lines)"
+        where = f"{label}, {f'line {first}' if first == last else f'lines {first}-{last}'} of {rel} ({total} lines)"
         message = f"Showing {where}." if not truncated and start == first else f"Showing lines {start}-{end} of {where}."
         if truncated:
             message += f" Call {READ_TOOL} with the same target and start_line={next_start} for more."
@@ -608,18 +505,17 @@ def _chunk(
         message = f"Showing lines {start}-{end} of {total}."
         if truncated:
             message += f" Call {READ_TOOL} with start_line={next_start} for more."
-    if byte_capped:
+    if end < stop:
         message += f" (Stopped at the {MAX_TEXT_BYTES // 1000} KB text limit.)"
-    if found and found.notes:
-        message += " " + " ".join(dict.fromkeys(found.notes))
-    object_range = (first, last) if is_object else (None, None)
+    if notes:
+        message += " " + " ".join(dict.fromkeys(notes))
     return SourceChunk(
         target=target,
         path=rel,
         kind=kind,
-        qualified_name=found.dotted if found else None,
-        object_start_line=object_range[0],
-        object_end_line=object_range[1],
+        qualified_name=qualname,
+        object_start_line=first if is_object else None,
+        object_end_line=last if is_object else None,
         start_line=start,
         end_line=end,
         total_lines=total,
@@ -634,86 +530,124 @@ def read_source(target: str, start_line: int | None = None, max_lines: int = 200
     """Numbered source for a robosuite file path or dotted name (module, class, function, method, assignment).
 
     A dotted name returns exactly the object's lines, decorators included, following re-exports and
-    inherited methods; a path or module returns a page of at most `max_lines` (capped at 1000) lines.
+    inherited members; a path or module returns a page of at most `max_lines` (capped at 1000) lines.
     `root` replaces the installed package directory (tests use a fake tree).
     """
-    package = _package_root(root)
+    package_root = _package_root(root)
     cleaned = _clean_target(target)
-    if _looks_like_path(cleaned, package):
-        real = _contained_real_path(cleaned, package)
-        text = _read_text(real, cleaned, package)
-        lines = _split_lines(text)
-        rel = real.relative_to(package).as_posix()
-        return _chunk(target=cleaned, rel=rel, lines=lines, window=(1, max(len(lines), 1)),
-                      start_line=start_line, max_lines=max_lines, kind="file", found=None)
-    resolver = _Resolver(package, cleaned)
-    found = resolver.resolve(_dotted_parts(cleaned))
-    rel = found.module.path.relative_to(package).as_posix()
-    lines = found.module.lines
-    window = _span(found.node) if found.node is not None else (1, max(len(lines), 1))
-    return _chunk(target=cleaned, rel=rel, lines=lines, window=window, start_line=start_line,
-                  max_lines=max_lines, kind=_kind(found.node), found=found)
+    if _looks_like_path(cleaned, package_root):
+        real = _contained_real_path(cleaned, package_root)
+        lines = _split_lines(_read_text(real, cleaned, package_root))
+        return _chunk(target=cleaned, rel=_relative(real, package_root), lines=lines, window=(1, max(len(lines), 1)),
+                      start_line=start_line, max_lines=max_lines, kind="file")
+    package = _load_package(package_root, _tree_signature(package_root))
+    obj, notes = _resolve(package, package_root, cleaned)
+    lines = package.lines[Path(obj.filepath)]
+    return _chunk(target=cleaned, rel=_relative(Path(obj.filepath), package_root), lines=lines,
+                  window=_object_window(obj, lines), start_line=start_line, max_lines=max_lines, kind=_kind(obj),
+                  obj=obj, notes=notes)
+
+
+# ---------------------------------------------------------------- listing
+
+
+def _entry(path: Path, rel: str) -> SourceEntry | None:
+    """A listing entry for a real file or folder; symlinks and special files are left out, like the search does."""
+    try:
+        st = os.lstat(path)
+    except OSError:
+        return None
+    if stat.S_ISDIR(st.st_mode):
+        try:
+            count = len(_visible(os.listdir(path)))
+        except OSError:
+            count = None
+        return SourceEntry(path=rel + "/", kind="directory", entries=count)
+    if stat.S_ISREG(st.st_mode):
+        readable = path.suffix.lower() in TEXT_SUFFIXES and st.st_size <= MAX_FILE_BYTES
+        return SourceEntry(path=rel, kind="file", size_bytes=st.st_size, readable=readable)
+    return None
+
+
+def list_source(folder: str = "", recursive: bool = False, start: int = 1, max_entries: int = 200, *,
+                root: Path | None = None) -> SourceListing:
+    """The files and folders in a robosuite folder ('' for the package root), with sizes, a page at a time.
+
+    With `recursive`, every file below the folder instead of its direct entries. At most `max_entries` (capped
+    at 500) per page from the 1-based `start`.
+    """
+    package_root = _package_root(root)
+    cleaned = "." if isinstance(folder, str) and folder.strip() in ("", "/") else _clean_target(folder)
+    real = _contained_real_path(cleaned, package_root)
+    rel = _relative(real, package_root)
+    try:
+        st = os.stat(real)
+    except FileNotFoundError as exc:
+        raise _not_found(cleaned, real, package_root) from exc
+    except OSError as exc:
+        raise PathNotFound(f"{cleaned!r} cannot be resolved ({exc.strerror}); {_EXAMPLES}") from exc
+    if not stat.S_ISDIR(st.st_mode):
+        raise NotAFolder(f"{cleaned!r} is a {'file' if stat.S_ISREG(st.st_mode) else _file_kind(st.st_mode)}, not a folder.",
+                         next_step=NextStep("read_source", f"on {rel!r} to read it"))
+    prefix = rel + "/" if rel else ""
+    entries: list[SourceEntry] = []
+    if recursive:
+        for dirpath, dirnames, filenames in os.walk(real):
+            dirnames[:] = _visible(dirnames)
+            below = _relative(Path(dirpath), package_root)
+            for name in _visible(filenames):
+                entry = _entry(Path(dirpath) / name, f"{below}/{name}" if below else name)
+                if entry is not None and entry.kind == "file":
+                    entries.append(entry)
+        entries.sort(key=lambda e: e.path)
+    else:
+        for name in _visible(os.listdir(real)):
+            entry = _entry(real / name, prefix + name)
+            if entry is not None:
+                entries.append(entry)
+    first = max(int(start), 1)
+    page = entries[first - 1 : first - 1 + min(max(int(max_entries), 1), MAX_ENTRIES)]
+    last = first + len(page) - 1
+    truncated = last < len(entries)
+    what = f"{'files below' if recursive else 'entries in'} {rel or 'the package root'}"
+    if not entries:
+        message = f"No {what}."
+    elif first > len(entries):
+        message = f"start={first} is past the end: there are {len(entries)} {what}."
+    else:
+        message = f"Showing {first}-{last} of {len(entries)} {what}."
+    if truncated and page:
+        message += f" Call list_robosuite_source with start={last + 1} for more."
+    if page:
+        message += f" Read a file with {READ_TOOL}(target=path)" + ("." if recursive else ", or list a folder with recursive=true.")
+    return SourceListing(folder=rel, recursive=recursive, entries=page, total_entries=len(entries), start=first,
+                         next_start=last + 1 if truncated and page else None, truncated=truncated and bool(page),
+                         message=message)
 
 
 # ---------------------------------------------------------------- search
 
 
-def _backtracking_risk(items: object, in_repeat: bool) -> bool:
-    """True when a repeat sits inside an unbounded repeat, e.g. '(a+)+', the classic exponential case."""
-    for op, av in items:  # type: ignore[attr-defined]
-        name = getattr(op, "name", str(op))
-        if name in _REPEAT_OPS:
-            low, high, sub = av
-            if in_repeat and high > 1:
-                return True
-            if _backtracking_risk(sub, in_repeat or high > 100):
-                return True
-        elif name == "SUBPATTERN":
-            if _backtracking_risk(av[-1], in_repeat):
-                return True
-        elif name == "BRANCH":
-            if any(_backtracking_risk(branch, in_repeat) for branch in av[1]):
-                return True
-        elif name in ("ASSERT", "ASSERT_NOT"):
-            if _backtracking_risk(av[1], in_repeat):
-                return True
-        elif name == "ATOMIC_GROUP":
-            if _backtracking_risk(av, in_repeat):
-                return True
-        elif name == "GROUPREF_EXISTS":
-            if any(branch is not None and _backtracking_risk(branch, in_repeat) for branch in av[1:]):
-                return True
-    return False
-
-
-def _compile_pattern(pattern: object, regex: bool, case_sensitive: bool) -> re.Pattern[str]:
+def _compile_pattern(pattern: object, is_regex: bool, case_sensitive: bool) -> rx.Pattern:
     if not isinstance(pattern, str) or pattern == "":
         raise InvalidPattern("the search pattern is empty; give text such as 'def _check_success', or a regex with regex=true")
     if len(pattern) > MAX_PATTERN_CHARS:
         raise InvalidPattern(f"the search pattern is {len(pattern)} characters long (limit {MAX_PATTERN_CHARS}); search for a shorter, distinctive part")
     if "\x00" in pattern or "\n" in pattern or "\r" in pattern:
         raise InvalidPattern("the search pattern contains a NUL or newline; searches match within one line, so give a single-line pattern")
-    flags = 0 if case_sensitive else re.IGNORECASE
-    if not regex:
-        return re.compile(re.escape(pattern), flags)
+    flags = 0 if case_sensitive else rx.IGNORECASE
     try:
-        compiled = re.compile(pattern, flags)
-    except re.error as exc:
-        where = f" at position {exc.pos}" if exc.pos is not None else ""
-        raise InvalidPattern(f"invalid regex {pattern!r}: {exc.msg}{where}; fix it, or call {SEARCH_TOOL} with regex=false to search for the literal text") from exc
-    if _backtracking_risk(_sre_parse.parse(pattern, flags), in_repeat=False):
-        raise InvalidPattern(
-            f"regex {pattern!r} repeats a group that itself repeats (like '(a+)+'), which can take exponential time; "
-            "rewrite it without a quantifier inside a repeated group"
-        )
-    return compiled
+        return rx.compile(pattern if is_regex else rx.escape(pattern), flags)
+    except rx.error as exc:
+        raise InvalidPattern(f"invalid regex {pattern!r}: {exc}; fix it, or search for the literal text with regex=false") from exc
 
 
-def _clean_glob(path_glob: str | None) -> str | None:
+def _compile_glob(path_glob: str | None) -> tuple[str | None, wcglob.WcMatcher | None]:
+    """The glob relative to the package root and its matcher; '**' crosses folders, '*' does not."""
     if path_glob is None:
-        return None
+        return None, None
     if not isinstance(path_glob, str) or not path_glob.strip():
-        raise InvalidPattern("path_glob is empty; omit it to search .py files, or give one like 'environments/**/*.py' or '*.xml'")
+        raise InvalidPattern("path_glob is empty; omit it to search every text file, or give one like 'environments/**/*.py' or '*.xml'")
     glob = path_glob.strip()
     if len(glob) > MAX_GLOB_CHARS:
         raise InvalidPattern(f"path_glob is {len(glob)} characters long (limit {MAX_GLOB_CHARS}); give a shorter one like '*.xml'")
@@ -723,44 +657,39 @@ def _clean_glob(path_glob: str | None) -> str | None:
     if pure.is_absolute() or ".." in pure.parts or glob.startswith("~"):
         raise InvalidPattern(f"path_glob {glob!r} must be relative to the robosuite package, like 'environments/**/*.py'")
     if pure.parts and pure.parts[0] == "robosuite":
-        glob = PurePosixPath(*pure.parts[1:]).as_posix() if len(pure.parts) > 1 else "*"
-    return glob
+        glob = PurePosixPath(*pure.parts[1:]).as_posix() if len(pure.parts) > 1 else "**"
+    return glob, wcglob.compile(glob, flags=GLOB_FLAGS)
 
 
-def _glob_matches(rel: str, glob: str) -> bool:
-    if "/" not in glob:
-        return fnmatch.fnmatchcase(rel.rsplit("/", 1)[-1], glob)
-    # fnmatch's '*' already crosses '/', so '**/' only needs to also match zero directories.
-    return fnmatch.fnmatchcase(rel, glob) or fnmatch.fnmatchcase(rel, glob.replace("**/", ""))
-
-
-def _candidate_files(root: Path, glob: str | None) -> list[tuple[Path, str]]:
-    files: list[tuple[Path, str]] = []
+def _candidate_files(root: Path, matcher: wcglob.WcMatcher | None) -> list[str]:
+    files: list[str] = []
     for dirpath, dirnames, filenames in os.walk(root, followlinks=False):
-        dirnames[:] = sorted(d for d in dirnames if not d.startswith(".") and d != "__pycache__")
-        for name in sorted(filenames):
-            full = Path(dirpath) / name
-            rel = full.relative_to(root).as_posix()
-            suffix = full.suffix.lower()
-            if glob is None:
-                if suffix not in DEFAULT_SEARCH_SUFFIXES:
-                    continue
-            elif suffix not in TEXT_SUFFIXES or not _glob_matches(rel, glob):
-                continue
+        dirnames[:] = _visible(dirnames)
+        below = _relative(Path(dirpath), root)
+        for name in filenames:
+            rel = f"{below}/{name}" if below else name
             # Symlinks are skipped outright: out-links would escape, in-links would double count.
-            if full.is_symlink():
+            if PurePosixPath(name).suffix.lower() not in TEXT_SUFFIXES or os.path.islink(os.path.join(dirpath, name)):
                 continue
-            files.append((full, rel))
-    return sorted(files, key=lambda item: item[1])
+            if matcher is None or matcher.match(rel):
+                files.append(rel)
+    return sorted(files)
 
 
-def _hit_text(line: str, match: re.Match[str]) -> str:
+def _hit_text(line: str, match: rx.Match) -> str:
     line = line.rstrip()
     if len(line) <= MAX_HIT_CHARS:
         return line
     begin = max(0, min(match.start() - 100, len(line) - MAX_HIT_CHARS))
     snippet = line[begin : begin + MAX_HIT_CHARS - 2]
     return ("…" if begin else "") + snippet + ("…" if begin + len(snippet) < len(line) else "")
+
+
+def hit_block(hit: SourceHit) -> str:
+    """A hit as text: 'path:line: text' alone, or with its context lines around the hit line, marked '>'."""
+    if not hit.before and not hit.after:
+        return f"{hit.path}:{hit.line}: {hit.text}"
+    return "\n".join([f"{hit.path}:{hit.line}", *hit.before, f"{hit.line:>5}> {hit.text}", *hit.after])
 
 
 def search_source(
@@ -774,30 +703,29 @@ def search_source(
     root: Path | None = None,
     time_budget_s: float = SEARCH_BUDGET_S,
 ) -> SourceSearch:
-    """Search robosuite's .py files (or the text files `path_glob` selects) line by line for text or a regex.
+    """Search robosuite's text files (code, MJCF and configs; those `path_glob` selects) line by line.
 
-    Case-insensitive unless `case_sensitive`. Lists at most `max_hits` (capped at 1000) hits with `context`
-    (capped at 10) lines either side, counts every hit, and stops after `time_budget_s` seconds.
+    Text, or a regex with `regex`; case-insensitive unless `case_sensitive`. Lists at most `max_hits` (capped at
+    1000) hits with `context` (capped at 10) lines either side, counts every hit, and stops after `time_budget_s`
+    seconds. A regex still matching one line after MATCH_TIMEOUT_S is backtracking and is refused.
     """
-    package = _package_root(root)
+    package_root = _package_root(root)
     compiled = _compile_pattern(pattern, regex, case_sensitive)
-    glob = _clean_glob(path_glob)
+    glob, matcher = _compile_glob(path_glob)
     limit = min(max(int(max_hits), 1), MAX_HITS)
     around = min(max(int(context), 0), MAX_CONTEXT)
     deadline = time.monotonic() + max(float(time_budget_s), 0.0)
 
     hits: list[SourceHit] = []
-    total = 0
-    searched = 0
+    total = searched = 0
     timed_out = False
-    candidates = _candidate_files(package, glob)
-    for full, rel in candidates:
+    candidates = _candidate_files(package_root, matcher)
+    for rel in candidates:
         if time.monotonic() >= deadline:
             timed_out = True
             break
         try:
-            real = _contained_real_path(rel, package)
-            lines = _split_lines(_read_text(real, rel, package))
+            lines = _split_lines(_read_text(_contained_real_path(rel, package_root), rel, package_root))
         except SourceAccessError:
             continue  # unreadable files (binary, oversize, special) are simply not searched
         searched += 1
@@ -805,35 +733,40 @@ def search_source(
             if index % 2000 == 1999 and time.monotonic() >= deadline:
                 timed_out = True
                 break
-            match = compiled.search(line[:MAX_MATCHED_LINE_CHARS])
+            try:
+                match = compiled.search(line[:MAX_MATCHED_LINE_CHARS], timeout=MATCH_TIMEOUT_S)
+            except TimeoutError as exc:
+                raise InvalidPattern(
+                    f"regex {pattern!r} was still matching line {index + 1} of {rel} after {MATCH_TIMEOUT_S:g} s, so it "
+                    "backtracks catastrophically (a repeat over alternatives that overlap, like '(a|aa)+'); make the "
+                    "repeated part unambiguous, or search for literal text with regex=false"
+                ) from exc
             if match is None:
                 continue
             total += 1
             if len(hits) < limit:
                 lo, hi = max(0, index - around), min(len(lines), index + around + 1)
-                hits.append(
-                    SourceHit(
-                        path=rel,
-                        line=index + 1,
-                        text=_hit_text(line, match),
-                        before=[_numbered(n + 1, lines[n][:MAX_HIT_CHARS]) for n in range(lo, index)],
-                        after=[_numbered(n + 1, lines[n][:MAX_HIT_CHARS]) for n in range(index + 1, hi)],
-                    )
-                )
+                hits.append(SourceHit(
+                    path=rel,
+                    line=index + 1,
+                    text=_hit_text(line, match),
+                    before=[_numbered(n + 1, lines[n][:MAX_HIT_CHARS]) for n in range(lo, index)],
+                    after=[_numbered(n + 1, lines[n][:MAX_HIT_CHARS]) for n in range(index + 1, hi)],
+                ))
         if timed_out:
             break
 
-    files_with_hits = len({hit.path for hit in hits})
-    scope = f"path_glob {glob!r}" if glob else ".py files"
+    scope = f"path_glob {glob!r}" if glob else "text files"
     if total == 0 and not timed_out:
         if not candidates:
             message = f"No files match {scope}; searchable files end in {', '.join(sorted(TEXT_SUFFIXES))}."
         else:
-            message = f"No matches in {searched} {scope}; try a shorter pattern, regex=true, or path_glob='*.xml' for MJCF models."
+            message = f"No matches in {searched} {scope}; try a shorter pattern, regex=true, or another path_glob."
     else:
         message = f"{total} hit(s) in {searched} file(s) searched ({scope})."
         if total > len(hits):
-            message += f" Showing the first {len(hits)} (from {files_with_hits} file(s)); narrow the pattern or path_glob, or raise max_hits (up to {MAX_HITS})."
+            message += (f" Showing the first {len(hits)} (from {len({hit.path for hit in hits})} file(s)); narrow the "
+                        f"pattern or path_glob, or raise max_hits (up to {MAX_HITS}).")
         if hits:
             message += f" Read around a hit with {READ_TOOL}(target=path, start_line=line)."
     if timed_out:
