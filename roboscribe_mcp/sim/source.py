@@ -23,22 +23,9 @@ import griffe
 import regex as rx
 from wcmatch import glob as wcglob
 
-from roboscribe_mcp.errors import (
-    FileTooLarge,
-    InvalidPattern,
-    InvalidTarget,
-    LineOutOfRange,
-    NameNotFound,
-    NextStep,
-    NotAFile,
-    NotAFolder,
-    NotTextFile,
-    PathNotFound,
-    PathOutsidePackage,
-    RobosuiteNotFound,
-    SourceAccessError,
-    UnsupportedFileType,
-)
+from roboscribe_mcp.errors import (FileTooLarge, InvalidPattern, InvalidTarget, LineOutOfRange, NameNotFound, NextStep,
+                                   NotAFile, NotAFolder, NotTextFile, PathNotFound, PathOutsidePackage, RobosuiteNotFound,
+                                   SourceAccessError, UnsupportedFileType)
 from roboscribe_mcp.models.source import SourceChunk, SourceEntry, SourceHit, SourceKind, SourceListing, SourceSearch
 
 READ_TOOL = "read_robosuite_source"
@@ -160,7 +147,7 @@ def _contained_real_path(target: str, root: Path) -> Path:
 
 
 def _not_found(target: str, real: Path, root: Path) -> PathNotFound:
-    """PathNotFound naming the closest entries of the deepest folder that exists, and that folder's listing."""
+    """PathNotFound naming the closest entries in the deepest folder that exists, and pointing at its listing."""
     current = root
     for part in real.relative_to(root).parts:
         nxt = current / part
@@ -169,10 +156,7 @@ def _not_found(target: str, real: Path, root: Path) -> PathNotFound:
         current = nxt
     else:
         return PathNotFound(f"{target!r} cannot be resolved; {_EXAMPLES}")
-    try:
-        names = sorted(os.listdir(current))
-    except OSError:
-        names = []
+    names = _folder_names(current)
     folder = _relative(current, root)
     prefix = folder + "/" if folder else ""
     close = difflib.get_close_matches(real.relative_to(current).parts[0], names, n=MAX_SUGGESTIONS, cutoff=0.6)
@@ -182,19 +166,32 @@ def _not_found(target: str, real: Path, root: Path) -> PathNotFound:
 
 
 def _file_kind(mode: int) -> str:
-    if stat.S_ISDIR(mode):
-        return "directory"
-    if stat.S_ISFIFO(mode):
-        return "FIFO"
-    if stat.S_ISSOCK(mode):
-        return "socket"
-    if stat.S_ISCHR(mode) or stat.S_ISBLK(mode):
-        return "device"
-    return "special file"
+    kinds = ((stat.S_ISREG, "file"), (stat.S_ISFIFO, "FIFO"), (stat.S_ISSOCK, "socket"), (stat.S_ISCHR, "device"),
+             (stat.S_ISBLK, "device"))
+    return next((name for test, name in kinds if test(mode)), "special file")
 
 
 def _visible(names: list[str]) -> list[str]:
     return sorted(name for name in names if not name.startswith(".") and name != "__pycache__")
+
+
+def _folder_names(folder: Path) -> list[str]:
+    try:
+        return _visible(os.listdir(folder))
+    except OSError:
+        return []
+
+
+def _walk_files(root: Path, top: Path) -> list[str]:
+    """Paths relative to `root` of the regular files below `top`, sorted; symlinks are left out, since links out
+    would escape and links in would count twice."""
+    files = []
+    for dirpath, dirnames, filenames in os.walk(top):
+        dirnames[:] = _visible(dirnames)
+        below = _relative(Path(dirpath), root)
+        files += [f"{below}/{name}" if below else name for name in _visible(filenames)
+                  if not os.path.islink(os.path.join(dirpath, name))]
+    return sorted(files)
 
 
 def _read_text(real: Path, target: str, root: Path) -> str:
@@ -207,7 +204,7 @@ def _read_text(real: Path, target: str, root: Path) -> str:
         raise PathNotFound(f"{target!r} cannot be resolved ({exc.strerror}, e.g. a symlink loop); {_EXAMPLES}") from exc
     if stat.S_ISDIR(st.st_mode):
         rel = _relative(real, root)
-        names = _visible(os.listdir(real))
+        names = _folder_names(real)
         shown = ", ".join(repr(f"{rel}/{name}" if rel else name) for name in names[:8])
         hint = f"; it contains {shown}{f' and {len(names) - 8} more' if len(names) > 8 else ''}" if shown else ""
         raise NotAFile(f"{target!r} is a directory, not a regular file{hint}.",
@@ -255,26 +252,16 @@ def _split_lines(text: str) -> list[str]:
 class _Package:
     """robosuite's modules as griffe sees them, built from files read through the checks above."""
 
-    top: griffe.Module | None
+    top: griffe.Module
     lines: dict[Path, list[str]]
     refused: dict[str, SourceAccessError]  # dotted module name -> why its file was not read
     named: dict[str, list[griffe.Object]]  # lower-cased name -> every definition of that name
 
 
-def _tree_signature(root: Path) -> tuple[tuple[str, int, int, int], ...]:
+def _tree_signature(root: Path) -> tuple[tuple[str, int, int], ...]:
     """What the package's Python files look like on disk, so an edited tree is parsed again."""
-    entries = []
-    for dirpath, dirnames, filenames in os.walk(root):
-        dirnames[:] = _visible(dirnames)
-        for name in filenames:
-            if name.endswith(".py"):
-                path = os.path.join(dirpath, name)
-                try:
-                    st = os.lstat(path)
-                except OSError:
-                    continue
-                entries.append((path, st.st_mtime_ns, st.st_size, st.st_mode))
-    return tuple(sorted(entries))
+    stats = ((str(path), path.lstat()) for path in root.rglob("*.py"))
+    return tuple(sorted((path, st.st_mtime_ns, st.st_size) for path, st in stats))
 
 
 def _fresh(error: SourceAccessError) -> SourceAccessError:
@@ -284,7 +271,7 @@ def _fresh(error: SourceAccessError) -> SourceAccessError:
 
 @functools.lru_cache(maxsize=4)
 def _load_package(root: Path, signature: tuple) -> _Package:
-    """Parse every module of the package at `root` (~0.3 s for robosuite), once per version of its files."""
+    """Parse every module of the package at `root` (~0.3 s for robosuite) once per `signature` of its files."""
     collection = griffe.ModulesCollection()
     lines: dict[Path, list[str]] = {}
     refused: dict[str, SourceAccessError] = {}
@@ -312,37 +299,43 @@ def _load_package(root: Path, signature: tuple) -> _Package:
         return module
 
     def walk(module: griffe.Module, directory: Path, parts: tuple[str, ...]) -> None:
-        for entry in sorted(os.scandir(directory), key=lambda e: e.name):
-            name, rel = entry.name, "/".join((*parts, entry.name))
-            if entry.is_dir(follow_symlinks=False):
-                if name.isidentifier() and os.path.lexists(os.path.join(entry.path, "__init__.py")):
-                    package = visit((*parts, name), rel + "/__init__.py", module)
-                    if package is not None:
-                        walk(package, Path(entry.path), (*parts, name))
-            elif name.endswith(".py") and name != "__init__.py" and name[:-3].isidentifier():
-                visit((*parts, name[:-3]), rel, module)
-            elif entry.is_symlink() and name.isidentifier():
+        for name in _folder_names(directory):
+            path, rel = directory / name, "/".join((*parts, name))
+            if name.endswith(".py"):
+                if name != "__init__.py" and name[:-3].isidentifier():
+                    visit((*parts, name[:-3]), rel, module)
+            elif not name.isidentifier():
+                continue
+            elif path.is_symlink():
                 # A linked folder is never walked (no loops); one that leaves the package is refused by name.
                 try:
                     _contained_real_path(rel, root)
                 except PathOutsidePackage as exc:
                     refused[".".join(("robosuite", *parts, name))] = exc
+            elif path.is_dir() and os.path.lexists(path / "__init__.py"):
+                package = visit((*parts, name), rel + "/__init__.py", module)
+                if package is not None:
+                    walk(package, path, (*parts, name))
 
-    top = visit((), "__init__.py", None) if os.path.lexists(root / "__init__.py") else None
+    if not os.path.lexists(root / "__init__.py"):
+        raise NameNotFound("this package has no __init__.py at its root, so it has no dotted names; give a file path instead.",
+                           next_step=NextStep("list_source", "on '.' to see its files"))
+    top = visit((), "__init__.py", None)
+    if top is None:
+        raise _fresh(refused["robosuite"])
+    collection.set_member("robosuite", top)
+    walk(top, root, ())
+    loader = griffe.GriffeLoader(modules_collection=collection, allow_inspection=False)
+    loader.expand_exports(top)
+    loader.expand_wildcards(top, external=False)
     named: dict[str, list[griffe.Object]] = {}
-    if top is not None:
-        collection.set_member("robosuite", top)
-        walk(top, root, ())
-        loader = griffe.GriffeLoader(modules_collection=collection, allow_inspection=False)
-        loader.expand_exports(top)
-        loader.expand_wildcards(top, external=False)
-        pending = [top]
-        while pending:
-            for member in pending.pop().members.values():
-                if not member.is_alias:
-                    named.setdefault(member.name.lower(), []).append(member)
-                    if member.is_module or member.is_class:
-                        pending.append(member)
+    pending = [top]
+    while pending:
+        for member in pending.pop().members.values():
+            if not member.is_alias:
+                named.setdefault(member.name.lower(), []).append(member)
+                if member.is_module or member.is_class:
+                    pending.append(member)
     return _Package(top=top, lines=lines, refused=refused, named=named)
 
 
@@ -374,15 +367,13 @@ def _name_not_found(package: _Package, root: Path, wanted: str, owner: griffe.Ob
     """NameNotFound suggesting where the target's last name is defined, else the owner's closest members."""
     problem = f"{owner.path} has no {name!r}"
     last = wanted.rsplit(".", 1)[-1]
-    closest = sorted(package.named.get(last.lower(), []), key=lambda obj: -difflib.SequenceMatcher(None, obj.path, wanted).ratio())
-    # One suggestion per definition: a module linked in under two names holds the same lines twice.
-    unique: dict[tuple, griffe.Object] = {}
-    for obj in closest:
-        unique.setdefault((obj.filepath, obj.lineno), obj)
-    defined = list(unique.values())
+    defined: dict[tuple, griffe.Object] = {}
+    for obj in sorted(package.named.get(last.lower(), []), key=lambda o: -difflib.SequenceMatcher(None, o.path, wanted).ratio()):
+        # One suggestion per definition: a module linked in under two names holds the same lines twice.
+        defined.setdefault((obj.filepath, obj.lineno), obj)
     if defined:
         more = f" (defined in {len(defined)} places; these are the closest)" if len(defined) > MAX_SUGGESTIONS else ""
-        guesses = " or ".join(_where(obj, root) for obj in defined[:MAX_SUGGESTIONS])
+        guesses = " or ".join(_where(obj, root) for obj in list(defined.values())[:MAX_SUGGESTIONS])
         return NameNotFound(f"{problem}; did you mean {guesses}?{more}")
     members = (owner.all_members if owner.is_class else owner.members).keys()
     close = difflib.get_close_matches(name, list(members), n=MAX_SUGGESTIONS, cutoff=0.6)
@@ -413,13 +404,7 @@ def _follow(package: _Package, owner: griffe.Object, name: str, alias: griffe.Al
     return target, f"{here} is imported from {target.module.path}."
 
 
-def _resolve(package: _Package, root: Path, target: str) -> tuple[griffe.Object, list[str]]:
-    parts = _dotted_parts(target)
-    if package.top is None:
-        if "robosuite" in package.refused:
-            raise _fresh(package.refused["robosuite"])
-        raise NameNotFound("this package has no __init__.py at its root, so it has no dotted names; give a file path instead.",
-                           next_step=NextStep("list_source", "on '.' to see its files"))
+def _resolve(package: _Package, root: Path, parts: tuple[str, ...]) -> tuple[griffe.Object, list[str]]:
     wanted = ".".join(("robosuite", *parts))
     obj: griffe.Object = package.top
     notes: list[str] = []
@@ -460,18 +445,8 @@ def _numbered(number: int, line: str) -> str:
     return f"{number:>5}| {line}"
 
 
-def _chunk(
-    *,
-    target: str,
-    rel: str,
-    lines: list[str],
-    window: tuple[int, int],
-    start_line: int | None,
-    max_lines: int,
-    kind: SourceKind,
-    obj: griffe.Object | None = None,
-    notes: list[str] | tuple[()] = (),
-) -> SourceChunk:
+def _chunk(*, target: str, rel: str, lines: list[str], window: tuple[int, int], start_line: int | None,
+           max_lines: int, kind: SourceKind, obj: griffe.Object | None = None, notes: list[str] | tuple[()] = ()) -> SourceChunk:
     total = len(lines)
     first, last = window
     qualname = obj.path if obj is not None else None
@@ -509,21 +484,10 @@ def _chunk(
         message += f" (Stopped at the {MAX_TEXT_BYTES // 1000} KB text limit.)"
     if notes:
         message += " " + " ".join(dict.fromkeys(notes))
-    return SourceChunk(
-        target=target,
-        path=rel,
-        kind=kind,
-        qualified_name=qualname,
-        object_start_line=first if is_object else None,
-        object_end_line=last if is_object else None,
-        start_line=start,
-        end_line=end,
-        total_lines=total,
-        text="\n".join(shown),
-        truncated=truncated,
-        next_start_line=next_start,
-        message=message,
-    )
+    return SourceChunk(target=target, path=rel, kind=kind, qualified_name=qualname,
+                       object_start_line=first if is_object else None, object_end_line=last if is_object else None,
+                       start_line=start, end_line=end, total_lines=total, text="\n".join(shown), truncated=truncated,
+                       next_start_line=next_start, message=message)
 
 
 def read_source(target: str, start_line: int | None = None, max_lines: int = 200, *, root: Path | None = None) -> SourceChunk:
@@ -540,8 +504,9 @@ def read_source(target: str, start_line: int | None = None, max_lines: int = 200
         lines = _split_lines(_read_text(real, cleaned, package_root))
         return _chunk(target=cleaned, rel=_relative(real, package_root), lines=lines, window=(1, max(len(lines), 1)),
                       start_line=start_line, max_lines=max_lines, kind="file")
+    parts = _dotted_parts(cleaned)
     package = _load_package(package_root, _tree_signature(package_root))
-    obj, notes = _resolve(package, package_root, cleaned)
+    obj, notes = _resolve(package, package_root, parts)
     lines = package.lines[Path(obj.filepath)]
     return _chunk(target=cleaned, rel=_relative(Path(obj.filepath), package_root), lines=lines,
                   window=_object_window(obj, lines), start_line=start_line, max_lines=max_lines, kind=_kind(obj),
@@ -551,22 +516,19 @@ def read_source(target: str, start_line: int | None = None, max_lines: int = 200
 # ---------------------------------------------------------------- listing
 
 
-def _entry(path: Path, rel: str) -> SourceEntry | None:
-    """A listing entry for a real file or folder; symlinks and special files are left out, like the search does."""
+def _entry(root: Path, rel: str) -> SourceEntry | None:
+    """A listing entry for a real file or folder; symlinks and special files are left out, as the search leaves them."""
+    path = root / rel
     try:
         st = os.lstat(path)
     except OSError:
         return None
     if stat.S_ISDIR(st.st_mode):
-        try:
-            count = len(_visible(os.listdir(path)))
-        except OSError:
-            count = None
-        return SourceEntry(path=rel + "/", kind="directory", entries=count)
-    if stat.S_ISREG(st.st_mode):
-        readable = path.suffix.lower() in TEXT_SUFFIXES and st.st_size <= MAX_FILE_BYTES
-        return SourceEntry(path=rel, kind="file", size_bytes=st.st_size, readable=readable)
-    return None
+        return SourceEntry(path=rel + "/", kind="directory", entries=len(_folder_names(path)))
+    if not stat.S_ISREG(st.st_mode):
+        return None
+    readable = path.suffix.lower() in TEXT_SUFFIXES and st.st_size <= MAX_FILE_BYTES
+    return SourceEntry(path=rel, kind="file", size_bytes=st.st_size, readable=readable)
 
 
 def list_source(folder: str = "", recursive: bool = False, start: int = 1, max_entries: int = 200, *,
@@ -587,42 +549,24 @@ def list_source(folder: str = "", recursive: bool = False, start: int = 1, max_e
     except OSError as exc:
         raise PathNotFound(f"{cleaned!r} cannot be resolved ({exc.strerror}); {_EXAMPLES}") from exc
     if not stat.S_ISDIR(st.st_mode):
-        raise NotAFolder(f"{cleaned!r} is a {'file' if stat.S_ISREG(st.st_mode) else _file_kind(st.st_mode)}, not a folder.",
+        raise NotAFolder(f"{cleaned!r} is a {_file_kind(st.st_mode)}, not a folder.",
                          next_step=NextStep("read_source", f"on {rel!r} to read it"))
-    prefix = rel + "/" if rel else ""
-    entries: list[SourceEntry] = []
-    if recursive:
-        for dirpath, dirnames, filenames in os.walk(real):
-            dirnames[:] = _visible(dirnames)
-            below = _relative(Path(dirpath), package_root)
-            for name in _visible(filenames):
-                entry = _entry(Path(dirpath) / name, f"{below}/{name}" if below else name)
-                if entry is not None and entry.kind == "file":
-                    entries.append(entry)
-        entries.sort(key=lambda e: e.path)
-    else:
-        for name in _visible(os.listdir(real)):
-            entry = _entry(real / name, prefix + name)
-            if entry is not None:
-                entries.append(entry)
+    names = _walk_files(package_root, real) if recursive else [f"{rel}/{n}" if rel else n for n in _folder_names(real)]
+    entries = [entry for entry in (_entry(package_root, name) for name in names) if entry is not None]
     first = max(int(start), 1)
     page = entries[first - 1 : first - 1 + min(max(int(max_entries), 1), MAX_ENTRIES)]
     last = first + len(page) - 1
-    truncated = last < len(entries)
-    what = f"{'files below' if recursive else 'entries in'} {rel or 'the package root'}"
-    if not entries:
-        message = f"No {what}."
-    elif first > len(entries):
-        message = f"start={first} is past the end: there are {len(entries)} {what}."
+    what = f"{len(entries)} {'files below' if recursive else 'entries in'} {rel or 'the package root'}"
+    if not page:
+        message = f"Nothing to show at start={first}: there are {what}." if entries else f"There are {what}."
     else:
-        message = f"Showing {first}-{last} of {len(entries)} {what}."
-    if truncated and page:
-        message += f" Call list_robosuite_source with start={last + 1} for more."
-    if page:
-        message += f" Read a file with {READ_TOOL}(target=path)" + ("." if recursive else ", or list a folder with recursive=true.")
+        message = f"Showing {first}-{last} of {what}."
+        if last < len(entries):
+            message += f" Call list_robosuite_source with start={last + 1} for more."
+        message += f" Read a file with {READ_TOOL}(target=path)" + ("." if recursive else ", or list every file below with recursive=true.")
     return SourceListing(folder=rel, recursive=recursive, entries=page, total_entries=len(entries), start=first,
-                         next_start=last + 1 if truncated and page else None, truncated=truncated and bool(page),
-                         message=message)
+                         next_start=last + 1 if page and last < len(entries) else None,
+                         truncated=bool(page) and last < len(entries), message=message)
 
 
 # ---------------------------------------------------------------- search
@@ -662,18 +606,8 @@ def _compile_glob(path_glob: str | None) -> tuple[str | None, wcglob.WcMatcher |
 
 
 def _candidate_files(root: Path, matcher: wcglob.WcMatcher | None) -> list[str]:
-    files: list[str] = []
-    for dirpath, dirnames, filenames in os.walk(root, followlinks=False):
-        dirnames[:] = _visible(dirnames)
-        below = _relative(Path(dirpath), root)
-        for name in filenames:
-            rel = f"{below}/{name}" if below else name
-            # Symlinks are skipped outright: out-links would escape, in-links would double count.
-            if PurePosixPath(name).suffix.lower() not in TEXT_SUFFIXES or os.path.islink(os.path.join(dirpath, name)):
-                continue
-            if matcher is None or matcher.match(rel):
-                files.append(rel)
-    return sorted(files)
+    return [rel for rel in _walk_files(root, root)
+            if PurePosixPath(rel).suffix.lower() in TEXT_SUFFIXES and (matcher is None or matcher.match(rel))]
 
 
 def _hit_text(line: str, match: rx.Match) -> str:
@@ -746,13 +680,9 @@ def search_source(
             total += 1
             if len(hits) < limit:
                 lo, hi = max(0, index - around), min(len(lines), index + around + 1)
-                hits.append(SourceHit(
-                    path=rel,
-                    line=index + 1,
-                    text=_hit_text(line, match),
-                    before=[_numbered(n + 1, lines[n][:MAX_HIT_CHARS]) for n in range(lo, index)],
-                    after=[_numbered(n + 1, lines[n][:MAX_HIT_CHARS]) for n in range(index + 1, hi)],
-                ))
+                hits.append(SourceHit(path=rel, line=index + 1, text=_hit_text(line, match),
+                                      before=[_numbered(n + 1, lines[n][:MAX_HIT_CHARS]) for n in range(lo, index)],
+                                      after=[_numbered(n + 1, lines[n][:MAX_HIT_CHARS]) for n in range(index + 1, hi)]))
         if timed_out:
             break
 
@@ -774,15 +704,6 @@ def search_source(
             f" Stopped after the {time_budget_s:g} s time budget with {searched} of {len(candidates)} files searched, so counts are partial;"
             " narrow path_glob to search the rest."
         )
-    return SourceSearch(
-        pattern=pattern,
-        regex=regex,
-        case_sensitive=case_sensitive,
-        path_glob=glob,
-        hits=hits,
-        total_hits=total,
-        files_searched=searched,
-        truncated=total > len(hits) or timed_out,
-        timed_out=timed_out,
-        message=message,
-    )
+    return SourceSearch(pattern=pattern, regex=regex, case_sensitive=case_sensitive, path_glob=glob, hits=hits,
+                        total_hits=total, files_searched=searched, truncated=total > len(hits) or timed_out,
+                        timed_out=timed_out, message=message)
