@@ -14,7 +14,9 @@ import time
 from pathlib import Path
 
 import pytest
+from typer.testing import CliRunner
 
+from roboscribe_mcp.cli import app
 from roboscribe_mcp.errors import NotAFolder, RoboscribeError
 from roboscribe_mcp.server import text
 from roboscribe_mcp.sim.source import (
@@ -177,6 +179,33 @@ def test_hostile_target_is_refused_with_its_named_error(fake_root: Path, target:
     assert type(caught.value) is error
     assert isinstance(caught.value, RoboscribeError)
     assert "SECRET_TOKEN_OUTSIDE" not in str(caught.value)
+
+
+@pytest.mark.parametrize(
+    ("target", "error"),
+    [
+        ("robosuite.fifo", NotAFile),
+        ("robosuite.big", FileTooLarge),
+        ("robosuite.blob", NotTextFile),
+        ("robosuite.loop_a", PathNotFound),
+        ("robosuite.sub.rel_link", PathOutsidePackage),
+        ("robosuite.sub.dangling.x", PathOutsidePackage),
+        ("robosuite.link_dir_out.secret", PathOutsidePackage),
+        ("robosuite.dev_link", PathOutsidePackage),
+    ],
+)
+def test_dotted_name_of_a_refused_file_gets_that_files_refusal(fake_root: Path, target: str, error: type[SourceAccessError]) -> None:
+    # The module tree is built only from files that passed the path checks, so no FIFO or outside file is opened.
+    with pytest.raises(error) as caught:
+        read_source(target, root=fake_root)
+    assert type(caught.value) is error and "SECRET_TOKEN_OUTSIDE" not in str(caught.value)
+
+
+def test_dotted_name_in_a_tree_without_init_says_to_give_a_path(tmp_path: Path) -> None:
+    (tmp_path / "a.py").write_text("X = 1\n", encoding="utf-8")
+    with pytest.raises(NameNotFound) as caught:
+        read_source("robosuite.a.X", root=tmp_path)
+    assert caught.value.describe("mcp").endswith("give a file path instead. Call list_robosuite_source on '.' to see its files.")
 
 
 def test_refusal_of_an_escape_says_what_to_give_instead(fake_root: Path) -> None:
@@ -637,6 +666,17 @@ def test_nested_repetition_that_the_engine_matches_quickly_is_searched(tmp_path:
 def test_bad_pattern_or_glob_is_refused(fake_root: Path, pattern: str, kwargs: dict[str, str]) -> None:
     with pytest.raises(InvalidPattern):
         search_source(pattern, root=fake_root, **kwargs)
+
+
+def test_cli_lists_a_folder_and_searches_with_a_glob_and_context(fake_root: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr("roboscribe_mcp.sim.source.robosuite_root", lambda: fake_root)
+    runner = CliRunner()
+    listed = runner.invoke(app, ["source", "sub", "--list"])
+    assert listed.exit_code == 0 and "sub/a.py" in listed.stdout and "Showing 1-3 of 3 entries in sub." in listed.stderr
+    found = runner.invoke(app, ["source", "--search", "return 'a'", "--glob", "sub/*.py", "-C", "1"])
+    assert found.exit_code == 0 and found.stdout.splitlines() == ["sub/a.py:2", "    1| def a():", "    2>     return 'a'"]
+    refused = runner.invoke(app, ["source", "sub"])
+    assert refused.exit_code == 2 and "Run `roboscribe-mcp source FOLDER --list` on 'sub'" in " ".join(refused.stderr.split())
 
 
 def test_search_text_shows_the_context_lines_asked_for(tmp_path: Path) -> None:
