@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
-from roboscribe_mcp.models.eval import EpisodeResult
+from roboscribe_mcp.models.common import EnvConfig
+from roboscribe_mcp.models.eval import EpisodeResult, EvalRequest
 from roboscribe_mcp.sim import diagnostics
+from roboscribe_mcp.sim.registry import get_card, list_envs
 from roboscribe_mcp.sim.worker import Trace
 
 
@@ -101,3 +104,180 @@ def test_diagnosis_stays_bounded_with_many_failures():
                                       stats=[], clusters=clusters, sandbox_note="Sandbox: test")
     assert len(text) <= diagnostics.MAX_DIAGNOSIS_CHARS
     assert "exception x200" in text
+
+
+def _multi_trace(eef, objects: dict, phases, probes: dict | None = None, gripper=None) -> Trace:
+    eef = np.asarray(eef, float)
+    names = list(dict.fromkeys(phases))
+    n = len(eef)
+    return Trace(
+        actions=np.zeros((n, 7)), eef_pos=eef, eef_quat=np.zeros((n, 4)),
+        gripper=np.asarray(gripper if gripper is not None else np.full(n, 0.08), float), reward=np.zeros(n),
+        phase_ids=np.array([names.index(p) for p in phases], dtype=np.int16), phase_names=names,
+        objects={k: np.asarray(v, float) for k, v in objects.items()},
+        probes={k: np.asarray(v, float) for k, v in (probes or {}).items()},
+    )
+
+
+def _pick_place_four(n: int = 600):
+    """Milk carried to its bin and done by step 200; then the bread's descent stalls 13 cm above the bread."""
+    milk = np.tile([0.0, -0.2, 0.88], (n, 1))
+    milk[100:200] = np.linspace([0.0, -0.2, 0.95], [0.0, 0.16, 0.88], 100)
+    milk[200:] = [0.0, 0.16, 0.88]
+    bread = np.tile([0.15, -0.3, 0.845], (n, 1))
+    cereal = np.tile([0.05, -0.35, 0.9], (n, 1))
+    can = np.tile([0.2, -0.1, 0.86], (n, 1))
+    eef = milk + [0, 0, 0.06]
+    eef[200:260] = np.linspace(milk[200] + [0, 0, 0.1], bread[0] + [0, 0, 0.16], 60)
+    eef[260:] = bread[0] + [0, 0, 0.16]
+    probes = {f"{o}_{p}": np.zeros(n) for o in ("Milk", "Bread", "Cereal", "Can") for p in ("to_target_xy", "in_bin", "grasped")}
+    probes["Milk_in_bin"][200:] = 1
+    probes["Milk_grasped"][60:200] = 1
+    phases = ["reach"] * 50 + ["grasp"] * 20 + ["carry"] * 130 + ["reach"] * 60 + ["descend"] * (n - 260)
+    return _multi_trace(eef, {"Milk": milk, "Bread": bread, "Cereal": cereal, "Can": can}, phases, probes)
+
+
+def test_a_four_object_failure_names_the_object_not_yet_placed_not_the_first_one():
+    trace = _pick_place_four()
+    cls, evidence, _ = diagnostics.classify(_failed(trace), trace, horizon=1500, card=get_card("PickPlace"))
+    assert cls == "never_reached"
+    assert "where Bread can be held" in evidence and "Milk done from step 200" in evidence
+    assert "came no closer than 0.135 m" in evidence
+
+
+def test_the_approach_is_measured_to_the_grasp_height_not_the_centre():
+    milk = next(o for o in get_card("PickPlace").trace_objects if o.name == "Milk")
+    carton = np.array([[0.0, 0.0, 0.88]] * 2)
+    eef = carton + [[0, 0, 0.06], [0, 0, 0.15]]
+    gaps = diagnostics.grasp_gaps(eef, carton, milk)
+    assert gaps[0] == 0.0 and gaps[1] == pytest.approx(0.15 - milk.grasp_z[1])
+
+
+def test_a_phase_that_names_an_object_picks_that_object():
+    trace = _pick_place_four()
+    trace.phase_names = [p.replace("descend", "descend_to_cereal") for p in trace.phase_names]
+    picked, why = diagnostics.target_object(trace, get_card("PickPlace"), "descend_to_cereal", 260)
+    assert picked.name == "Cereal" and why == "named by phase 'descend_to_cereal'"
+
+
+def test_placing_objects_one_after_another_is_not_a_cycle():
+    trace = _pick_place_four()
+    cls, _, _ = diagnostics.classify(_failed(trace), trace, horizon=1500, card=get_card("PickPlace"))
+    assert cls != "cycled"
+
+
+def test_failed_grasps_that_loop_back_to_reach_are_a_cycle_and_say_where_the_object_went():
+    n = 300
+    cube = np.tile([0.0, 0.0, 0.82], (n, 1))
+    cube[250:] = [0.4, 0.5, 0.02]
+    eef = cube.copy()
+    eef[:250] = [0.0, 0.0, 0.82]
+    eef[250:] = [0.0, 0.0, 1.0]
+    phases = (["reach"] * 40 + ["grasp"] * 20 + ["lift"] * 20) * 3 + ["reach"] * 60
+    probes = {"cube_height": cube[:, 2] - 0.8, "cube_grasped": np.zeros(n), "gripper_to_cube": np.zeros(n)}
+    trace = _multi_trace(eef, {"cube": cube}, phases, probes)
+    cls, evidence, step = diagnostics.classify(_failed(trace), trace, horizon=300, card=get_card("Lift"))
+    assert cls == "cycled" and step == 80
+    assert "went round reach -> grasp -> lift and entered 'reach' 4 times" in evidence
+    assert "'grasp' visits lasted 20, 20, 20 steps" in evidence
+    assert "held (cube_grasped=1) during 0 of the 4 rounds" in evidence
+    assert "0.80 m below its start: it fell" in evidence
+
+
+def test_phase_statistics_give_visits_and_the_length_of_each():
+    phases = ["reach"] * 40 + (["grasp"] * 20 + ["lift"] * 10) * 5
+    trace = _trace(np.zeros((len(phases), 3)), np.zeros((len(phases), 3)), phases)
+    stats = {s.name: s for s in diagnostics.phase_statistics([_failed(trace)])}
+    assert (stats["grasp"].mean_visits, stats["grasp"].mean_visit_steps, stats["grasp"].mean_steps) == (5, 20, 100)
+    text = diagnostics.diagnosis_text(env="Lift", run_id="r", results=[_failed(trace)], succeeded=0, interval=(0, 0.8),
+                                      stats=list(stats.values()), clusters=[], sandbox_note="")
+    assert "reach 40, grasp 5.0 visits of 20 (100 in all), lift 5.0 visits of 10 (50 in all)" in text
+
+
+def _tool_hang_insert_stall(n: int = 500):
+    """The frame is held and lowered toward the mount; the insertion stops 17 cm short with the arm still pushing."""
+    base = np.tile([-0.08, 0.0, 0.806], (n, 1))
+    eef = np.tile([0.05, -0.2, 0.81], (n, 1))
+    eef[100:150] = np.linspace([0.05, -0.2, 0.81], [-0.03, 0.0, 1.2], 50)
+    eef[150:200] = np.linspace([-0.03, 0.0, 1.2], [-0.03, 0.0, 1.07], 50)
+    eef[200:] = [-0.03, 0.0, 1.07]
+    frame = eef - [0.05, 0.0, 0.0]
+    tool = np.tile([0.1, -0.1, 0.81], (n, 1))
+    tip = np.full(n, 0.3)
+    tip[150:200] = np.linspace(0.3, 0.17, 50)
+    tip[200:] = 0.17
+    probes = {"frame_tip_to_base": tip, "frame_assembled": np.zeros(n), "tool_hole_to_hook_end": np.full(n, 0.3),
+              "frame_grasped": np.r_[np.zeros(90), np.ones(n - 90)], "tool_grasped": np.zeros(n)}
+    phases = ["reach"] * 80 + ["grasp"] * 20 + ["carry"] * 50 + ["insert"] * (n - 150)
+    trace = _multi_trace(eef, {"base": base, "frame": frame, "tool": tool}, phases, probes)
+    trace.actions[150:, 2] = -0.5
+    return trace
+
+
+def test_a_stalled_insertion_reports_the_failing_phases_own_target_and_where_its_probe_stalled():
+    trace = _tool_hang_insert_stall()
+    cls, evidence, step = diagnostics.classify(_failed(trace), trace, horizon=500, card=get_card("ToolHang"))
+    assert cls == "stuck_in_phase" and step == 150
+    assert "working on frame (held at step 150 (frame_grasped=1))" in evidence
+    assert "frame_tip_to_base 0.300 at step 150, then stuck at 0.170 from step 198 to the end" in evidence
+    assert "the gripper stopped moving at step 198 at [-0.030, 0.000, 1.073]" in evidence and "something blocks it" in evidence
+    assert "m from base" not in evidence and "working on base" not in evidence
+
+
+def test_joints_at_their_limits_show_up_once_the_trace_records_them():
+    trace = _tool_hang_insert_stall()
+    trace.joint_pos = np.zeros((500, 2))
+    trace.joint_pos[:, 1] = 2.89
+    trace.joint_range = np.array([[-2.9, 2.9], [-2.9, 2.9]])
+    trace.joint_names = ["robot0_joint1", "robot0_joint7"]
+    _, evidence, _ = diagnostics.classify(_failed(trace), trace, horizon=500, card=get_card("ToolHang"))
+    assert "at its limit there: robot0_joint7 2.89 rad in [-2.90, 2.90]" in evidence
+
+
+def test_every_card_names_only_probes_the_card_records():
+    for name in [e.name for e in list_envs()]:
+        card = get_card(name)
+        for obj in card.trace_objects:
+            named = obj.probes + [p for p in (obj.grasped_probe, obj.done_probe) if p]
+            assert set(named) <= set(card.probes), (name, obj.name)
+            assert obj.grasp_z is None or obj.grasp_z[0] <= obj.grasp_z[1]
+
+
+_JOINTS = ["robot0_joint1", "gripper0_right_finger_joint1", "gripper0_right_finger_joint2", "Milk_joint0"]
+_BODIES = ["robot0_link1", "gripper0_right_leftfinger", "gripper0_right_rightfinger", "Milk_main"]
+_QPOSADR = np.array([0, 1, 2, 3])  # the free joint takes qpos 3..9
+_DOF_JNTID = np.array([0, 1, 2, 3, 3, 3, 3, 3, 3])
+
+
+def test_an_unstable_step_names_the_joint_mujoco_flagged_and_its_body():
+    qvel = np.array([0.1, 40.0, -38.0, 0, 0, 0, 0, 0, 0])
+    text = diagnostics.unstable_joint(57, joint_names=_JOINTS, joint_bodies=_BODIES, jnt_qposadr=_QPOSADR,
+                                      dof_jntid=_DOF_JNTID, warnings={"mjWARN_BADQACC": 2}, qvel_before=qvel)
+    assert text == ("step 57: the simulation went unstable at joint 'gripper0_right_finger_joint2' (body "
+                    "'gripper0_right_rightfinger'): MuJoCo found a non-finite or huge acceleration there and reset the "
+                    "simulation; at the start of that step it moved at 38 per s, and the fastest joint was "
+                    "'gripper0_right_finger_joint1' at 40 per s")
+
+
+def test_a_non_finite_position_without_a_warning_names_the_object_it_belongs_to():
+    qpos = np.zeros(10)
+    qpos[6] = np.nan
+    text = diagnostics.unstable_joint(3, joint_names=_JOINTS, joint_bodies=_BODIES, jnt_qposadr=_QPOSADR,
+                                      dof_jntid=_DOF_JNTID, qpos=qpos)
+    assert text == "step 3: the simulation went unstable at joint 'Milk_joint0' (body 'Milk_main'): its position became non-finite"
+
+
+def test_printed_output_that_was_cut_says_so_and_where_the_kept_part_is():
+    ep = EpisodeResult(index=2, seed=2, success=False, outcome="horizon", steps=5, output="x" * 8192, output_chars=20000)
+    text = diagnostics.printed_output_note(ep, "run1")
+    assert text.startswith("The policy printed 20000 characters in episode 2; only the first 8192 were kept (the rest "
+                           "is lost: pass output_limit, up to 65536, to keep more); the first 300 follow, and all 8192 "
+                           "kept are in the report resource roboscribe://runs/run1/report under episodes[2].output: xxx")
+
+
+def test_output_limit_is_bounded_and_reported_with_the_other_settings():
+    with pytest.raises(ValidationError, match="less than or equal to 65536"):
+        EvalRequest(config=EnvConfig(env="Lift"), output_limit=65537)
+    request = EvalRequest(config=EnvConfig(env="Lift"), success_hold=5, output_limit=20000)
+    assert request.settings().model_dump() == {"success_hold": 5, "step_timeout_s": 2.0, "import_timeout_s": 30.0,
+                                               "episode_timeout_s": 300.0, "output_limit": 20000}

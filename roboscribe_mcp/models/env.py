@@ -50,6 +50,18 @@ class TraceObject(BaseModel):
     name: str
     pos_key: str
     quat_key: str | None = None
+    graspable: bool = Field(True, description="False for what the robot never picks up (a fixed stand, the cube to stack on, a door)")
+    grasp_z: list[float] | None = Field(
+        None, description="[low, high]: heights of the eef site above pos_key's point at which the fingers hold the object, "
+                          "measured; the diagnosis measures the approach to this span, not to pos_key's point",
+    )
+    grasp_radius: float = Field(
+        0.0, ge=0, description="horizontal distance from pos_key's point to where the fingers close, for objects held off "
+                               "centre at any yaw (a nut's handle); 0 for objects held over their centre",
+    )
+    grasped_probe: str | None = Field(None, description="probe that reads 1 while the fingers hold this object")
+    done_probe: str | None = Field(None, description="probe that reads 1 once this object's part of the task is done")
+    probes: list[str] = Field(default_factory=list, description="probes that measure this object's progress toward its goal")
 
 
 class EnvCard(BaseModel):

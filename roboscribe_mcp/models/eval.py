@@ -28,6 +28,7 @@ FailureClass = Literal[
     "dropped",
     "placed_off_target",
     "stuck_in_phase",
+    "cycled",
     "timed_out",
     "exception",
     "invalid_action",
@@ -51,17 +52,31 @@ class PolicySource(BaseModel):
         return hashlib.sha256(self.code.encode("utf-8")).hexdigest()
 
 
-class EvalRequest(BaseModel):
+OUTPUT_LIMIT_DEFAULT = 8192
+OUTPUT_LIMIT_MAX = 65536
+
+
+class EvalSettings(BaseModel):
+    """The evaluation settings besides the env and the seeds that decide an outcome: reported with every run."""
+
+    success_hold: int = Field(1, ge=1, le=200, description="success counts once held this many consecutive steps")
+    step_timeout_s: float = Field(2.0, gt=0, le=60, description="seconds get_action may take for one step")
+    import_timeout_s: float = Field(30.0, gt=0, le=300, description="seconds the policy module may take to import")
+    episode_timeout_s: float = Field(300.0, gt=0, le=3600, description="wall-clock budget of one episode")
+    output_limit: int = Field(
+        OUTPUT_LIMIT_DEFAULT, ge=0, le=OUTPUT_LIMIT_MAX,
+        description=f"characters of the policy's printed output kept per episode (at most {OUTPUT_LIMIT_MAX}); "
+                    "the rest is counted, not kept",
+    )
+
+
+class EvalRequest(EvalSettings):
     """How to evaluate a policy: where, over which seeds, with which limits and media."""
 
     config: EnvConfig
     episodes: int = Field(10, ge=1, le=1000)
     seeds: list[int] | None = Field(None, description="explicit seeds; default seed_start .. seed_start+episodes-1")
     seed_start: int = Field(0, ge=0)
-    success_hold: int = Field(1, ge=1, le=200, description="success counts once held this many consecutive steps")
-    step_timeout_s: float = Field(2.0, gt=0, le=60)
-    import_timeout_s: float = Field(30.0, gt=0, le=300)
-    episode_timeout_s: float = Field(300.0, gt=0, le=3600)
     frames: bool = Field(False, description="render a contact sheet of key frames of one episode after the run")
     frames_episode: int | None = Field(None, description="episode index for the contact sheet; default the first failure, else 0")
     video_episodes: list[int] = Field(default_factory=list, description="episode indices to render as mp4")
@@ -71,6 +86,10 @@ class EvalRequest(BaseModel):
         if self.seeds:
             return list(self.seeds)
         return list(range(self.seed_start, self.seed_start + self.episodes))
+
+    def settings(self) -> EvalSettings:
+        """The request's evaluation settings, for the report."""
+        return EvalSettings.model_validate(self.model_dump(include=set(EvalSettings.model_fields)))
 
 
 class PhaseSpan(BaseModel):
@@ -105,15 +124,19 @@ class EpisodeResult(BaseModel):
     phases: list[PhaseSpan] = Field(default_factory=list)
     final_phase: str | None = None
     probes_final: dict[str, float] = Field(default_factory=dict)
-    output: str = Field("", description="what the policy printed (first 8 KB)")
-    output_chars: int = 0
+    output: str = Field("", description="the start of what the policy printed, up to the request's output_limit characters")
+    output_chars: int = Field(0, description="characters the policy printed in all; more than len(output) when cut")
     sim_seconds: float = 0.0
 
 
 class PhaseStat(BaseModel):
+    """One phase over all episodes: how often it was entered and how long each visit lasted."""
+
     name: str
     episodes_entered: int
-    mean_steps: float
+    mean_steps: float = Field(description="mean steps per entering episode, all visits together")
+    mean_visits: float = Field(1.0, description="mean visits per entering episode (entering the phase again counts anew)")
+    mean_visit_steps: float = Field(0.0, description="mean length of one visit, in steps")
     success_mean_steps: float | None = None
     failed_stuck_here: int = Field(0, description="failed episodes that ended in this phase")
 
@@ -143,6 +166,7 @@ class EvalReport(BaseModel):
 
     run_id: str
     config: EnvConfig
+    settings: EvalSettings | None = Field(None, description="success_hold, timeouts and output_limit of the run")
     policy_sha256: str
     policy_filename: str
     seeds: list[int]

@@ -7,17 +7,28 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
+from collections.abc import Sequence
 
 import numpy as np
 
-from roboscribe_mcp.models.eval import EpisodeResult, FailureCluster, PhaseSpan, PhaseStat
+from roboscribe_mcp.models.env import EnvCard, TraceObject
+from roboscribe_mcp.models.eval import OUTPUT_LIMIT_MAX, EpisodeResult, FailureCluster, PhaseSpan, PhaseStat
 from roboscribe_mcp.sim.worker import Trace
 
 REACH_M = 0.05
 MOVED_M = 0.01
 LIFTED_M = 0.03
 STUCK_FRACTION = 0.4
+# An object that ends this far below its start fell off the table or out of its bin.
+FELL_M = 0.1
+# A series "stalls" once it stays within this band (or this share of its range) of its last value for the rest of the phase.
+STALL_BAND = 0.003
+STALL_FRACTION = 0.02
+STALL_MIN_STEPS = 20
+COMMANDED_MOTION = 0.05
+JOINT_LIMIT_FRACTION = 0.02
 MAX_DIAGNOSIS_CHARS = 6000
+OUTPUT_EXCERPT_CHARS = 300
 
 _OUTCOME_CLASS = {
     "exception": "exception",
@@ -57,8 +68,178 @@ def _declares_phases(spans: list[PhaseSpan]) -> bool:
     return any(span.name != "-" for span in spans)
 
 
-def classify(result: EpisodeResult, trace: Trace | None, horizon: int) -> tuple[str | None, str | None, int | None]:
-    """(failure class, evidence, step) of a failed episode; (None, None, None) for a success."""
+def _objects(trace: Trace, card: EnvCard | None) -> list[TraceObject]:
+    """The traced objects with what the card says about them, in card order; bare entries without a card."""
+    declared = {o.name: o for o in card.trace_objects} if card is not None else {}
+    ordered = [declared[name] for name in declared if name in trace.objects]
+    ordered += [TraceObject(name=name, pos_key=f"{name}_pos") for name in trace.objects if name not in declared]
+    return ordered
+
+
+def grasp_gaps(eef: np.ndarray, positions: np.ndarray, spec: TraceObject) -> np.ndarray:
+    """Per step, how far the eef is from where the object can be held: its grasp_z span and grasp_radius disc."""
+    low, high = spec.grasp_z if spec.grasp_z else (0.0, 0.0)
+    rel = eef - positions
+    vertical = np.maximum(0.0, np.maximum(low - rel[:, 2], rel[:, 2] - high))
+    horizontal = np.maximum(0.0, np.linalg.norm(rel[:, :2], axis=1) - spec.grasp_radius)
+    return np.hypot(vertical, horizontal)
+
+
+def _where(spec: TraceObject) -> str:
+    if spec.grasp_z or spec.grasp_radius:
+        return f"where {spec.name} can be held"
+    return spec.name
+
+
+def _probe(trace: Trace, name: str | None, t: int) -> float | None:
+    values = trace.probes.get(name) if name else None
+    if values is None or values.size == 0:
+        return None
+    return float(values[min(max(t, 0), values.size - 1)])
+
+
+def _done_steps(trace: Trace, objects: list[TraceObject]) -> dict[str, int]:
+    """Object name -> the step its done probe last turned on, for the objects done at the end."""
+    out = {}
+    for spec in objects:
+        values = trace.probes.get(spec.done_probe) if spec.done_probe else None
+        if values is not None and values.size and values[-1] > 0.5:
+            off = np.flatnonzero(values <= 0.5)
+            out[spec.name] = int(off[-1]) + 1 if off.size else 0
+    return out
+
+
+def _named_in(phase: str, spec: TraceObject, card: EnvCard | None) -> int:
+    """Length of the longest name or alias of the object found in the phase name (0 when none is)."""
+    words = [spec.name]
+    if card is not None:
+        words += next((o.aliases for o in card.objects if o.name == spec.name), [])
+    phase = phase.lower()
+    return max((len(w) for w in words if w and w.lower() in phase), default=0)
+
+
+def target_object(trace: Trace, card: EnvCard | None, phase: str | None, step: int) -> tuple[TraceObject, str] | None:
+    """The object the failing phase works on, and why that one: named by the phase, held, or the first not yet done."""
+    objects = _objects(trace, card)
+    if not objects:
+        return None
+    graspable = [o for o in objects if o.graspable] or objects
+    if phase and phase != "-":
+        named = max(graspable, key=lambda o: _named_in(phase, o, card))
+        if _named_in(phase, named, card):
+            return named, f"named by phase {phase!r}"
+    held = [o for o in graspable if (_probe(trace, o.grasped_probe, step) or 0.0) > 0.5]
+    if held:
+        return held[0], f"held at step {step} ({held[0].grasped_probe}=1)"
+    done = _done_steps(trace, objects)
+    pending = [o for o in graspable if o.name not in done]
+    if done and pending:
+        return pending[0], "the first object not yet done (" + ", ".join(f"{n} done from step {t}" for n, t in done.items()) + ")"
+    return (pending or graspable)[0], ""
+
+
+def phase_visits(spans: list[PhaseSpan]) -> dict[str, list[PhaseSpan]]:
+    """Each phase's visits in order: entering a phase again counts as a new visit."""
+    visits: dict[str, list[PhaseSpan]] = defaultdict(list)
+    for span in spans:
+        visits[span.name].append(span)
+    return visits
+
+
+def _cycle(spans: list[PhaseSpan], since: int) -> tuple[list[str], list[PhaseSpan]] | None:
+    """(the phases of a repeated loop, the visits of the phase that opens it) among the spans from step `since`."""
+    recent = [s for s in spans if s.start >= since and s.name != "-"]
+    visits = phase_visits(recent)
+    repeated = [s for s in recent if len(visits[s.name]) > 1]
+    if not repeated:
+        return None
+    opener = visits[repeated[0].name]
+    loop = [s.name for s in recent if opener[0].start <= s.start < opener[1].start]
+    return loop, opener
+
+
+def _where_it_ended(spec: TraceObject, positions: np.ndarray, gaps: np.ndarray) -> str:
+    drop = positions[0, 2] - positions[-1, 2]
+    text = (f"{spec.name} ended at {_fmt(positions[-1])}, {np.linalg.norm(positions[-1] - positions[0]):.3f} m from where "
+            f"it started and {gaps[-1]:.3f} m from the gripper")
+    if drop > FELL_M:
+        text += f", {drop:.2f} m below its start: it fell (off the table or out of its bin)"
+    return text
+
+
+def _stall(values: np.ndarray, start: int) -> int | None:
+    """First step from which a series stays within a small band of its last value to the end; None if it kept changing."""
+    window = values[start:]
+    if window.size < STALL_MIN_STEPS:
+        return None
+    band = max(STALL_BAND, STALL_FRACTION * float(np.ptp(values)))
+    moving = np.flatnonzero(np.abs(window - window[-1]) > band)
+    first = int(moving[-1]) + 1 if moving.size else 0
+    if window.size - first < STALL_MIN_STEPS:
+        return None
+    return start + first
+
+
+def _progress_note(trace: Trace, spec: TraceObject, start: int) -> str:
+    """The object's progress probes from `start` on: their value there, where they stalled, their value at the end."""
+    parts = []
+    for name in spec.probes:
+        values = trace.probes.get(name)
+        if values is None or values.size <= start:
+            continue
+        text = f"{name} {values[start]:.3f} at step {start}"
+        stalled = _stall(values, start)
+        if stalled is not None and stalled > start:
+            text += f", then stuck at {values[-1]:.3f} from step {stalled} to the end"
+        elif stalled == start:
+            text += " and unchanged to the end"
+        else:
+            text += f", {values[-1]:.3f} at the end"
+        parts.append(text)
+    return "; ".join(parts)
+
+
+def _eef_stall_note(trace: Trace, start: int) -> str:
+    eef = trace.eef_pos
+    if eef.shape[0] <= start:
+        return ""
+    drift = np.linalg.norm(eef[start:] - eef[-1], axis=1)
+    moving = np.flatnonzero(drift > STALL_BAND)
+    first = start + (int(moving[-1]) + 1 if moving.size else 0)
+    if eef.shape[0] - first < STALL_MIN_STEPS:
+        return ""
+    commanded = np.abs(trace.actions[first:, :3]).mean() if trace.actions.shape[1] >= 3 else 0.0
+    text = f"the gripper stopped moving at step {first} at {_fmt(eef[first])}"
+    if commanded > COMMANDED_MOTION:
+        text += f" while the policy still commanded motion (mean |dx,dy,dz| {commanded:.2f}): something blocks it"
+    return text + _robot_note(trace, first)
+
+
+def _robot_note(trace: Trace, t: int) -> str:
+    """Joints at their limits at step t, once the trace records joint positions and ranges (optional columns)."""
+    joints, ranges = getattr(trace, "joint_pos", None), getattr(trace, "joint_range", None)
+    if joints is None or ranges is None or joints.shape[0] <= t:
+        return ""
+    names = getattr(trace, "joint_names", None) or [f"joint {i}" for i in range(joints.shape[1])]
+    low, high = np.asarray(ranges)[:, 0], np.asarray(ranges)[:, 1]
+    margin = JOINT_LIMIT_FRACTION * (high - low)
+    at_limit = [i for i in range(joints.shape[1]) if joints[t, i] <= low[i] + margin[i] or joints[t, i] >= high[i] - margin[i]]
+    if not at_limit:
+        return ""
+    return "; at its limit there: " + ", ".join(f"{names[i]} {joints[t, i]:.2f} rad in [{low[i]:.2f}, {high[i]:.2f}]" for i in at_limit)
+
+
+def _visit_lengths(visits: list[PhaseSpan]) -> str:
+    return ", ".join(f"{v.start}-{v.end}" for v in visits[:8]) + (" ..." if len(visits) > 8 else "")
+
+
+def classify(result: EpisodeResult, trace: Trace | None, horizon: int,
+             card: EnvCard | None = None) -> tuple[str | None, str | None, int | None]:
+    """(failure class, evidence, step) of a failed episode; (None, None, None) for a success.
+
+    The evidence is about the object the failing phase works on (see target_object), measured to where it can
+    be held (the card's grasp_z and grasp_radius), with its progress probes at the failure point.
+    """
     if result.success:
         return None, None, None
     if result.outcome in _OUTCOME_CLASS:
@@ -69,82 +250,118 @@ def classify(result: EpisodeResult, trace: Trace | None, horizon: int) -> tuple[
     if trace is None or trace.actions.shape[0] == 0:
         return "timed_out", "the episode ran no steps", 0
     spans = phase_spans(trace)
-    phase_note = ""
-    if _declares_phases(spans):
-        last = spans[-1]
-        phase_note = f"; final phase {last.name!r} from step {last.start} ({last.steps} steps)"
-    if trace.objects:
-        name, positions = next(iter(trace.objects.items()))
-        gaps = np.linalg.norm(trace.eef_pos - positions, axis=1)
-        closest = int(np.argmin(gaps))
-        moved = np.linalg.norm(positions - positions[0], axis=1)
-        rise = positions[:, 2] - positions[0, 2]
-        peak = int(np.argmax(rise))
-        if gaps[closest] > REACH_M:
-            return ("never_reached",
-                    f"the gripper came no closer than {gaps[closest]:.3f} m to {name} (step {closest}, "
-                    f"eef {_fmt(trace.eef_pos[closest])}, {name} {_fmt(positions[closest])}){phase_note}", closest)
-        if _declares_phases(spans) and spans[-1].steps > STUCK_FRACTION * horizon:
-            last = spans[-1]
-            return ("stuck_in_phase",
-                    f"stuck in phase {last.name!r} for {last.steps} steps from step {last.start}; there the gripper was "
-                    f"{gaps[last.start]:.3f} m from {name} and at the end {gaps[-1]:.3f} m, gripper opening {trace.gripper[-1]:.3f}",
-                    last.start)
-        if rise[peak] > LIFTED_M and rise[-1] < rise[peak] - LIFTED_M and gaps[-1] > REACH_M:
-            fall = peak + int(np.argmax(rise[peak:] < rise[peak] - LIFTED_M))
-            return ("dropped",
-                    f"{name} rose {rise[peak]:.3f} m by step {peak}, then fell from step {fall} "
-                    f"(gripper opening {trace.gripper[fall]:.3f}); it ended {gaps[-1]:.3f} m from the gripper{phase_note}", fall)
-        if moved.max() < MOVED_M:
-            return ("grasp_missed",
-                    f"the gripper reached {gaps[closest]:.3f} m from {name} at step {closest} (opening {trace.gripper[closest]:.3f}) "
-                    f"but {name} never moved more than {moved.max():.3f} m{phase_note}", closest)
-        if moved[-1] > LIFTED_M:
-            return ("placed_off_target",
-                    f"{name} was moved {moved[-1]:.3f} m and ended at {_fmt(positions[-1])} without meeting the success "
-                    f"criterion{_probe_note(result)}{phase_note}", len(positions) - 1)
-    if _declares_phases(spans) and spans[-1].steps > STUCK_FRACTION * horizon:
-        last = spans[-1]
-        return "stuck_in_phase", f"stuck in phase {last.name!r} for {last.steps} steps from step {last.start}{_probe_note(result)}", last.start
-    return "timed_out", f"reached the horizon ({horizon} steps) without success{_probe_note(result)}{phase_note}", horizon - 1
+    phased = _declares_phases(spans)
+    last = spans[-1]
+    phase_note = f"; final phase {last.name!r} from step {last.start} ({last.steps} steps)" if phased else ""
+    objects = _objects(trace, card)
+    done = _done_steps(trace, objects)
+    since = max(done.values(), default=0)
+    cycle = _cycle(spans, since) if phased else None
+    picked = target_object(trace, card, last.name if phased else None, last.start if phased else trace.actions.shape[0] - 1)
+    if picked is None:
+        if phased and last.steps > STUCK_FRACTION * horizon:
+            return "stuck_in_phase", f"stuck in phase {last.name!r} for {last.steps} steps from step {last.start}{_probe_note(trace, last.start)}", last.start
+        return "timed_out", f"reached the horizon ({horizon} steps) without success{_probe_note(trace, horizon - 1)}{phase_note}", horizon - 1
+    spec, why = picked
+    name = spec.name
+    positions = trace.objects[name]
+    about = f"{name} ({why})" if why else name
+    gaps = grasp_gaps(trace.eef_pos, positions, spec)
+    window = gaps[since:] if since < gaps.size else gaps
+    closest = since + int(np.argmin(window)) if since < gaps.size else int(np.argmin(gaps))
+    moved = np.linalg.norm(positions - positions[0], axis=1)
+    rise = positions[:, 2] - positions[0, 2]
+    peak = int(np.argmax(rise))
+    held = trace.probes.get(spec.grasped_probe) if spec.grasped_probe else None
+    if gaps[closest] > REACH_M and spec.graspable:
+        return ("never_reached",
+                f"the gripper came no closer than {gaps[closest]:.3f} m to {_where(spec)} (step {closest}, eef "
+                f"{_fmt(trace.eef_pos[closest])}, {name} {_fmt(positions[closest])}); working on {about}{phase_note}", closest)
+    if cycle is not None:
+        loop, opener = cycle
+        parts = [f"the policy went round {' -> '.join(loop)} and entered {opener[0].name!r} {len(opener)} times "
+                 f"(steps {_visit_lengths(opener)}) without finishing {name}"]
+        for phase_name, visits in phase_visits([s for s in spans if s.start >= opener[0].start]).items():
+            if len(visits) > 1 and phase_name != opener[0].name:
+                parts.append(f"{phase_name!r} visits lasted {', '.join(str(v.steps) for v in visits[:8])} steps")
+        if held is not None:
+            caught = sum(float(held[v.start:v.end].max(initial=0.0)) > 0.5 for v in opener)
+            parts.append(f"{name} was held ({spec.grasped_probe}=1) during {caught} of the {len(opener)} rounds")
+        parts.append(_where_it_ended(spec, positions, gaps))
+        return "cycled", "; ".join(parts), opener[1].start
+    if phased and last.steps > STUCK_FRACTION * horizon:
+        notes = [f"stuck in phase {last.name!r} for {last.steps} steps from step {last.start}, working on {about}",
+                 f"the gripper was {gaps[last.start]:.3f} m from {_where(spec)} there and {gaps[-1]:.3f} m at the end, "
+                 f"gripper opening {trace.gripper[-1]:.3f}"]
+        if held is not None:
+            notes.append(f"{spec.grasped_probe} {held[last.start]:.0f} at step {last.start}, {held[-1]:.0f} at the end")
+        notes += [n for n in (_progress_note(trace, spec, last.start), _eef_stall_note(trace, last.start)) if n]
+        return "stuck_in_phase", "; ".join(notes), last.start
+    if rise[peak] > LIFTED_M and rise[-1] < rise[peak] - LIFTED_M and gaps[-1] > REACH_M:
+        fall = peak + int(np.argmax(rise[peak:] < rise[peak] - LIFTED_M))
+        return ("dropped",
+                f"{name} rose {rise[peak]:.3f} m by step {peak}, then fell from step {fall} (gripper opening "
+                f"{trace.gripper[fall]:.3f}, phase {trace.phase_names[trace.phase_ids[fall]]!r}); "
+                f"{_where_it_ended(spec, positions, gaps)}{phase_note}", fall)
+    if moved.max() < MOVED_M:
+        never_held = f"; {spec.grasped_probe} never read 1" if held is not None and held.max(initial=0.0) < 0.5 else ""
+        return ("grasp_missed",
+                f"the gripper reached {gaps[closest]:.3f} m from {_where(spec)} at step {closest} (opening "
+                f"{trace.gripper[closest]:.3f}) but {name} never moved more than {moved.max():.3f} m{never_held}; "
+                f"working on {about}{phase_note}", closest)
+    progress = _progress_note(trace, spec, last.start if phased else 0)
+    if moved[-1] > LIFTED_M:
+        return ("placed_off_target",
+                f"{name} was moved {moved[-1]:.3f} m and ended at {_fmt(positions[-1])} without meeting the success "
+                f"criterion{'; ' + progress if progress else _probe_note(trace, len(positions) - 1)}{phase_note}", len(positions) - 1)
+    return ("timed_out", f"reached the horizon ({horizon} steps) without success, working on {about}"
+            f"{'; ' + progress if progress else _probe_note(trace, horizon - 1)}{phase_note}", horizon - 1)
 
 
 def _fmt(vec: np.ndarray) -> str:
     return "[" + ", ".join(f"{x:.3f}" for x in vec) + "]"
 
 
-def _probe_note(result: EpisodeResult) -> str:
-    if not result.probes_final:
+def _probe_note(trace: Trace, t: int) -> str:
+    """Every probe at step t and at the end."""
+    if not trace.probes:
         return ""
-    return "; at the end " + ", ".join(f"{k}={v:.3f}" for k, v in result.probes_final.items())
+    end = trace.actions.shape[0] - 1
+    t = min(max(t, 0), end)
+    at = ", ".join(f"{k}={v[t]:.3f}" for k, v in trace.probes.items() if v.size)
+    if t == end:
+        return f"; at the end {at}"
+    return f"; at step {t} {at}; at the end " + ", ".join(f"{k}={v[-1]:.3f}" for k, v in trace.probes.items() if v.size)
 
 
 def phase_statistics(results: list[EpisodeResult]) -> list[PhaseStat]:
-    """How long each phase took, overall and in successful episodes, and where failures ended."""
-    durations: dict[str, list[int]] = defaultdict(list)
-    success_durations: dict[str, list[int]] = defaultdict(list)
-    entered: dict[str, set[int]] = defaultdict(set)
+    """How often each phase was entered and how long each visit took, overall and in successes, and where failures ended."""
+    totals: dict[str, list[int]] = defaultdict(list)
+    visit_counts: dict[str, list[int]] = defaultdict(list)
+    visit_lengths: dict[str, list[int]] = defaultdict(list)
+    success_totals: dict[str, list[int]] = defaultdict(list)
     stuck: dict[str, int] = defaultdict(int)
     order: list[str] = []
     for ep in results:
-        per_phase: dict[str, int] = defaultdict(int)
-        for span in ep.phases:
-            if span.name not in order:
-                order.append(span.name)
-            per_phase[span.name] += span.steps
-            entered[span.name].add(ep.index)
-        for name, steps in per_phase.items():
-            durations[name].append(steps)
+        for name, visits in phase_visits(ep.phases).items():
+            if name not in order:
+                order.append(name)
+            steps = sum(v.steps for v in visits)
+            totals[name].append(steps)
+            visit_counts[name].append(len(visits))
+            visit_lengths[name] += [v.steps for v in visits]
             if ep.success:
-                success_durations[name].append(steps)
+                success_totals[name].append(steps)
         if not ep.success and ep.phases:
             stuck[ep.phases[-1].name] += 1
     return [
         PhaseStat(
             name=name,
-            episodes_entered=len(entered[name]),
-            mean_steps=float(np.mean(durations[name])),
-            success_mean_steps=float(np.mean(success_durations[name])) if success_durations[name] else None,
+            episodes_entered=len(totals[name]),
+            mean_steps=float(np.mean(totals[name])),
+            mean_visits=float(np.mean(visit_counts[name])),
+            mean_visit_steps=float(np.mean(visit_lengths[name])),
+            success_mean_steps=float(np.mean(success_totals[name])) if success_totals[name] else None,
             failed_stuck_here=stuck[name],
         )
         for name in order
@@ -200,11 +417,14 @@ def diagnosis_text(
     if stats:
         parts = []
         for s in stats:
-            text = f"{s.name} {s.mean_steps:.0f}"
+            if s.mean_visits > 1.05:
+                text = f"{s.name} {s.mean_visits:.1f} visits of {s.mean_visit_steps:.0f} ({s.mean_steps:.0f} in all)"
+            else:
+                text = f"{s.name} {s.mean_steps:.0f}"
             if s.failed_stuck_here:
                 text += f" (ended {s.failed_stuck_here} failures)"
             parts.append(text)
-        lines.append("Phases (mean steps): " + ", ".join(parts) + ".")
+        lines.append("Phases (mean steps per episode; a phase entered again counts as another visit): " + ", ".join(parts) + ".")
     if clusters:
         lines.append("Failures:")
         for c in clusters[:6]:
@@ -218,14 +438,81 @@ def diagnosis_text(
     clipped = sum(ep.clipped_actions for ep in results)
     if clipped:
         lines.append(f"{clipped} actions were outside the action limits and were clipped to [-1, 1]; scale the command down.")
-    printed = next((ep for ep in results if ep.output), None)
+    printed = next((ep for ep in results if ep.output_chars), None)
     if printed is not None:
-        excerpt = printed.output[:300].replace("\n", " | ")
-        lines.append(f"The policy printed {printed.output_chars} characters in episode {printed.index}, starting: {excerpt}")
+        lines.append(printed_output_note(printed, run_id))
     lines.append(sandbox_note)
     text = "\n".join(lines)
     if len(text) > MAX_DIAGNOSIS_CHARS:
         text = text[: MAX_DIAGNOSIS_CHARS - 20] + "\n[diagnosis cut]"
+    return text
+
+
+def printed_output_note(ep: EpisodeResult, run_id: str) -> str:
+    """What the policy printed in one episode: its start, where the kept part is, and whether the rest was cut."""
+    excerpt = ep.output[:OUTPUT_EXCERPT_CHARS].replace("\n", " | ")
+    kept = len(ep.output)
+    text = f"The policy printed {ep.output_chars} characters in episode {ep.index}"
+    if ep.output_chars > kept:
+        text += (f"; only the first {kept} were kept (the rest is lost: pass output_limit, up to {OUTPUT_LIMIT_MAX}, "
+                 "to keep more)")
+    if kept > OUTPUT_EXCERPT_CHARS:
+        text += (f"; the first {OUTPUT_EXCERPT_CHARS} follow, and all {kept} kept are in the report resource "
+                 f"roboscribe://runs/{run_id}/report under episodes[{ep.index}].output")
+    return text + f": {excerpt}"
+
+
+_WARNING_WORDS = {
+    "mjWARN_BADQACC": "a non-finite or huge acceleration",
+    "mjWARN_BADQVEL": "a non-finite or huge velocity",
+    "mjWARN_BADQPOS": "a non-finite or huge position",
+}
+
+
+def unstable_joint(
+    step: int,
+    *,
+    joint_names: Sequence[str],
+    joint_bodies: Sequence[str],
+    jnt_qposadr: np.ndarray,
+    dof_jntid: np.ndarray,
+    warnings: dict[str, int] | None = None,
+    qpos: np.ndarray | None = None,
+    qvel_before: np.ndarray | None = None,
+) -> str:
+    """Which joint and body went unstable at `step`, from MuJoCo's model tables and state.
+
+    `warnings` maps each MuJoCo warning whose count rose during the step (mjWARN_BADQACC, _BADQVEL, _BADQPOS) to
+    its `lastinfo`: the DOF index (qacc, qvel) or qpos index it fired on. MuJoCo resets the state when one fires,
+    so the state after the step shows no blow-up; `qvel_before` (qvel at the start of the step) shows the run-up.
+    `qpos` after the step locates non-finite positions when no warning fired.
+    """
+    joint, how = None, ""
+    for kind, index in (warnings or {}).items():
+        if kind == "mjWARN_BADQPOS":
+            joint = int(np.searchsorted(jnt_qposadr, index, side="right")) - 1
+        elif 0 <= index < len(dof_jntid):
+            joint = int(dof_jntid[index])
+        how = f"MuJoCo found {_WARNING_WORDS.get(kind, kind)} there and reset the simulation"
+        break
+    if joint is None and qpos is not None and not np.isfinite(qpos).all():
+        joint = int(np.searchsorted(jnt_qposadr, int(np.flatnonzero(~np.isfinite(qpos))[0]), side="right")) - 1
+        how = "its position became non-finite"
+    speeds = None
+    if qvel_before is not None and np.isfinite(qvel_before).any():
+        speeds = np.zeros(len(joint_names))
+        np.maximum.at(speeds, np.asarray(dof_jntid, dtype=int), np.nan_to_num(np.abs(qvel_before), nan=np.inf))
+        if joint is None:
+            joint = int(np.argmax(speeds))
+            how = "it was the fastest joint at the start of the step"
+    if joint is None or not 0 <= joint < len(joint_names):
+        return f"step {step}: the simulation went unstable, and no single joint could be named"
+    text = f"step {step}: the simulation went unstable at joint {joint_names[joint]!r} (body {joint_bodies[joint]!r}): {how}"
+    if speeds is not None:
+        fastest = int(np.argmax(speeds))
+        text += f"; at the start of that step it moved at {speeds[joint]:.3g} per s"
+        if fastest != joint:
+            text += f", and the fastest joint was {joint_names[fastest]!r} at {speeds[fastest]:.3g} per s"
     return text
 
 

@@ -337,6 +337,8 @@ def _tool_hang_probes() -> tuple[Probe, ...]:
 
     return (
         Probe("frame_tip_to_base", "m", "frame insertion tip to the stand base; assembly needs < 0.05", tip_to_base),
+        Probe("frame_assembled", "bool", "1 when the frame stands in the mount (_check_frame_assembled: the first half of success)",
+              lambda env: float(env._check_frame_assembled())),
         Probe("tool_hole_to_hook_end", "m", "tool hole centre to the free end of the frame's hook", hole_to_hook),
         Probe("frame_grasped", "bool", "1 when both finger pads touch the frame", _grasping(lambda e: e.frame, "grasp_frame")),
         Probe("tool_grasped", "bool", "1 when both finger pads touch the tool (must be 0 for success)", _grasping(lambda e: e.tool, "grasp_tool")),
