@@ -106,6 +106,14 @@ def test_diagnosis_stays_bounded_with_many_failures():
     assert "exception x200" in text
 
 
+def test_a_diagnosis_cut_to_its_bound_says_where_the_rest_is():
+    results = [EpisodeResult(index=0, seed=0, success=True, outcome="success", steps=1)]
+    text = diagnostics.diagnosis_text(env="Lift", run_id="r", results=results, succeeded=1, interval=(0.2, 1),
+                                      stats=[], clusters=[], sandbox_note="s" * 7000)
+    assert len(text) == diagnostics.MAX_DIAGNOSIS_CHARS
+    assert text.endswith("[diagnosis cut; every episode's evidence is in roboscribe://runs/r/report]")
+
+
 def _multi_trace(eef, objects: dict, phases, probes: dict | None = None, gripper=None) -> Trace:
     eef = np.asarray(eef, float)
     names = list(dict.fromkeys(phases))

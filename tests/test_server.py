@@ -95,6 +95,14 @@ async def test_test_policy_description_states_the_wait_budget_and_handle_lifetim
     assert "40 s" in description and "3600 s" in description and "get_test_result" in description
 
 
+async def test_test_policy_description_states_the_printed_output_cap_and_where_the_rest_is(client: Client) -> None:
+    tools = {tool.name: tool for tool in (await client.list_tools()).tools}
+    description = tools["test_policy"].description
+    assert "output_limit characters per episode (default 8192, at most 65536)" in description
+    assert "roboscribe://runs/<run_id>/report holds all that was kept" in description
+    assert tools["test_policy"].input_schema["properties"]["output_limit"]["maximum"] == 65536
+
+
 async def test_instructions_walk_through_the_workflow(client: Client) -> None:
     order = ["detect_env", "inspect_env", "constraints", "test_policy", "show_episode", "submit_policy"]
     positions = [client.instructions.index(word) for word in order]

@@ -52,6 +52,17 @@ def _seed_text(seeds: list[int]) -> str:
     return ", ".join(map(str, seeds))
 
 
+def _settings_lines(report: EvalReport) -> list[str]:
+    settings = report.settings
+    if settings is None:
+        return []
+    return [
+        f"# Evaluation settings: success counted once held {settings.success_hold} step(s) in a row; get_action timeout "
+        f"{settings.step_timeout_s:g} s per step, import timeout {settings.import_timeout_s:g} s, episode budget "
+        f"{settings.episode_timeout_s:g} s; printed output kept up to {settings.output_limit} characters per episode",
+    ]
+
+
 def submission_header(name: str, task: str, report: EvalReport, written_at: datetime) -> str:
     """Comment lines stating what the file is and how well it was measured to work (comments keep line numbers honest)."""
     cfg = report.config
@@ -65,6 +76,7 @@ def submission_header(name: str, task: str, report: EvalReport, written_at: date
         f"# Verified: {written_at:%Y-%m-%d %H:%M} UTC, roboscribe-mcp {__version__}, robosuite {report.robosuite_version}, "
         f"run {report.run_id}",
         f"# Policy sha256 (of the code below this header): {report.policy_sha256}",
+        *_settings_lines(report),
         f"# Full report: {name}.report.json. Needs only robosuite and numpy: reset() and get_action(obs).",
     ]
     if report.extra_obs:

@@ -73,10 +73,10 @@ def job_status(status: JobStatus) -> str:
             lines.append("Failed episodes:")
             lines += [f"- {line}" for line in failed[:10]]
             if len(failed) > 10:
-                lines.append(f"- ... and {len(failed) - 10} more")
+                lines.append(f"- ... and {len(failed) - 10} more, listed in the full report")
         lines.append(
-            f"Full report: roboscribe://runs/{report.run_id}/report; video of an episode: "
-            f"roboscribe://runs/{report.run_id}/videos/<episode>."
+            f"Full report (every episode's evidence, probes at the end, and the policy's printed output as kept): "
+            f"roboscribe://runs/{report.run_id}/report; video of an episode: roboscribe://runs/{report.run_id}/videos/<episode>."
         )
     if status.submission is not None:
         s = status.submission

@@ -16,7 +16,7 @@ from pydantic import BaseModel, Field
 
 from roboscribe_mcp.models.common import ARM_CONTROLLERS, DEFAULT_CONTROLLER, DEFAULT_ROBOT, SUPPORTED_ROBOTS, EnvConfig
 from roboscribe_mcp.models.env import Introspection
-from roboscribe_mcp.models.eval import EvalReport, EvalRequest, PolicySource
+from roboscribe_mcp.models.eval import OUTPUT_LIMIT_DEFAULT, OUTPUT_LIMIT_MAX, EvalReport, EvalRequest, PolicySource
 from roboscribe_mcp.models.server import EnvDetection, EnvList, JobStatus
 from roboscribe_mcp.models.source import SourceChunk, SourceSearch
 from roboscribe_mcp.errors import PathNotAllowed, RoboscribeError
@@ -56,6 +56,11 @@ Horizon = Annotated[
 ]
 SuccessHold = Annotated[
     int, Field(ge=1, le=200, description="count success only once the success check has held this many steps in a row")
+]
+OutputLimit = Annotated[
+    int, Field(ge=0, le=OUTPUT_LIMIT_MAX, description=(
+        f"characters of what the policy prints kept per episode (default {OUTPUT_LIMIT_DEFAULT}, at most "
+        f"{OUTPUT_LIMIT_MAX}); the rest is counted and cut"))
 ]
 WaitS = Annotated[
     float | None,
@@ -98,7 +103,8 @@ def _policy(st: ServerState, code: str | None, path: str | None) -> PolicySource
 
 
 def _request(st: ServerState, env: str, robot: str, controller: str, horizon: int | None, episodes: int,
-             seeds: list[int] | None, seed_start: int, success_hold: int) -> EvalRequest:
+             seeds: list[int] | None, seed_start: int, success_hold: int,
+             output_limit: int = OUTPUT_LIMIT_DEFAULT) -> EvalRequest:
     card = registry.get_card(env)
     if card.two_arm:
         # The engine builds one single-arm robot per env (EnvConfig has one robot), so these would only crash.
@@ -114,7 +120,8 @@ def _request(st: ServerState, env: str, robot: str, controller: str, horizon: in
         raise ToolError(f"{episodes} episodes is more than this server runs in one call ({st.settings.max_episodes}); "
                         "ask for fewer")
     config = EnvConfig(env=card.name, robot=robot, controller=controller, horizon=horizon or card.default_horizon)
-    return EvalRequest(config=config, episodes=episodes, seeds=seeds, seed_start=seed_start, success_hold=success_hold)
+    return EvalRequest(config=config, episodes=episodes, seeds=seeds, seed_start=seed_start, success_hold=success_hold,
+                       output_limit=output_limit)
 
 
 def _reporter(ctx: Context):
@@ -219,6 +226,7 @@ async def test_policy(
     robot: Robot = DEFAULT_ROBOT,
     controller: Controller = DEFAULT_CONTROLLER,
     success_hold: SuccessHold = 1,
+    output_limit: OutputLimit = OUTPUT_LIMIT_DEFAULT,
     wait_s: WaitS = None,
 ) -> Annotated[CallToolResult, JobStatus]:
     """Run a policy in the simulator over seeded randomized episodes and return its report.
@@ -228,13 +236,15 @@ async def test_policy(
     in the working directory. The same code, env and seeds always give the same result. The call waits up to
     {budget} s; a longer run returns status 'running' with a job_id: call get_test_result(job_id) to wait more (the
     handle stays valid {ttl} s after the job ends). Progress notifications count episodes done and successes.
-    Next: read the diagnosis, call show_episode on a failed episode, revise the policy, and test again on the same
+    What the policy prints is kept up to output_limit characters per episode (default {output_default}, at most
+    {output_max}) and cut beyond; this reply quotes its start, the report resource roboscribe://runs/<run_id>/report
+    holds all that was kept. Next: read the diagnosis, call show_episode on a failed episode, revise the policy, and test again on the same
     seeds.
     """
     st = state(ctx)
     with _tool_errors():
         policy = _policy(st, code, path)
-        request = _request(st, env, robot, controller, horizon, episodes, seeds, seed_start, success_hold)
+        request = _request(st, env, robot, controller, horizon, episodes, seeds, seed_start, success_hold, output_limit)
         record = st.jobs.submit(policy, request, "test")
         return await _status(ctx, record, st.wait_budget(wait_s))
 
@@ -352,6 +362,8 @@ def _describe(doc: str, settings: ServerSettings) -> str:
         "ttl": f"{settings.job_ttl_s:g}",
         "submit_episodes": str(settings.submit_episodes),
         "submit_seed": str(settings.submit_seed_start),
+        "output_default": str(OUTPUT_LIMIT_DEFAULT),
+        "output_max": str(OUTPUT_LIMIT_MAX),
     }
     # Docstrings are wrapped for the source; the description unwraps each paragraph into one line.
     paragraphs = [" ".join(p.split()) for p in inspect.cleandoc(doc).split("\n\n")]

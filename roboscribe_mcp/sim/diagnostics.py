@@ -444,7 +444,8 @@ def diagnosis_text(
     lines.append(sandbox_note)
     text = "\n".join(lines)
     if len(text) > MAX_DIAGNOSIS_CHARS:
-        text = text[: MAX_DIAGNOSIS_CHARS - 20] + "\n[diagnosis cut]"
+        tail = f"\n[diagnosis cut; every episode's evidence is in roboscribe://runs/{run_id}/report]"
+        text = text[: MAX_DIAGNOSIS_CHARS - len(tail)] + tail
     return text
 
 
