@@ -251,30 +251,6 @@ def test_every_card_names_only_probes_the_card_records():
             assert obj.grasp_z is None or obj.grasp_z[0] <= obj.grasp_z[1]
 
 
-_JOINTS = ["robot0_joint1", "gripper0_right_finger_joint1", "gripper0_right_finger_joint2", "Milk_joint0"]
-_BODIES = ["robot0_link1", "gripper0_right_leftfinger", "gripper0_right_rightfinger", "Milk_main"]
-_QPOSADR = np.array([0, 1, 2, 3])  # the free joint takes qpos 3..9
-_DOF_JNTID = np.array([0, 1, 2, 3, 3, 3, 3, 3, 3])
-
-
-def test_an_unstable_step_names_the_joint_mujoco_flagged_and_its_body():
-    qvel = np.array([0.1, 40.0, -38.0, 0, 0, 0, 0, 0, 0])
-    text = diagnostics.unstable_joint(57, joint_names=_JOINTS, joint_bodies=_BODIES, jnt_qposadr=_QPOSADR,
-                                      dof_jntid=_DOF_JNTID, warnings={"mjWARN_BADQACC": 2}, qvel_before=qvel)
-    assert text == ("step 57: the simulation went unstable at joint 'gripper0_right_finger_joint2' (body "
-                    "'gripper0_right_rightfinger'): MuJoCo found a non-finite or huge acceleration there and reset the "
-                    "simulation; at the start of that step it moved at 38 per s, and the fastest joint was "
-                    "'gripper0_right_finger_joint1' at 40 per s")
-
-
-def test_a_non_finite_position_without_a_warning_names_the_object_it_belongs_to():
-    qpos = np.zeros(10)
-    qpos[6] = np.nan
-    text = diagnostics.unstable_joint(3, joint_names=_JOINTS, joint_bodies=_BODIES, jnt_qposadr=_QPOSADR,
-                                      dof_jntid=_DOF_JNTID, qpos=qpos)
-    assert text == "step 3: the simulation went unstable at joint 'Milk_joint0' (body 'Milk_main'): its position became non-finite"
-
-
 def test_printed_output_that_was_cut_says_so_and_where_the_kept_part_is():
     ep = EpisodeResult(index=2, seed=2, success=False, outcome="horizon", steps=5, output="x" * 8192, output_chars=20000)
     text = diagnostics.printed_output_note(ep, "run1")

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
-from collections.abc import Sequence
 
 import numpy as np
 
@@ -273,10 +272,14 @@ def classify(result: EpisodeResult, trace: Trace | None, horizon: int,
     rise = positions[:, 2] - positions[0, 2]
     peak = int(np.argmax(rise))
     held = trace.probes.get(spec.grasped_probe) if spec.grasped_probe else None
+    cycle_note = ""
+    if cycle is not None:
+        cycle_note = f"; it went round {' -> '.join(cycle[0])}, entering {cycle[1][0].name!r} {len(cycle[1])} times"
     if gaps[closest] > REACH_M and spec.graspable:
         return ("never_reached",
                 f"the gripper came no closer than {gaps[closest]:.3f} m to {_where(spec)} (step {closest}, eef "
-                f"{_fmt(trace.eef_pos[closest])}, {name} {_fmt(positions[closest])}); working on {about}{phase_note}", closest)
+                f"{_fmt(trace.eef_pos[closest])}, {name} {_fmt(positions[closest])}); working on {about}{cycle_note}"
+                f"{phase_note}", closest)
     if cycle is not None:
         loop, opener = cycle
         parts = [f"the policy went round {' -> '.join(loop)} and entered {opener[0].name!r} {len(opener)} times "
@@ -287,6 +290,8 @@ def classify(result: EpisodeResult, trace: Trace | None, horizon: int,
         if held is not None:
             caught = sum(float(held[v.start:v.end].max(initial=0.0)) > 0.5 for v in opener)
             parts.append(f"{name} was held ({spec.grasped_probe}=1) during {caught} of the {len(opener)} rounds")
+        nearest = opener[0].start + int(np.argmin(gaps[opener[0].start:]))
+        parts.append(f"the gripper came within {gaps[nearest]:.3f} m of {_where(spec)} (step {nearest})")
         parts.append(_where_it_ended(spec, positions, gaps))
         return "cycled", "; ".join(parts), opener[1].start
     if phased and last.steps > STUCK_FRACTION * horizon:
@@ -422,7 +427,7 @@ def diagnosis_text(
             else:
                 text = f"{s.name} {s.mean_steps:.0f}"
             if s.failed_stuck_here:
-                text += f" (ended {s.failed_stuck_here} failures)"
+                text += f" (ended {s.failed_stuck_here} failure{'s' if s.failed_stuck_here > 1 else ''})"
             parts.append(text)
         lines.append("Phases (mean steps per episode; a phase entered again counts as another visit): " + ", ".join(parts) + ".")
     if clusters:
@@ -461,60 +466,6 @@ def printed_output_note(ep: EpisodeResult, run_id: str) -> str:
         text += (f"; the first {OUTPUT_EXCERPT_CHARS} follow, and all {kept} kept are in the report resource "
                  f"roboscribe://runs/{run_id}/report under episodes[{ep.index}].output")
     return text + f": {excerpt}"
-
-
-_WARNING_WORDS = {
-    "mjWARN_BADQACC": "a non-finite or huge acceleration",
-    "mjWARN_BADQVEL": "a non-finite or huge velocity",
-    "mjWARN_BADQPOS": "a non-finite or huge position",
-}
-
-
-def unstable_joint(
-    step: int,
-    *,
-    joint_names: Sequence[str],
-    joint_bodies: Sequence[str],
-    jnt_qposadr: np.ndarray,
-    dof_jntid: np.ndarray,
-    warnings: dict[str, int] | None = None,
-    qpos: np.ndarray | None = None,
-    qvel_before: np.ndarray | None = None,
-) -> str:
-    """Which joint and body went unstable at `step`, from MuJoCo's model tables and state.
-
-    `warnings` maps each MuJoCo warning whose count rose during the step (mjWARN_BADQACC, _BADQVEL, _BADQPOS) to
-    its `lastinfo`: the DOF index (qacc, qvel) or qpos index it fired on. MuJoCo resets the state when one fires,
-    so the state after the step shows no blow-up; `qvel_before` (qvel at the start of the step) shows the run-up.
-    `qpos` after the step locates non-finite positions when no warning fired.
-    """
-    joint, how = None, ""
-    for kind, index in (warnings or {}).items():
-        if kind == "mjWARN_BADQPOS":
-            joint = int(np.searchsorted(jnt_qposadr, index, side="right")) - 1
-        elif 0 <= index < len(dof_jntid):
-            joint = int(dof_jntid[index])
-        how = f"MuJoCo found {_WARNING_WORDS.get(kind, kind)} there and reset the simulation"
-        break
-    if joint is None and qpos is not None and not np.isfinite(qpos).all():
-        joint = int(np.searchsorted(jnt_qposadr, int(np.flatnonzero(~np.isfinite(qpos))[0]), side="right")) - 1
-        how = "its position became non-finite"
-    speeds = None
-    if qvel_before is not None and np.isfinite(qvel_before).any():
-        speeds = np.zeros(len(joint_names))
-        np.maximum.at(speeds, np.asarray(dof_jntid, dtype=int), np.nan_to_num(np.abs(qvel_before), nan=np.inf))
-        if joint is None:
-            joint = int(np.argmax(speeds))
-            how = "it was the fastest joint at the start of the step"
-    if joint is None or not 0 <= joint < len(joint_names):
-        return f"step {step}: the simulation went unstable, and no single joint could be named"
-    text = f"step {step}: the simulation went unstable at joint {joint_names[joint]!r} (body {joint_bodies[joint]!r}): {how}"
-    if speeds is not None:
-        fastest = int(np.argmax(speeds))
-        text += f"; at the start of that step it moved at {speeds[joint]:.3g} per s"
-        if fastest != joint:
-            text += f", and the fastest joint was {joint_names[fastest]!r} at {speeds[fastest]:.3g} per s"
-    return text
 
 
 def key_frame_steps(result: EpisodeResult, max_frames: int = 9) -> list[tuple[int, str]]:
