@@ -168,6 +168,18 @@ def test_a_phase_that_names_an_object_picks_that_object():
     assert picked.name == "Cereal" and why == "named by phase 'descend_to_cereal'"
 
 
+def test_a_phase_named_after_its_destination_works_on_the_object_held():
+    trace = _tool_hang_insert_stall()
+    trace.phase_names = [p.replace("insert", "hang_on_hook") for p in trace.phase_names]
+    trace.probes["frame_grasped"][:] = 0
+    trace.probes["tool_grasped"][100:] = 1
+    picked, why = diagnostics.target_object(trace, get_card("ToolHang"), "hang_on_hook", 150)
+    assert picked.name == "tool" and why == "held at step 150 (tool_grasped=1)"
+    trace.probes["tool_grasped"][:] = 0
+    picked, why = diagnostics.target_object(trace, get_card("ToolHang"), "hang_on_hook", 150)
+    assert picked.name == "frame" and why == "named by phase 'hang_on_hook'"
+
+
 def test_placing_objects_one_after_another_is_not_a_cycle():
     trace = _pick_place_four()
     cls, _, _ = diagnostics.classify(_failed(trace), trace, horizon=1500, card=get_card("PickPlace"))

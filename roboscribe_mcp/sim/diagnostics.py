@@ -118,19 +118,25 @@ def _named_in(phase: str, spec: TraceObject, card: EnvCard | None) -> int:
 
 
 def target_object(trace: Trace, card: EnvCard | None, phase: str | None, step: int) -> tuple[TraceObject, str] | None:
-    """The object the failing phase works on, and why that one: named by the phase, held, or the first not yet done."""
+    """The object the failing phase works on, and why that one.
+
+    The object held at the phase's start (its grasped probe) comes first: carrying, inserting and hanging phases
+    name their destination ("hang_on_hook"), not what they move. Then an object the phase names, one not yet done
+    first; then the first object not yet done (its done probe).
+    """
     objects = _objects(trace, card)
     if not objects:
         return None
     graspable = [o for o in objects if o.graspable] or objects
-    if phase and phase != "-":
-        named = max(graspable, key=lambda o: _named_in(phase, o, card))
-        if _named_in(phase, named, card):
-            return named, f"named by phase {phase!r}"
     held = [o for o in graspable if (_probe(trace, o.grasped_probe, step) or 0.0) > 0.5]
     if held:
         return held[0], f"held at step {step} ({held[0].grasped_probe}=1)"
     done = _done_steps(trace, objects)
+    if phase and phase != "-":
+        named = [o for o in graspable if _named_in(phase, o, card)]
+        if named:
+            best = max(named, key=lambda o: (o.name not in done, _named_in(phase, o, card)))
+            return best, f"named by phase {phase!r}"
     pending = [o for o in graspable if o.name not in done]
     if done and pending:
         return pending[0], "the first object not yet done (" + ", ".join(f"{n} done from step {t}" for n, t in done.items()) + ")"

@@ -325,6 +325,32 @@ def _wipe_probes() -> tuple[Probe, ...]:
     )
 
 
+_COS_10_DEG = float(np.cos(np.pi / 18))
+
+
+def _frame_assembled(env) -> float:
+    """ToolHang._check_frame_assembled without its name lookups and np.cross calls (285 us there, a few us here)."""
+
+    def build(env):
+        site, geom = env.obj_site_id, env.obj_geom_id
+        return (geom["stand_base"], site["stand_mount_site"], site["frame_tip_site"], site["frame_mount_site"],
+                site["frame_intersection_site"], [geom[f"stand_wall_{i}"] for i in range(4)])
+
+    base_id, mount_id, tip_id, hook_end_id, corner_id, wall_ids = _cached(env, "frame_assembled", build)
+    data = env.sim.data._data
+    gx, sx = data.geom_xpos, data.site_xpos
+    base = gx[base_id]
+    shaft = sx[mount_id] - base
+    if shaft[2] <= _COS_10_DEG * np.linalg.norm(shaft) or np.linalg.norm(sx[tip_id] - base) >= 0.05:
+        return 0.0
+    hook_end = sx[hook_end_id]
+    hook = sx[corner_id] - hook_end
+    hook = hook / np.linalg.norm(hook)
+    walls = gx[wall_ids] - hook_end
+    sides = walls[:, [1, 2, 0]] * hook[[2, 0, 1]] - walls[:, [2, 0, 1]] * hook[[1, 2, 0]]
+    return float(sides[0] @ sides[2] < 0 and sides[1] @ sides[3] < 0)
+
+
 def _tool_hang_probes() -> tuple[Probe, ...]:
     def tip_to_base(env) -> float:
         d = env.sim.data
@@ -338,7 +364,7 @@ def _tool_hang_probes() -> tuple[Probe, ...]:
     return (
         Probe("frame_tip_to_base", "m", "frame insertion tip to the stand base; assembly needs < 0.05", tip_to_base),
         Probe("frame_assembled", "bool", "1 when the frame stands in the mount (_check_frame_assembled: the first half of success)",
-              lambda env: float(env._check_frame_assembled())),
+              _frame_assembled),
         Probe("tool_hole_to_hook_end", "m", "tool hole centre to the free end of the frame's hook", hole_to_hook),
         Probe("frame_grasped", "bool", "1 when both finger pads touch the frame", _grasping(lambda e: e.frame, "grasp_frame")),
         Probe("tool_grasped", "bool", "1 when both finger pads touch the tool (must be 0 for success)", _grasping(lambda e: e.tool, "grasp_tool")),
