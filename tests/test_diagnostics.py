@@ -198,7 +198,7 @@ def test_failed_grasps_that_loop_back_to_reach_are_a_cycle_and_say_where_the_obj
     trace = _multi_trace(eef, {"cube": cube}, phases, probes)
     cls, evidence, step = diagnostics.classify(_failed(trace), trace, horizon=300, card=get_card("Lift"))
     assert cls == "cycled" and step == 80
-    assert "went round reach -> grasp -> lift and entered 'reach' 4 times" in evidence
+    assert "went round reach -> grasp -> lift and entered 'reach' 4 times (steps 0-40, 80-120, 160-200, 240-300)" in evidence
     assert "'grasp' visits lasted 20, 20, 20 steps" in evidence
     assert "held (cube_grasped=1) during 0 of the 4 rounds" in evidence
     assert "0.80 m below its start: it fell" in evidence

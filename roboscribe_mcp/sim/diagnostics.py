@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 from collections import defaultdict
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -238,12 +239,53 @@ def _visit_lengths(visits: list[PhaseSpan]) -> str:
     return ", ".join(f"{v.start}-{v.end}" for v in visits[:8]) + (" ..." if len(visits) > 8 else "")
 
 
+@dataclass(frozen=True)
+class _Focus:
+    """The failing phase's object and the series the evidence about it is read from."""
+
+    spec: TraceObject
+    about: str
+    positions: np.ndarray
+    gaps: np.ndarray
+    held: np.ndarray | None
+
+
+def _cycled_evidence(trace: Trace, spans: list[PhaseSpan], focus: _Focus, cycle: tuple[list[str], list[PhaseSpan]]) -> str:
+    loop, opener = cycle
+    spec, name = focus.spec, focus.spec.name
+    parts = [f"the policy went round {' -> '.join(loop)} and entered {opener[0].name!r} {len(opener)} times "
+             f"(steps {_visit_lengths(opener)}), working on {focus.about}"]
+    for phase_name, visits in phase_visits([s for s in spans if s.start >= opener[0].start]).items():
+        if len(visits) > 1 and phase_name != opener[0].name:
+            parts.append(f"{phase_name!r} visits lasted {', '.join(str(v.steps) for v in visits[:8])} steps")
+    if focus.held is not None:
+        caught = sum(float(focus.held[v.start:v.end].max(initial=0.0)) > 0.5 for v in opener)
+        parts.append(f"{name} was held ({spec.grasped_probe}=1) during {caught} of the {len(opener)} rounds")
+    nearest = opener[0].start + int(np.argmin(focus.gaps[opener[0].start:]))
+    parts.append(f"the gripper came within {focus.gaps[nearest]:.3f} m of {_where(spec)} (step {nearest})")
+    parts.append(_where_it_ended(spec, focus.positions, focus.gaps))
+    progress = _progress_note(trace, spec, opener[0].start)
+    return "; ".join(parts + ([progress] if progress else []))
+
+
+def _stuck_evidence(trace: Trace, last: PhaseSpan, focus: _Focus) -> str:
+    spec = focus.spec
+    notes = [f"stuck in phase {last.name!r} for {last.steps} steps from step {last.start}, working on {focus.about}",
+             f"the gripper was {focus.gaps[last.start]:.3f} m from {_where(spec)} there and {focus.gaps[-1]:.3f} m at "
+             f"the end, gripper opening {trace.gripper[-1]:.3f}"]
+    if focus.held is not None:
+        notes.append(f"{spec.grasped_probe} {focus.held[last.start]:.0f} at step {last.start}, {focus.held[-1]:.0f} at the end")
+    notes += [n for n in (_progress_note(trace, spec, last.start), _eef_stall_note(trace, last.start)) if n]
+    return "; ".join(notes)
+
+
 def classify(result: EpisodeResult, trace: Trace | None, horizon: int,
              card: EnvCard | None = None) -> tuple[str | None, str | None, int | None]:
     """(failure class, evidence, step) of a failed episode; (None, None, None) for a success.
 
     The evidence is about the object the failing phase works on (see target_object), measured to where it can
-    be held (the card's grasp_z and grasp_radius), with its progress probes at the failure point.
+    be held (the card's grasp_z and grasp_radius), with its progress probes at the failure point. Without a
+    card every traced object counts as graspable and is measured to its obs position.
     """
     if result.success:
         return None, None, None
@@ -257,57 +299,37 @@ def classify(result: EpisodeResult, trace: Trace | None, horizon: int,
     spans = phase_spans(trace)
     phased = _declares_phases(spans)
     last = spans[-1]
+    stuck = phased and last.steps > STUCK_FRACTION * horizon
     phase_note = f"; final phase {last.name!r} from step {last.start} ({last.steps} steps)" if phased else ""
-    objects = _objects(trace, card)
-    done = _done_steps(trace, objects)
-    since = max(done.values(), default=0)
+    # Phases repeat legitimately from one object to the next: only a loop since the last object got done is a cycle.
+    since = max(_done_steps(trace, _objects(trace, card)).values(), default=0)
     cycle = _cycle(spans, since) if phased else None
     picked = target_object(trace, card, last.name if phased else None, last.start if phased else trace.actions.shape[0] - 1)
     if picked is None:
-        if phased and last.steps > STUCK_FRACTION * horizon:
+        if stuck:
             return "stuck_in_phase", f"stuck in phase {last.name!r} for {last.steps} steps from step {last.start}{_probe_note(trace, last.start)}", last.start
         return "timed_out", f"reached the horizon ({horizon} steps) without success{_probe_note(trace, horizon - 1)}{phase_note}", horizon - 1
     spec, why = picked
     name = spec.name
     positions = trace.objects[name]
-    about = f"{name} ({why})" if why else name
-    gaps = grasp_gaps(trace.eef_pos, positions, spec)
-    window = gaps[since:] if since < gaps.size else gaps
-    closest = since + int(np.argmin(window)) if since < gaps.size else int(np.argmin(gaps))
+    focus = _Focus(spec=spec, about=f"{name} ({why})" if why else name, positions=positions,
+                   gaps=grasp_gaps(trace.eef_pos, positions, spec),
+                   held=trace.probes.get(spec.grasped_probe) if spec.grasped_probe else None)
+    gaps, held = focus.gaps, focus.held
+    closest = since + int(np.argmin(gaps[since:]))
     moved = np.linalg.norm(positions - positions[0], axis=1)
     rise = positions[:, 2] - positions[0, 2]
     peak = int(np.argmax(rise))
-    held = trace.probes.get(spec.grasped_probe) if spec.grasped_probe else None
-    cycle_note = ""
-    if cycle is not None:
-        cycle_note = f"; it went round {' -> '.join(cycle[0])}, entering {cycle[1][0].name!r} {len(cycle[1])} times"
     if gaps[closest] > REACH_M and spec.graspable:
+        cycle_note = f"; it went round {' -> '.join(cycle[0])}, entering {cycle[1][0].name!r} {len(cycle[1])} times" if cycle else ""
         return ("never_reached",
                 f"the gripper came no closer than {gaps[closest]:.3f} m to {_where(spec)} (step {closest}, eef "
-                f"{_fmt(trace.eef_pos[closest])}, {name} {_fmt(positions[closest])}); working on {about}{cycle_note}"
+                f"{_fmt(trace.eef_pos[closest])}, {name} {_fmt(positions[closest])}); working on {focus.about}{cycle_note}"
                 f"{phase_note}", closest)
     if cycle is not None:
-        loop, opener = cycle
-        parts = [f"the policy went round {' -> '.join(loop)} and entered {opener[0].name!r} {len(opener)} times "
-                 f"(steps {_visit_lengths(opener)}) without finishing {name}"]
-        for phase_name, visits in phase_visits([s for s in spans if s.start >= opener[0].start]).items():
-            if len(visits) > 1 and phase_name != opener[0].name:
-                parts.append(f"{phase_name!r} visits lasted {', '.join(str(v.steps) for v in visits[:8])} steps")
-        if held is not None:
-            caught = sum(float(held[v.start:v.end].max(initial=0.0)) > 0.5 for v in opener)
-            parts.append(f"{name} was held ({spec.grasped_probe}=1) during {caught} of the {len(opener)} rounds")
-        nearest = opener[0].start + int(np.argmin(gaps[opener[0].start:]))
-        parts.append(f"the gripper came within {gaps[nearest]:.3f} m of {_where(spec)} (step {nearest})")
-        parts.append(_where_it_ended(spec, positions, gaps))
-        return "cycled", "; ".join(parts), opener[1].start
-    if phased and last.steps > STUCK_FRACTION * horizon:
-        notes = [f"stuck in phase {last.name!r} for {last.steps} steps from step {last.start}, working on {about}",
-                 f"the gripper was {gaps[last.start]:.3f} m from {_where(spec)} there and {gaps[-1]:.3f} m at the end, "
-                 f"gripper opening {trace.gripper[-1]:.3f}"]
-        if held is not None:
-            notes.append(f"{spec.grasped_probe} {held[last.start]:.0f} at step {last.start}, {held[-1]:.0f} at the end")
-        notes += [n for n in (_progress_note(trace, spec, last.start), _eef_stall_note(trace, last.start)) if n]
-        return "stuck_in_phase", "; ".join(notes), last.start
+        return "cycled", _cycled_evidence(trace, spans, focus, cycle), cycle[1][1].start
+    if stuck:
+        return "stuck_in_phase", _stuck_evidence(trace, last, focus), last.start
     if rise[peak] > LIFTED_M and rise[-1] < rise[peak] - LIFTED_M and gaps[-1] > REACH_M:
         fall = peak + int(np.argmax(rise[peak:] < rise[peak] - LIFTED_M))
         return ("dropped",
@@ -319,13 +341,13 @@ def classify(result: EpisodeResult, trace: Trace | None, horizon: int,
         return ("grasp_missed",
                 f"the gripper reached {gaps[closest]:.3f} m from {_where(spec)} at step {closest} (opening "
                 f"{trace.gripper[closest]:.3f}) but {name} never moved more than {moved.max():.3f} m{never_held}; "
-                f"working on {about}{phase_note}", closest)
+                f"working on {focus.about}{phase_note}", closest)
     progress = _progress_note(trace, spec, last.start if phased else 0)
     if moved[-1] > LIFTED_M:
         return ("placed_off_target",
                 f"{name} was moved {moved[-1]:.3f} m and ended at {_fmt(positions[-1])} without meeting the success "
                 f"criterion{'; ' + progress if progress else _probe_note(trace, len(positions) - 1)}{phase_note}", len(positions) - 1)
-    return ("timed_out", f"reached the horizon ({horizon} steps) without success, working on {about}"
+    return ("timed_out", f"reached the horizon ({horizon} steps) without success, working on {focus.about}"
             f"{'; ' + progress if progress else _probe_note(trace, horizon - 1)}{phase_note}", horizon - 1)
 
 
