@@ -149,7 +149,7 @@ def test_a_four_object_failure_names_the_object_not_yet_placed_not_the_first_one
     trace = _pick_place_four()
     cls, evidence, _ = diagnostics.classify(_failed(trace), trace, horizon=1500, card=get_card("PickPlace"))
     assert cls == "never_reached"
-    assert "where Bread can be held" in evidence and "Milk done from step 200" in evidence
+    assert "where Bread can be held" in evidence and "working on Bread (the first object not yet done; Milk done from step 200)" in evidence
     assert "came no closer than 0.135 m" in evidence
 
 
@@ -174,7 +174,7 @@ def test_a_phase_named_after_its_destination_works_on_the_object_held():
     trace.probes["frame_grasped"][:] = 0
     trace.probes["tool_grasped"][100:] = 1
     picked, why = diagnostics.target_object(trace, get_card("ToolHang"), "hang_on_hook", 150)
-    assert picked.name == "tool" and why == "held at step 150 (tool_grasped=1)"
+    assert picked.name == "tool" and why == "held at step 150: tool_grasped=1"
     trace.probes["tool_grasped"][:] = 0
     picked, why = diagnostics.target_object(trace, get_card("ToolHang"), "hang_on_hook", 150)
     assert picked.name == "frame" and why == "named by phase 'hang_on_hook'"
@@ -238,7 +238,7 @@ def test_a_stalled_insertion_reports_the_failing_phases_own_target_and_where_its
     trace = _tool_hang_insert_stall()
     cls, evidence, step = diagnostics.classify(_failed(trace), trace, horizon=500, card=get_card("ToolHang"))
     assert cls == "stuck_in_phase" and step == 150
-    assert "working on frame (held at step 150 (frame_grasped=1))" in evidence
+    assert "working on frame (held at step 150: frame_grasped=1)" in evidence
     assert "frame_tip_to_base 0.300 at step 150, then stuck at 0.170 from step 198 to the end" in evidence
     assert "the gripper stopped moving at step 198 at [-0.030, 0.000, 1.073]" in evidence and "something blocks it" in evidence
     assert "m from base" not in evidence and "working on base" not in evidence

@@ -29,6 +29,7 @@ COMMANDED_MOTION = 0.05
 JOINT_LIMIT_FRACTION = 0.02
 MAX_DIAGNOSIS_CHARS = 6000
 OUTPUT_EXCERPT_CHARS = 300
+CLUSTER_EVIDENCE_CHARS = 800
 
 _OUTCOME_CLASS = {
     "exception": "exception",
@@ -131,7 +132,7 @@ def target_object(trace: Trace, card: EnvCard | None, phase: str | None, step: i
     graspable = [o for o in objects if o.graspable] or objects
     held = [o for o in graspable if (_probe(trace, o.grasped_probe, step) or 0.0) > 0.5]
     if held:
-        return held[0], f"held at step {step} ({held[0].grasped_probe}=1)"
+        return held[0], f"held at step {step}: {held[0].grasped_probe}=1"
     done = _done_steps(trace, objects)
     if phase and phase != "-":
         named = [o for o in graspable if _named_in(phase, o, card)]
@@ -140,7 +141,7 @@ def target_object(trace: Trace, card: EnvCard | None, phase: str | None, step: i
             return best, f"named by phase {phase!r}"
     pending = [o for o in graspable if o.name not in done]
     if done and pending:
-        return pending[0], "the first object not yet done (" + ", ".join(f"{n} done from step {t}" for n, t in done.items()) + ")"
+        return pending[0], "the first object not yet done; " + ", ".join(f"{n} done from step {t}" for n, t in done.items())
     return (pending or graspable)[0], ""
 
 
@@ -214,10 +215,10 @@ def _eef_stall_note(trace: Trace, start: int) -> str:
     first = start + (int(moving[-1]) + 1 if moving.size else 0)
     if eef.shape[0] - first < STALL_MIN_STEPS:
         return ""
-    commanded = np.abs(trace.actions[first:, :3]).mean() if trace.actions.shape[1] >= 3 else 0.0
+    commanded = float(np.linalg.norm(trace.actions[first:, :3], axis=1).mean()) if trace.actions.shape[1] >= 3 else 0.0
     text = f"the gripper stopped moving at step {first} at {_fmt(eef[first])}"
     if commanded > COMMANDED_MOTION:
-        text += f" while the policy still commanded motion (mean |dx,dy,dz| {commanded:.2f}): something blocks it"
+        text += f" while the policy still commanded motion (mean |(dx, dy, dz)| {commanded:.2f}): something blocks it"
     return text + _robot_note(trace, first)
 
 
@@ -270,12 +271,12 @@ def _cycled_evidence(trace: Trace, spans: list[PhaseSpan], focus: _Focus, cycle:
 
 def _stuck_evidence(trace: Trace, last: PhaseSpan, focus: _Focus) -> str:
     spec = focus.spec
-    notes = [f"stuck in phase {last.name!r} for {last.steps} steps from step {last.start}, working on {focus.about}",
-             f"the gripper was {focus.gaps[last.start]:.3f} m from {_where(spec)} there and {focus.gaps[-1]:.3f} m at "
-             f"the end, gripper opening {trace.gripper[-1]:.3f}"]
+    notes = [f"stuck in phase {last.name!r} for {last.steps} steps from step {last.start}, working on {focus.about}"]
+    notes += [n for n in (_progress_note(trace, spec, last.start), _eef_stall_note(trace, last.start)) if n]
     if focus.held is not None:
         notes.append(f"{spec.grasped_probe} {focus.held[last.start]:.0f} at step {last.start}, {focus.held[-1]:.0f} at the end")
-    notes += [n for n in (_progress_note(trace, spec, last.start), _eef_stall_note(trace, last.start)) if n]
+    notes.append(f"the gripper was {focus.gaps[last.start]:.3f} m from {_where(spec)} at step {last.start} and "
+                 f"{focus.gaps[-1]:.3f} m at the end, gripper opening {trace.gripper[-1]:.3f}")
     return "; ".join(notes)
 
 
@@ -465,7 +466,7 @@ def diagnosis_text(
             transition = ""
             if sequence and c.phase in sequence and sequence.index(c.phase) + 1 < len(sequence):
                 transition = f"; never made the transition {c.phase!r} -> {sequence[sequence.index(c.phase) + 1]!r}"
-            lines.append(f"- {c.failure_class} x{c.count} (phase {c.phase!r}, seeds {seeds}){transition}: {c.evidence[:500]}")
+            lines.append(f"- {c.failure_class} x{c.count} (phase {c.phase!r}, seeds {seeds}){transition}: {c.evidence[:CLUSTER_EVIDENCE_CHARS]}")
         first = next(ep for ep in results if not ep.success)
         lines.append(f"Frames of a failure: call show_episode(run_id={run_id!r}, episode={first.index}).")
     clipped = sum(ep.clipped_actions for ep in results)
