@@ -62,19 +62,16 @@ def controller_config(robot: str, controller: str) -> dict[str, Any]:
     return config
 
 
-def make_env(cfg: EnvConfig, *, offscreen: bool = False, camera: str = "frontview", size: int = 256):
-    """A robosuite env for `cfg`: no onscreen renderer, horizon enforced by us (ignore_done), soft resets."""
+def make_env(cfg: EnvConfig, *, offscreen: bool = False):
+    """A robosuite env for `cfg`: no onscreen renderer, horizon enforced by us (ignore_done), soft resets.
+
+    With `offscreen` it has an offscreen renderer; the camera and the frame size are chosen per render.
+    """
     quiet_robosuite()
     import robosuite
 
     kwargs = env_kwargs(cfg)
-    kwargs.update(
-        has_offscreen_renderer=offscreen,
-        render_camera=camera,
-        camera_names=camera,
-        camera_heights=size,
-        camera_widths=size,
-    )
+    kwargs.update(has_offscreen_renderer=offscreen)
     return robosuite.make(**kwargs)
 
 

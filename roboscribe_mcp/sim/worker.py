@@ -181,20 +181,18 @@ class Worker:
         self.spare_limits: SandboxLimits | None = None
 
     # environments
-    def env_for(self, cfg: EnvConfig, offscreen: bool = False, camera: str = "frontview", size: int = 256):
+    def env_for(self, cfg: EnvConfig, offscreen: bool = False):
+        """The warm env for `cfg` (with an offscreen renderer when asked), made on first use; LRU beyond MAX_WARM_ENVS."""
         from roboscribe_mcp.sim.envs import make_env
 
-        key = (cfg, offscreen, camera if offscreen else None, size if offscreen else None)
+        key = (cfg, offscreen)
         env = self.envs.get(key)
         if env is None:
-            env = make_env(cfg, offscreen=offscreen, camera=camera, size=size)
+            env = make_env(cfg, offscreen=offscreen)
             self.envs[key] = env
             while len(self.envs) > MAX_WARM_ENVS:
                 _, old = self.envs.popitem(last=False)
-                try:
-                    old.close()
-                except Exception:  # noqa: BLE001 - closing an evicted env is best effort
-                    pass
+                _close_env(old)
         else:
             self.envs.move_to_end(key)
         return env
@@ -351,11 +349,33 @@ class Worker:
 
     # rendering
     def render(self, cfg: EnvConfig, seed: int, actions: np.ndarray, steps: list[int], camera: str, size: int,
-               video_path: str | None, fps: int) -> dict:
-        from roboscribe_mcp.sim.envs import reset_with_seed
+               video_path: str | None, fps: int, focus: str | None = None) -> dict:
+        """Replay an episode and grab the frames at `steps` (and every frame into `video_path`).
 
-        env = self.env_for(cfg, offscreen=True, camera=camera, size=size)
-        reset_with_seed(env, seed)
+        The reply has "frames" and "success", or only "refused" with a message naming the valid choices when the
+        camera or focus is not in this scene.
+        """
+        from roboscribe_mcp.sim.envs import HARD_RESET_ENVS, reset_with_seed
+
+        env = self.env_for(cfg, offscreen=True)
+        cameras = list(env.sim.model.camera_names)
+        if camera not in cameras:
+            return {"refused": f"camera {camera!r} is not in the {cfg.env} scene with {cfg.robot}; choose one of "
+                               f"{', '.join(cameras)}"}
+        if type(env).__name__ in HARD_RESET_ENVS:
+            # A hard reset builds a new sim and renderer; the old renderer must be freed in its own GL context.
+            _release_renderer(env.sim)
+        obs = reset_with_seed(env, seed)
+        aim_key = None
+        if focus is not None:
+            targets = {"gripper": "robot0_eef_pos"} | dict(trace_object_keys(cfg.env, obs))
+            if focus not in targets:
+                return {"refused": f"focus {focus!r} is not in the {cfg.env} scene; choose one of {', '.join(targets)}"}
+            if camera in _MOVING_CAMERAS:
+                return {"refused": f"focus moves a scene camera closer, and {camera} is carried by the robot; choose "
+                                   f"one of {', '.join(c for c in cameras if c not in _MOVING_CAMERAS)}"}
+            aim_key = targets[focus]
+        renderer = env.sim._render_context_offscreen
         wanted = set(steps)
         frames: dict[int, np.ndarray] = {}
         writer = None
@@ -365,7 +385,13 @@ class Worker:
             writer = imageio.get_writer(video_path, fps=fps, codec="libx264", quality=7, macro_block_size=1)
 
         def grab() -> np.ndarray:
-            return env.sim.render(camera_name=camera, width=size, height=size)[::-1].copy()
+            # Each env has its own EGL context and robosuite draws into whichever is current (the last one made):
+            # drawing another env's scene there reads foreign textures and buffers, which gives noise.
+            renderer.gl_ctx.make_current()
+            if aim_key is None:
+                return env.sim.render(camera_name=camera, width=size, height=size)[::-1].copy()
+            _aim(renderer.cam, env.sim, camera, obs[aim_key])
+            return env.sim.render(camera_name=None, width=size, height=size)[::-1].copy()
 
         try:
             for t in range(len(actions) + 1):
@@ -376,11 +402,53 @@ class Worker:
                     if writer is not None:
                         writer.append_data(image)
                 if t < len(actions):
-                    env.step(actions[t])
+                    obs, _, _, _ = env.step(actions[t])
         finally:
             if writer is not None:
                 writer.close()
         return {"frames": frames, "success": bool(env._check_success())}
+
+
+# Cameras carried by the robot: a close-up cannot start from their pose.
+_MOVING_CAMERAS = frozenset({"robot0_eye_in_hand"})
+FOCUS_DISTANCE_M = 0.45
+
+
+def _aim(cam, sim, camera: str, target: np.ndarray) -> None:
+    """Point MuJoCo's free camera at `target` from FOCUS_DISTANCE_M away, looking the way `camera` looks."""
+    import mujoco
+
+    xmat = sim.data.cam_xmat[sim.model.camera_name2id(camera)].reshape(3, 3)
+    forward, up = -xmat[:, 2], xmat[:, 1]
+    # Looking straight down (birdview) the heading comes from the camera's up vector instead.
+    heading = forward if np.hypot(forward[0], forward[1]) > 1e-3 else up
+    cam.type = mujoco.mjtCamera.mjCAMERA_FREE
+    cam.lookat[:] = target
+    cam.distance = FOCUS_DISTANCE_M
+    cam.azimuth = float(np.degrees(np.arctan2(heading[1], heading[0])))
+    cam.elevation = float(np.degrees(np.arcsin(np.clip(forward[2], -1.0, 1.0))))
+
+
+def _release_renderer(sim) -> None:
+    """Free `sim`'s offscreen renderer inside its own GL context, so no other env's GL objects are deleted."""
+    renderer = getattr(sim, "_render_context_offscreen", None)
+    if renderer is None:
+        return
+    # mjr_freeContext deletes textures and buffers by id in the *current* context; ids repeat across contexts.
+    renderer.gl_ctx.make_current()
+    renderer.con.free()
+    renderer.gl_ctx.free()
+    sim._render_context_offscreen = None
+
+
+def _close_env(env) -> None:
+    """Close an evicted env, freeing its renderer (if any) in its own GL context first."""
+    if env.sim is not None:
+        _release_renderer(env.sim)
+    try:
+        env.close()
+    except Exception:  # noqa: BLE001 - closing an evicted env is best effort
+        pass
 
 
 def _action_problem(raw: np.ndarray, expected: int) -> str | None:
