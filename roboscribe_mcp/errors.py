@@ -185,6 +185,10 @@ class UnknownEpisode(EngineError):
     """Raised when a run has no episode with the given index, or the episode has nothing to show."""
 
 
+class BadFrameRequest(EngineError):
+    """Raised when the steps, camera, size or focus asked of show_episode are not among the valid choices."""
+
+
 class WorkerFailed(EngineError):
     """Raised when a simulation worker could not start or failed a request."""
 

@@ -85,7 +85,11 @@ async def run_report(run_id: str, ctx: Context) -> str:
 
 
 async def episode_video(run_id: str, episode: str, ctx: Context) -> bytes:
-    """An mp4 of one whole episode of a run, rendered on first read (a few seconds per hundred steps)."""
+    """An mp4 of one whole episode of a run, rendered on first read (a few seconds per hundred steps).
+
+    For the scene at a given step, another camera or a close-up, call show_episode with steps=[N] instead: it
+    renders just those frames, with no need to decode the video.
+    """
     engine = state(ctx).engine
     if not episode.isdigit():
         raise ResourceNotFoundError(f"episode must be an index such as 0, not {episode!r}")
@@ -113,7 +117,8 @@ _RESOURCES = (
 
 def register_resources(server: MCPServer) -> None:
     for uri, fn, mime in _RESOURCES:
-        server.resource(uri, name=fn.__name__, description=fn.__doc__, mime_type=mime)(fn)
+        # A docstring wrapped for the source reads as one paragraph.
+        server.resource(uri, name=fn.__name__, description=" ".join((fn.__doc__ or "").split()), mime_type=mime)(fn)
 
 
 def concrete_resources(settings: ServerSettings) -> list[MCPResource]:

@@ -27,6 +27,7 @@ from roboscribe_mcp.server.settings import ServerSettings
 from roboscribe_mcp.server.state import ServerState, state
 from roboscribe_mcp.sim import registry, source
 from roboscribe_mcp.sim.introspect import introspect
+from roboscribe_mcp.sim.media import MAX_FRAMES, MAX_SHEET_PIXELS, MAX_SIZE, MIN_SIZE
 from roboscribe_mcp.sim.policy_files import load_policy_file
 
 CANCEL_WAIT_S = 15.0
@@ -270,17 +271,30 @@ async def show_episode(
     ctx: Context,
     run_id: RunId,
     episode: Annotated[int, Field(ge=0, description="episode index within the run, as in the report's episodes list")],
+    steps: Annotated[list[int] | None, Field(max_length=MAX_FRAMES, description=(
+        f"steps to show, 0 (the start) to the episode's step count (the final state), at most {MAX_FRAMES}; the "
+        "frame at step t is the scene the policy saw before its action t. Default: the key frames"))] = None,
+    camera: Annotated[str, Field(max_length=64, description=(
+        "camera to look through: frontview, agentview, birdview, sideview or robot0_eye_in_hand (on the gripper), or "
+        "any other camera of the scene"))] = "frontview",
+    size: Annotated[int, Field(ge=MIN_SIZE, le=MAX_SIZE, description=(
+        f"side of each square frame in pixels; a sheet holds at most {MAX_SHEET_PIXELS} pixels (4 frames at 512)"))] = 192,
+    focus: Annotated[str | None, Field(max_length=64, description=(
+        "'gripper' or an object the env card traces (e.g. 'cube'): moves the camera to a close-up that follows it"))] = None,
 ) -> list[TextContent | ImageContent]:
-    """Show the key frames of one episode of a finished run as an image, with a one-line caption.
+    """Show frames of one episode of a finished run as an image, with a one-line caption.
 
-    The contact sheet shows the start, each phase change, the failure point and the end. Call it on a failed
-    episode named in a test_policy report to see what went wrong. The episode is replayed from its seed and
-    actions, which takes a few seconds. For the whole episode as an mp4, read the resource
+    By default a contact sheet of the key frames: the start, each phase change, the failure point and the end, from
+    the front camera. Choose steps to see the scene at any step (a frame at step N, with no need to decode the mp4),
+    camera for another view, size for more detail, and focus='gripper' or an object name for a close-up of the
+    grasp. Call it on a failed episode named in a test_policy report to see what went wrong. The episode is replayed
+    from its seed and actions, which takes a few seconds. For the whole episode as an mp4, read the resource
     roboscribe://runs/<run_id>/videos/<episode>.
     """
     st = state(ctx)
     with _tool_errors():
-        png, caption, _ = await anyio.to_thread.run_sync(lambda: st.engine.render_contact_sheet(run_id, episode))
+        png, caption, _ = await anyio.to_thread.run_sync(
+            lambda: st.engine.render_contact_sheet(run_id, episode, steps, camera, size, focus))
     image = ImageContent(type="image", data=base64.b64encode(png).decode("ascii"), mime_type="image/png")
     return [image, TextContent(type="text", text=caption)]
 

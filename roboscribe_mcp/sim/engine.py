@@ -34,7 +34,7 @@ from roboscribe_mcp.paths import cache_dir
 from roboscribe_mcp.sim import diagnostics
 from roboscribe_mcp.sim.sandbox import SandboxLimits
 from roboscribe_mcp.sim.worker import EpisodeTask, Trace
-from roboscribe_mcp.errors import EngineError, UnknownRun, UnknownEpisode, WorkerFailed
+from roboscribe_mcp.errors import BadFrameRequest, EngineError, UnknownRun, UnknownEpisode, WorkerFailed
 
 WORKER_START_TIMEOUT_S = 120.0
 KEEP_FINISHED_JOBS = 64
@@ -284,18 +284,29 @@ class Engine:
                 handle.request_cancel()
 
     # frames and video
-    def render_contact_sheet(self, run_id: str, episode: int, camera: str = "frontview", size: int = 192) -> tuple[bytes, str, Path]:
-        """PNG contact sheet of an episode's key frames, replayed from its seed and actions."""
-        from roboscribe_mcp.sim.media import contact_sheet
+    def render_contact_sheet(self, run_id: str, episode: int, steps: list[int] | None = None, camera: str = "frontview",
+                             size: int = 192, focus: str | None = None) -> tuple[bytes, str, Path]:
+        """PNG contact sheet of an episode's frames, replayed from its seed and actions.
+
+        By default the key frames (start, phase changes, failure, end) from the front camera; `steps`, `camera`,
+        `size` and `focus` (the gripper or a traced object, for a close-up) choose otherwise.
+        """
+        from roboscribe_mcp.sim.media import check_frames, contact_sheet, step_caption
 
         report, trace = self._load_episode(run_id, episode)
         result = report.episodes[episode]
-        moments = diagnostics.key_frame_steps(result)
-        reply = self._render(report, result, trace, [s for s, _ in moments], camera, size, None)
+        if steps is None:
+            moments = diagnostics.key_frame_steps(result)
+            check_frames([s for s, _ in moments], result.steps, size)
+        else:
+            moments = [(s, step_caption(trace, result, s)) for s in check_frames(steps, result.steps, size)]
+        reply = self._render(report, result, trace, [s for s, _ in moments], camera, size, None, focus)
         frames = [(reply["frames"][s], f"t={s} {caption}") for s, caption in moments if s in reply["frames"]]
-        title = f"{report.config.env} run {run_id} episode {episode} (seed {result.seed}): {result.outcome}"
+        view = camera + (f", close-up on {focus}" if focus else "")
+        title = f"{report.config.env} run {run_id} episode {episode} (seed {result.seed}): {result.outcome}; {view}"
         png = contact_sheet(frames, title)
-        path = self.runs_dir / run_id / f"episode_{episode}_frames.png"
+        default = steps is None and camera == "frontview" and focus is None
+        path = self.runs_dir / run_id / (f"episode_{episode}_frames.png" if default else f"episode_{episode}_view.png")
         _write_atomic(path, png)
         caption = f"{title}; frames at steps {', '.join(str(s) for s, _ in moments)}"
         if result.evidence:
@@ -320,13 +331,16 @@ class Engine:
         return target
 
     def _render(self, report: EvalReport, result: EpisodeResult, trace: Trace, steps: list[int], camera: str, size: int,
-                video_path: str | None) -> dict:
+                video_path: str | None, focus: str | None = None) -> dict:
         future: Future = Future()
         args = dict(cfg=report.config, seed=result.seed, actions=trace.actions, steps=steps, camera=camera, size=size,
-                    video_path=video_path, fps=report.config.control_freq)
+                    video_path=video_path, fps=report.config.control_freq, focus=focus)
         self.start()
         self._put(_RENDER, ("render", args, future))
-        return future.result()
+        reply = future.result()
+        if "refused" in reply:
+            raise BadFrameRequest(reply["refused"])
+        return reply
 
     def load_report(self, run_id: str) -> EvalReport:
         path = self._run_dir(run_id) / "report.json"

@@ -1,10 +1,48 @@
-"""Images for people and models: an annotated contact sheet of an episode's key frames."""
+"""Images for people and models: an annotated contact sheet of an episode's key frames or chosen steps."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+
+from roboscribe_mcp.errors import BadFrameRequest
+from roboscribe_mcp.models.eval import EpisodeResult
+from roboscribe_mcp.sim.worker import Trace
+
+MIN_SIZE, MAX_SIZE = 32, 512
+MAX_FRAMES = 12
+# One sheet stays a few MB of PNG at most: four frames at the largest size, nine key frames at 341.
+MAX_SHEET_PIXELS = 4 * MAX_SIZE * MAX_SIZE
+
+
+def check_frames(steps: list[int], last_step: int, size: int) -> list[int]:
+    """`steps` sorted without repeats, if they and `size` fit one sheet of an episode with steps 0..last_step."""
+    if not MIN_SIZE <= size <= MAX_SIZE:
+        raise BadFrameRequest(f"size {size} is not a frame size; choose {MIN_SIZE} to {MAX_SIZE} pixels (the side of each square frame)")
+    if not steps:
+        raise BadFrameRequest(f"steps is empty; choose steps from 0 to {last_step}, or leave steps out for the key frames")
+    outside = [s for s in steps if not 0 <= s <= last_step]
+    if outside:
+        raise BadFrameRequest(f"step {outside[0]} is not in this episode; choose steps from 0 (the start) to {last_step} "
+                              f"(the state after the last action)")
+    unique = sorted(set(steps))
+    if len(unique) > MAX_FRAMES:
+        raise BadFrameRequest(f"{len(unique)} steps is more than one sheet shows; choose at most {MAX_FRAMES}")
+    if len(unique) * size * size > MAX_SHEET_PIXELS:
+        fit_size = math.isqrt(MAX_SHEET_PIXELS // len(unique))
+        fit_count = MAX_SHEET_PIXELS // (size * size)
+        raise BadFrameRequest(f"{len(unique)} frames of {size}x{size} is over one sheet's bound of {MAX_SHEET_PIXELS} "
+                              f"pixels; choose size {fit_size} or less for {len(unique)} frames, or at most "
+                              f"{fit_count} steps at size {size}")
+    return unique
+
+
+def step_caption(trace: Trace, result: EpisodeResult, step: int) -> str:
+    """What a frame at `step` shows: the policy's phase then, or how the episode ended for the final state."""
+    if step >= len(trace.phase_ids):
+        return "success" if result.success else f"end: {result.outcome}"
+    return trace.phase_names[int(trace.phase_ids[step])]
 
 
 def contact_sheet(frames: list[tuple[np.ndarray, str]], title: str, columns: int = 3) -> bytes:
