@@ -90,3 +90,12 @@ def test_a_close_up_looks_at_the_target_the_way_the_chosen_camera_looks(forward)
     if abs(forward[2]) >= 0.99:
         # Looking straight down, the picture's top stays where the camera's top was.
         assert np.allclose([np.cos(az), np.sin(az)], up[:2], atol=1e-6)
+
+
+def test_a_long_title_is_cut_to_fit_a_narrow_sheet() -> None:
+    import cv2
+
+    png = contact_sheet([(np.zeros((32, 32, 3), np.uint8), "t=0")], "PickPlaceCan Panda ep 0 seed 0: horizon | frontview")
+    sheet = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
+    title_line = sheet[:26]
+    assert (title_line[:, -4:] == 255).all() and (title_line < 128).any()

@@ -303,8 +303,9 @@ class Engine:
         reply = self._render(report, result, trace, [s for s, _ in moments], camera, size, None, focus)
         frames = [(reply["frames"][s], f"t={s} {caption}") for s, caption in moments if s in reply["frames"]]
         view = camera + (f", close-up on {focus}" if focus else "")
-        title = f"{report.config.env} run {run_id} episode {episode} (seed {result.seed}): {result.outcome}; {view}"
-        png = contact_sheet(frames, title)
+        config = report.config
+        png = contact_sheet(frames, f"{config.env} {config.robot} ep {episode} seed {result.seed}: {result.outcome} | {view}")
+        title = f"{config.env} ({config.robot}) run {run_id} episode {episode} (seed {result.seed}): {result.outcome}; {view}"
         default = steps is None and camera == "frontview" and focus is None
         path = self.runs_dir / run_id / (f"episode_{episode}_frames.png" if default else f"episode_{episode}_view.png")
         _write_atomic(path, png)

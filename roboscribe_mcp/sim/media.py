@@ -56,7 +56,10 @@ def contact_sheet(frames: list[tuple[np.ndarray, str]], title: str, columns: int
     columns = min(columns, len(frames))
     rows = math.ceil(len(frames) / columns)
     sheet = np.full((title_h + rows * (h + caption_h + pad) + pad, columns * (w + pad) + pad, 3), 255, np.uint8)
-    cv2.putText(sheet, title[:90], (pad, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
+    # Shorten the title until it fits the sheet, which is only two frames wide at the smallest sizes.
+    while title and cv2.getTextSize(title, cv2.FONT_HERSHEY_SIMPLEX, 0.5, 1)[0][0] > sheet.shape[1] - 2 * pad:
+        title = title[:-1]
+    cv2.putText(sheet, title, (pad, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 1, cv2.LINE_AA)
     for i, (image, caption) in enumerate(frames):
         r, c = divmod(i, columns)
         y = title_h + r * (h + caption_h + pad)
