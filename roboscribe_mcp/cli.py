@@ -1,37 +1,62 @@
-"""The `roboscribe-mcp` command: argument parsing and terminal output for every command."""
+"""The `roboscribe-mcp` command: argument parsing and terminal output for every command.
+
+Exit codes: 0 when a command did what was asked (for `test`: every episode succeeded), 1 when it ran but found
+nothing or some episodes failed, 2 when it was refused (bad arguments, an unknown env, an unreadable policy file).
+"""
 
 from __future__ import annotations
 
 import json
 import sys
 from pathlib import Path
-from typing import Annotated, Optional
+from typing import Annotated, Any, Optional
 
+import click
 import typer
+from pydantic import ValidationError
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
+from typer.core import TyperGroup
 
 from roboscribe_mcp import __version__
-from roboscribe_mcp.errors import RoboscribeError
-from roboscribe_mcp.models.common import DEFAULT_CONTROLLER, DEFAULT_ROBOT, EnvConfig
+from roboscribe_mcp.errors import BadRequest, ConfigError, RoboscribeError
+from roboscribe_mcp.models.common import DEFAULT_CONTROLLER, DEFAULT_ROBOT, ControllerName, RobotName
 from roboscribe_mcp.models.eval import EvalReport, EvalRequest
+
+DEFAULT_HTTP_PORT = 8765
+REFUSED = 2
+
+out = Console()
+err = Console(stderr=True)
+
+
+class _Commands(TyperGroup):
+    """Every command runs through here: a deliberate error is printed for the terminal, never as a traceback."""
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except RoboscribeError as exc:
+            # soft_wrap: the terminal wraps the line, so a path or command in it stays copyable.
+            err.print("[red]error:[/red]", escape(exc.describe("cli")), highlight=False, soft_wrap=True)
+            raise typer.Exit(REFUSED) from exc
+
 
 app = typer.Typer(
     name="roboscribe-mcp",
+    cls=_Commands,
     help="Turn plain-language manipulation tasks into tested robosuite scripted policies.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-out = Console()
-err = Console(stderr=True)
 
-
-def _fail(problem: "str | RoboscribeError", code: int = 2) -> None:
-    message = problem.describe("cli") if isinstance(problem, RoboscribeError) else problem
-    err.print(f"[red]error:[/red] {message}", highlight=False)
-    raise typer.Exit(code)
+Workers = Annotated[Optional[int], typer.Option(min=1, max=64, help="Simulation workers (default: one per core).")]
+Robot = Annotated[RobotName, typer.Option(help="Robot model.")]
+Controller = Annotated[ControllerName, typer.Option(help="Arm controller inside robosuite's BASIC composite controller.")]
+Horizon = Annotated[Optional[int], typer.Option(help="Episode length (default: the env card's).")]
 
 
 def _version_callback(value: bool) -> None:
@@ -73,7 +98,8 @@ def detect(description: Annotated[str, typer.Argument(help="The task in plain la
         print(json.dumps([c.model_dump() for c in found], indent=1))
         return
     if not found:
-        _fail("no environment matches that description; run `roboscribe-mcp envs` to see them all", 1)
+        err.print("no environment matches that description; run `roboscribe-mcp envs` to see them all", soft_wrap=True)
+        raise typer.Exit(1)
     table = Table("env", "score", "why")
     for c in found:
         table.add_row(c.name, f"{c.score:.2f}", "; ".join(c.reasons))
@@ -83,20 +109,16 @@ def detect(description: Annotated[str, typer.Argument(help="The task in plain la
 @app.command()
 def inspect(
     env: Annotated[str, typer.Argument(help="Environment name, e.g. Lift.")],
-    robot: Annotated[str, typer.Option(help="Robot model.")] = DEFAULT_ROBOT,
-    controller: Annotated[str, typer.Option(help="Arm controller.")] = DEFAULT_CONTROLLER,
-    horizon: Annotated[Optional[int], typer.Option(help="Episode length (default: the env card's).")] = None,
+    robot: Robot = DEFAULT_ROBOT,
+    controller: Controller = DEFAULT_CONTROLLER,
+    horizon: Horizon = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
 ) -> None:
     """Introspect an environment: observation keys, action meaning, success source, scene facts."""
-    from roboscribe_mcp.sim.envs import ConfigError
-    from roboscribe_mcp.sim.introspect import IntrospectionError, introspect
-    
-    try:
-        with err.status(f"introspecting {env} ..."):
-            info = introspect(env, robot=robot, controller=controller, horizon=horizon)
-    except (UnknownEnv, ConfigError, IntrospectionError) as exc:
-        _fail(exc)
+    from roboscribe_mcp.sim.introspect import introspect
+
+    with err.status(f"introspecting {env} ..."):
+        info = introspect(env, robot=robot, controller=controller, horizon=horizon)
     if as_json:
         print(info.model_dump_json(indent=1))
         return
@@ -135,29 +157,27 @@ def _print_introspection(info) -> None:
 @app.command()
 def source(
     target: Annotated[Optional[str], typer.Argument(help="Dotted name or path inside robosuite.")] = None,
-    start_line: Annotated[Optional[int], typer.Option("--start", help="First line to show.")] = None,
-    max_lines: Annotated[int, typer.Option("--lines", help="How many lines.")] = 200,
+    start_line: Annotated[Optional[int], typer.Option("--start", min=1, help="First line to show.")] = None,
+    max_lines: Annotated[int, typer.Option("--lines", min=1, help="How many lines.")] = 200,
     search: Annotated[Optional[str], typer.Option("--search", help="Search the robosuite tree for this text instead.")] = None,
     regex: Annotated[bool, typer.Option("--regex", help="Treat --search as a regular expression.")] = False,
+    path_glob: Annotated[Optional[str], typer.Option("--path-glob", help="Search only files matching this glob, e.g. 'environments/**/*.py'.")] = None,
 ) -> None:
     """Read robosuite's source by dotted name or path, or search it with --search."""
-    from roboscribe_mcp.sim.source import SourceAccessError, read_source, search_source
+    from roboscribe_mcp.sim.source import read_source, search_source
 
-    try:
-        if search is not None:
-            found = search_source(search, regex=regex)
-            for hit in found.hits:
-                out.print(f"{hit.path}:{hit.line}: {hit.text}", highlight=False, markup=False)
-            err.print(f"{found.total_hits} hits" + (" (truncated)" if found.truncated else ""))
-            return
-        if not target:
-            _fail("give a dotted name or a path, or --search PATTERN")
-        chunk = read_source(target, start_line=start_line, max_lines=max_lines)
-    except SourceAccessError as exc:
-        _fail(exc)
+    if search is not None:
+        found = search_source(search, regex=regex, path_glob=path_glob)
+        for hit in found.hits:
+            out.print(f"{hit.path}:{hit.line}: {hit.text}", highlight=False, markup=False)
+        err.print(f"{found.total_hits} hits" + (" (truncated)" if found.truncated else ""))
+        return
+    if not target:
+        raise BadRequest("give a dotted name or a path, or --search PATTERN")
+    chunk = read_source(target, start_line=start_line, max_lines=max_lines)
     out.print(chunk.text.rstrip("\n"), highlight=False, markup=False)
     if chunk.message:
-        err.print(chunk.message, highlight=False)
+        err.print(chunk.message, highlight=False, markup=False)
 
 
 @app.command()
@@ -166,34 +186,23 @@ def test(
     env: Annotated[str, typer.Option("--env", "-e", help="Environment name.")],
     episodes: Annotated[int, typer.Option("-n", "--episodes", help="Number of episodes.")] = 20,
     seed_start: Annotated[int, typer.Option("--seed-start", help="Seed of the first episode.")] = 0,
-    horizon: Annotated[Optional[int], typer.Option(help="Episode length (default: the env card's).")] = None,
-    robot: Annotated[str, typer.Option(help="Robot model.")] = DEFAULT_ROBOT,
-    controller: Annotated[str, typer.Option(help="Arm controller.")] = DEFAULT_CONTROLLER,
-    workers: Annotated[Optional[int], typer.Option(help="Simulation workers (default: one per core).")] = None,
+    horizon: Horizon = None,
+    robot: Robot = DEFAULT_ROBOT,
+    controller: Controller = DEFAULT_CONTROLLER,
+    workers: Workers = None,
     video: Annotated[Optional[Path], typer.Option(help="Write an mp4 of the first episode (and first failure) here.")] = None,
     frames: Annotated[bool, typer.Option(help="Render a PNG contact sheet of the first failure.")] = False,
     step_timeout: Annotated[float, typer.Option(help="Seconds get_action may take per step.")] = 2.0,
     as_json: Annotated[bool, typer.Option("--json", help="Print the EvalReport as JSON on stdout.")] = False,
 ) -> None:
-    """Test a policy file over randomized episodes and print a diagnosis."""
+    """Test a policy file over randomized episodes and print a diagnosis (exit code 0 only if every episode succeeded)."""
     from roboscribe_mcp.sim.engine import Engine
-    from roboscribe_mcp.sim.envs import ConfigError, controller_config
-    from roboscribe_mcp.sim.policy_files import PolicyFileError, load_policy_file
-    from roboscribe_mcp.sim.registry import get_card, resolve_env
+    from roboscribe_mcp.sim.policy_files import load_policy_file
+    from roboscribe_mcp.sim.requests import build_request
 
-    try:
-        name = resolve_env(env)
-        card = get_card(name)
-        if card.two_arm:
-            _fail(f"{name} is a two-arm task; test supports single-arm tasks (see `roboscribe-mcp envs`)")
-        controller_config(robot, controller)
-        source = load_policy_file(policy)
-        request = EvalRequest(
-            config=EnvConfig(env=name, robot=robot, controller=controller, horizon=horizon or card.default_horizon),
-            episodes=episodes, seed_start=seed_start, frames=frames, step_timeout_s=step_timeout,
-        )
-    except (UnknownEnv, ConfigError, PolicyFileError, ValueError) as exc:
-        _fail(exc)
+    request = build_request(env, robot, controller, horizon, episodes, seed_start=seed_start, frames=frames,
+                            step_timeout_s=step_timeout)
+    source = load_policy_file(policy)
     with Engine(workers=workers) as engine:
         report = _run_with_progress(engine, source, request)
         if video is not None:
@@ -239,27 +248,52 @@ def _print_report(report: EvalReport) -> None:
         out.print(f"video: {path}", highlight=False)
 
 
+RunsDir = Annotated[Optional[Path], typer.Option(help="Where evaluation runs are stored (default: the user cache).")]
+SubmissionsDir = Annotated[Path, typer.Option(help="Where submit_policy writes its files.")]
+WaitBudget = Annotated[float, typer.Option(help="Seconds a tool call waits for an evaluation before returning a job handle.")]
+Warm = Annotated[bool, typer.Option(help="Start the simulation workers with the server (--no-warm: at the first test).")]
+
+
+def _settings(workers: int | None, runs_dir: Path | None, submissions_dir: Path, wait_budget: float, warm: bool):
+    from roboscribe_mcp.server import ServerSettings
+    from roboscribe_mcp.sim.requests import explain
+
+    try:
+        return ServerSettings(workers=workers, runs_dir=runs_dir, submissions_dir=submissions_dir,
+                              wait_budget_s=wait_budget, warm_start=warm)
+    except ValidationError as exc:
+        raise ConfigError(explain(exc)) from exc
+
+
 @app.command()
 def stdio(
-    workers: Annotated[Optional[int], typer.Option(help="Simulation workers (default: one per core).")] = None,
+    workers: Workers = None,
+    runs_dir: RunsDir = None,
+    submissions_dir: SubmissionsDir = Path("policies"),
+    wait_budget: WaitBudget = 40.0,
+    warm: Warm = True,
 ) -> None:
     """Serve MCP over stdio (for Claude Desktop, Claude Code, Cursor, VS Code)."""
-    from roboscribe_mcp.server import ServerSettings, run_stdio
+    from roboscribe_mcp.server import run_stdio
 
-    run_stdio(ServerSettings(**({"workers": workers} if workers else {})))
+    run_stdio(_settings(workers, runs_dir, submissions_dir, wait_budget, warm))
 
 
 @app.command()
 def http(
     host: Annotated[str, typer.Option(help="Address to bind; loopback by default.")] = "127.0.0.1",
-    port: Annotated[int, typer.Option(help="TCP port.")] = 8765,
+    port: Annotated[int, typer.Option(min=1, max=65535, help="TCP port.")] = DEFAULT_HTTP_PORT,
     token: Annotated[Optional[str], typer.Option(help="Bearer token clients must send (generated and printed if not given).", envvar="ROBOSCRIBE_TOKEN")] = None,
-    workers: Annotated[Optional[int], typer.Option(help="Simulation workers (default: one per core).")] = None,
+    workers: Workers = None,
+    runs_dir: RunsDir = None,
+    submissions_dir: SubmissionsDir = Path("policies"),
+    wait_budget: WaitBudget = 40.0,
+    warm: Warm = True,
 ) -> None:
     """Serve MCP over streamable HTTP, with a bearer token and Host/Origin checks."""
-    from roboscribe_mcp.server import ServerSettings, run_http
+    from roboscribe_mcp.server import run_http
 
-    run_http(ServerSettings(**({"workers": workers} if workers else {})), host=host, port=port, token=token)
+    run_http(_settings(workers, runs_dir, submissions_dir, wait_budget, warm), host=host, port=port, token=token)
 
 
 if __name__ == "__main__":

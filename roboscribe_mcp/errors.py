@@ -27,8 +27,8 @@ ACTIONS: dict[str, Action] = {
     "inspect_env": Action("call inspect_env", "run `roboscribe-mcp inspect ENV`"),
     "test_policy": Action("call test_policy", "run `roboscribe-mcp test POLICY.py --env ENV`"),
     "get_test_result": Action("call get_test_result", "wait for `roboscribe-mcp test` to finish"),
-    "read_source": Action("call read_robosuite_source", "run `roboscribe-mcp source TARGET`"),
-    "search_source": Action("call search_robosuite_source", "run `roboscribe-mcp source --search PATTERN`"),
+    "read_source": Action("call read_robosuite_source", "run `roboscribe-mcp source`"),
+    "search_source": Action("call search_robosuite_source", "run `roboscribe-mcp source --search`"),
     "list_submissions": Action("list the server's resources", "look in the submissions folder"),
     "install": Action("ask the user to reinstall", "reinstall"),
 }
@@ -63,7 +63,10 @@ class RoboscribeError(Exception):
         """The message with the next step worded for `surface`."""
         if self.next_step is None:
             return self.message
-        return f"{self.message.rstrip()} {self.next_step.render(surface)}"
+        message = self.message.rstrip()
+        if message and message[-1] not in ".?!":
+            message += "."
+        return f"{message} {self.next_step.render(surface)}".lstrip()
 
     def __str__(self) -> str:
         return self.describe("mcp")

@@ -50,7 +50,7 @@ def test_contact_sheet_and_video_are_rendered_from_a_replay(engine, tmp_path):
 
 
 def test_unknown_run_and_episode_errors_say_what_to_do(engine):
-    with pytest.raises(UnknownRun, match="run test_policy first"):
+    with pytest.raises(UnknownRun, match="no run .* is stored"):
         engine.render_contact_sheet("20990101-000000-abcdef", 0)
     with pytest.raises(UnknownRun, match="not a run id"):
         engine.render_contact_sheet("../../etc", 0)

@@ -11,11 +11,11 @@ from pathlib import Path
 import pytest
 
 import roboscribe_mcp
+from roboscribe_mcp.errors import ConfigError, IntrospectionError, UnknownEnv
 from roboscribe_mcp.models.common import EnvConfig
 from roboscribe_mcp.sim import introspect as introspect_module
-from roboscribe_mcp.sim.envs import ConfigError
-from roboscribe_mcp.sim.introspect import IntrospectionError, cache_key, introspect
-from roboscribe_mcp.sim.registry import UnknownEnv, get_card
+from roboscribe_mcp.sim.introspect import cache_key, introspect
+from roboscribe_mcp.sim.registry import get_card
 
 REPO = Path(roboscribe_mcp.__file__).resolve().parent.parent
 # A fresh interpreter, so "mujoco was never imported" means something (pytest may have imported it).

@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import hashlib
-from typing import Literal
+from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, Field, computed_field
+from pydantic import BaseModel, Field, computed_field, field_validator, model_validator
 
-from roboscribe_mcp.models.common import EnvConfig
+from roboscribe_mcp.models.common import MAX_SEED, EnvConfig
+
+MAX_EPISODES = 1000
+Seed = Annotated[int, Field(ge=0, le=MAX_SEED)]
 
 Outcome = Literal[
     "success",
@@ -55,9 +58,11 @@ class EvalRequest(BaseModel):
     """How to evaluate a policy: where, over which seeds, with which limits and media."""
 
     config: EnvConfig
-    episodes: int = Field(10, ge=1, le=1000)
-    seeds: list[int] | None = Field(None, description="explicit seeds; default seed_start .. seed_start+episodes-1")
-    seed_start: int = Field(0, ge=0)
+    episodes: int = Field(10, ge=1, le=MAX_EPISODES, description="episodes to run; the number of seeds when seeds is given")
+    seeds: list[Seed] | None = Field(
+        None, max_length=MAX_EPISODES, description="explicit seeds; default seed_start .. seed_start+episodes-1"
+    )
+    seed_start: Seed = 0
     success_hold: int = Field(1, ge=1, le=200, description="success counts once held this many consecutive steps")
     step_timeout_s: float = Field(2.0, gt=0, le=60)
     import_timeout_s: float = Field(30.0, gt=0, le=300)
@@ -66,6 +71,29 @@ class EvalRequest(BaseModel):
     frames_episode: int | None = Field(None, description="episode index for the contact sheet; default the first failure, else 0")
     video_episodes: list[int] = Field(default_factory=list, description="episode indices to render as mp4")
     video_dir: str | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _episodes_from_seeds(cls, data: Any) -> Any:
+        if isinstance(data, dict) and data.get("seeds") and "episodes" not in data:
+            return {**data, "episodes": len(data["seeds"])}
+        return data
+
+    @field_validator("seeds")
+    @classmethod
+    def _seeds_distinct(cls, seeds: list[int] | None) -> list[int] | None:
+        if seeds is not None and not seeds:
+            raise ValueError("seeds is empty; leave it out to use seed_start, seed_start+1, ...")
+        if seeds is not None and len(set(seeds)) != len(seeds):
+            repeated = sorted({s for s in seeds if seeds.count(s) > 1})
+            raise ValueError(f"seeds must be distinct; repeated: {', '.join(map(str, repeated[:10]))}")
+        return seeds
+
+    @model_validator(mode="after")
+    def _episodes_match_seeds(self) -> EvalRequest:
+        if self.seeds is not None and self.episodes != len(self.seeds):
+            raise ValueError(f"episodes is {self.episodes} but {len(self.seeds)} seeds were given; give one or the other")
+        return self
 
     def seed_list(self) -> list[int]:
         if self.seeds:

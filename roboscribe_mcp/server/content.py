@@ -2,29 +2,53 @@
 
 from __future__ import annotations
 
+import functools
+import inspect
 import re
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import anyio.to_thread
 from mcp.server.mcpserver import Context, MCPServer
-from mcp.server.mcpserver.exceptions import ResourceNotFoundError
+from mcp.server.mcpserver.exceptions import ResourceError, ResourceNotFoundError
+from mcp.server.mcpserver.prompts import Prompt
 from mcp.shared.exceptions import MCPError
 from mcp.types import INVALID_PARAMS
 from mcp.types import Resource as MCPResource
-from pydantic import Field
+from pydantic import Field, ValidationError
 
+from roboscribe_mcp.errors import PolicyFileError, RoboscribeError, UnknownEnv, UnknownEpisode, UnknownRun
+from roboscribe_mcp.models.common import DEFAULT_CONTROLLER, DEFAULT_ROBOT, ControllerName, RobotName
 from roboscribe_mcp.models.env import EnvCard
-from roboscribe_mcp.errors import EngineError, PolicyFileError, UnknownEnv
 from roboscribe_mcp.models.server import EnvList
 from roboscribe_mcp.server import prompting
 from roboscribe_mcp.server.files import list_submissions, read_submission
 from roboscribe_mcp.server.settings import ServerSettings
 from roboscribe_mcp.server.state import state
 from roboscribe_mcp.sim import registry
+from roboscribe_mcp.sim.requests import explain
 
 PYTHON = "text/x-python"
 _RUN_ID_RE = re.compile(r"^\d{8}-\d{6}-[0-9a-f]{6}$")
+# Errors that mean "no such resource" (-32602); any other deliberate error is a resource error (-32603).
+_NOT_FOUND = (UnknownEnv, UnknownRun, UnknownEpisode, PolicyFileError)
+
+
+def _resource(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """`fn` as a resource handler whose deliberate errors reach the client as the SDK's resource errors, worded."""
+
+    @functools.wraps(fn)
+    async def read(*args: Any, **kwargs: Any) -> Any:
+        try:
+            if inspect.iscoroutinefunction(fn):
+                return await fn(*args, **kwargs)
+            return await anyio.to_thread.run_sync(functools.partial(fn, *args, **kwargs))
+        except RoboscribeError as exc:
+            kind = ResourceNotFoundError if isinstance(exc, _NOT_FOUND) else ResourceError
+            raise kind(exc.describe("mcp")) from exc
+
+    return read
 
 
 def envs() -> str:
@@ -34,10 +58,7 @@ def envs() -> str:
 
 def env_card(env: str) -> str:
     """The env card: goal, success criterion, observation keys with units, fixed geometry and pitfalls (JSON)."""
-    try:
-        return registry.get_card(env).model_dump_json(indent=1)
-    except UnknownEnv as exc:
-        raise ResourceNotFoundError(f"{exc} Read roboscribe://envs for the list.") from exc
+    return registry.get_card(env).model_dump_json(indent=1)
 
 
 def constraints() -> str:
@@ -69,18 +90,12 @@ def policy_template(name: str) -> str:
 
 async def submitted_policy(name: str, ctx: Context) -> str:
     """A policy saved by submit_policy: its header states the measured success, seeds and hash."""
-    try:
-        return read_submission(state(ctx).submissions_dir, name)
-    except PolicyFileError as exc:
-        raise ResourceNotFoundError(str(exc)) from exc
+    return read_submission(state(ctx).submissions_dir, name)
 
 
 async def run_report(run_id: str, ctx: Context) -> str:
     """The full evaluation report of a run (JSON): every episode with its evidence, phases, probes and output."""
-    try:
-        report = await anyio.to_thread.run_sync(state(ctx).engine.load_report, run_id)
-    except EngineError as exc:
-        raise ResourceNotFoundError(str(exc)) from exc
+    report = await anyio.to_thread.run_sync(state(ctx).engine.load_report, run_id)
     return report.model_dump_json(indent=1)
 
 
@@ -90,12 +105,9 @@ async def episode_video(run_id: str, episode: str, ctx: Context) -> bytes:
     if not episode.isdigit():
         raise ResourceNotFoundError(f"episode must be an index such as 0, not {episode!r}")
     index = int(episode)
-    try:
-        await anyio.to_thread.run_sync(engine.load_report, run_id)  # validates the run id before any path is built
-        cached = engine.runs_dir / run_id / f"{run_id}_episode_{index}.mp4"
-        path = cached if cached.is_file() else await anyio.to_thread.run_sync(engine.render_video, run_id, index)
-    except EngineError as exc:
-        raise ResourceNotFoundError(str(exc)) from exc
+    await anyio.to_thread.run_sync(engine.load_report, run_id)  # validates the run id before any path is built
+    cached = engine.runs_dir / run_id / f"{run_id}_episode_{index}.mp4"
+    path = cached if cached.is_file() else await anyio.to_thread.run_sync(engine.render_video, run_id, index)
     return await anyio.to_thread.run_sync(Path(path).read_bytes)
 
 
@@ -113,7 +125,7 @@ _RESOURCES = (
 
 def register_resources(server: MCPServer) -> None:
     for uri, fn, mime in _RESOURCES:
-        server.resource(uri, name=fn.__name__, description=fn.__doc__, mime_type=mime)(fn)
+        server.resource(uri, name=fn.__name__, description=fn.__doc__, mime_type=mime)(_resource(fn))
 
 
 def concrete_resources(settings: ServerSettings) -> list[MCPResource]:
@@ -148,13 +160,32 @@ def _first_line(path: Path) -> str | None:
 
 # --- prompts ---
 
-def _card(env: str | None) -> EnvCard | None:
-    if not env:
-        return None
-    try:
-        return registry.get_card(env)
-    except UnknownEnv as exc:
-        raise MCPError(code=INVALID_PARAMS, message=str(exc)) from exc
+class _Prompt(Prompt):
+    """A prompt whose wrong arguments and deliberate errors reach the client as clear invalid-params errors.
+
+    The SDK turns both into a bare "Internal server error" (it wraps whatever the function raised in a ValueError),
+    so the arguments are checked against the prompt's own list first, and the wrapped cause is worded here.
+    """
+
+    async def render(self, arguments: dict[str, Any] | None, context: Context) -> Any:
+        takes = {a.name: a.required for a in self.arguments or []}
+        given = set(arguments or {})
+        unexpected = sorted(given - set(takes))
+        missing = sorted(name for name, required in takes.items() if required and name not in given)
+        if unexpected or missing:
+            problem = (f"{self.name} takes no argument {', '.join(map(repr, unexpected))}" if unexpected
+                       else f"{self.name} needs {', '.join(map(repr, missing))}")
+            listing = ", ".join(f"{name} (required)" if required else name for name, required in takes.items())
+            raise MCPError(code=INVALID_PARAMS, message=f"{problem}; its arguments are: {listing}")
+        try:
+            return await super().render(arguments, context)
+        except ValueError as exc:
+            cause = exc.__cause__
+            if isinstance(cause, RoboscribeError):
+                raise MCPError(code=INVALID_PARAMS, message=cause.describe("mcp")) from cause
+            if isinstance(cause, ValidationError):
+                raise MCPError(code=INVALID_PARAMS, message=f"{self.name}: {explain(cause)}") from cause
+            raise
 
 
 def design_phases(
@@ -162,20 +193,18 @@ def design_phases(
     env: Annotated[str | None, Field(description="robosuite env name, when already chosen (detect_env finds it)")] = None,
 ) -> str:
     """Draft a phase plan for a task (name, goal, control strategy and exit condition per phase) for a human to review."""
-    return prompting.design_phases(task, _card(env))
+    return prompting.design_phases(task, registry.get_card(env) if env else None)
 
 
 def write_policy(
     task: Annotated[str, Field(description="the manipulation task in plain language")],
     env: Annotated[str, Field(description="robosuite env name, e.g. 'Lift'")],
     plan: Annotated[str | None, Field(description="the approved phase plan (from design_phases), if there is one")] = None,
-    robot: Annotated[str, Field(description="robot model")] = "Panda",
-    controller: Annotated[str, Field(description="arm controller")] = "OSC_POSE",
+    robot: Annotated[RobotName, Field(description="robot model")] = DEFAULT_ROBOT,
+    controller: Annotated[ControllerName, Field(description="arm controller")] = DEFAULT_CONTROLLER,
 ) -> str:
     """Write a policy file for a task and env, following a phase plan, with the env card and constraints attached."""
-    card = _card(env)
-    assert card is not None
-    return prompting.write_policy(task, card, robot, controller, plan)
+    return prompting.write_policy(task, registry.get_card(env), robot, controller, plan)
 
 
 async def revise_policy(
@@ -185,17 +214,14 @@ async def revise_policy(
     code: Annotated[str | None, Field(description="the policy as tested, when report is text")] = None,
 ) -> str:
     """Revise a policy from its evaluation report with minimal patch-style edits that keep the working phases."""
-    card = None
+    card: EnvCard | None = None
     diagnosis = report
     if _RUN_ID_RE.fullmatch(report.strip()):
         engine = state(ctx).engine
         run_id = report.strip()
-        try:
-            loaded = await anyio.to_thread.run_sync(engine.load_report, run_id)
-        except EngineError as exc:
-            raise MCPError(code=INVALID_PARAMS, message=str(exc)) from exc
+        loaded = await anyio.to_thread.run_sync(engine.load_report, run_id)
         diagnosis = loaded.diagnosis
-        card = _card(loaded.config.env)
+        card = registry.get_card(loaded.config.env)
         if code is None:
             tested = engine.runs_dir / run_id / "policy.py"
             code = tested.read_text(encoding="utf-8") if tested.is_file() else None
@@ -205,4 +231,4 @@ async def revise_policy(
 def register_prompts(server: MCPServer) -> None:
     for fn, title in ((design_phases, "Design a phase plan"), (write_policy, "Write a policy"),
                       (revise_policy, "Revise a policy from its report")):
-        server.prompt(title=title)(fn)
+        server.add_prompt(_Prompt.from_function(fn, title=title))

@@ -1,13 +1,12 @@
 """Policy files on disk: reading a `path` argument safely, and writing verified submissions atomically.
 
-Plain functions with no MCP in them; the tools turn their errors into tool errors.
+Plain functions with no MCP in them; their errors are RoboscribeErrors, which each surface words for itself.
 """
 
 from __future__ import annotations
 
 import os
 import re
-import stat
 import tempfile
 from datetime import datetime, timezone
 from pathlib import Path
@@ -15,8 +14,7 @@ from pathlib import Path
 from roboscribe_mcp import __version__
 from roboscribe_mcp.models.eval import EvalReport, PolicySource
 from roboscribe_mcp.models.server import Submission
-from roboscribe_mcp.sim.policy_files import BadPolicyFile, PathNotAllowed, PolicyFileError
-from roboscribe_mcp.errors import BadSubmissionName, SubmissionExists
+from roboscribe_mcp.errors import BadPolicyFile, BadSubmissionName, NextStep, SubmissionExists
 
 NAME_RE = re.compile(r"^[a-z0-9][a-z0-9_-]{0,63}$")
 HEADER_END = "# --- end of roboscribe-mcp header ---"
@@ -138,7 +136,7 @@ def read_submission(folder: Path, name: str) -> str:
     try:
         return target.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise BadPolicyFile(f"no submitted policy named {name!r}; list resources to see the submitted ones") from None
+        raise BadPolicyFile(f"no submitted policy named {name!r}", NextStep("list_submissions", "to see the submitted ones")) from None
 
 
 def list_submissions(folder: Path) -> list[str]:

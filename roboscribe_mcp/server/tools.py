@@ -6,7 +6,7 @@ import base64
 import inspect
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Annotated, Literal
+from typing import Annotated
 
 import anyio.to_thread
 from mcp.server.mcpserver import Context, MCPServer
@@ -14,12 +14,12 @@ from mcp.server.mcpserver.exceptions import ToolError
 from mcp.types import CallToolResult, ImageContent, TextContent, ToolAnnotations
 from pydantic import BaseModel, Field
 
-from roboscribe_mcp.models.common import ARM_CONTROLLERS, DEFAULT_CONTROLLER, DEFAULT_ROBOT, SUPPORTED_ROBOTS, EnvConfig
+from roboscribe_mcp.errors import BadRequest, PathNotAllowed, RoboscribeError
+from roboscribe_mcp.models.common import DEFAULT_CONTROLLER, DEFAULT_ROBOT, ControllerName, RobotName
 from roboscribe_mcp.models.env import Introspection
-from roboscribe_mcp.models.eval import EvalReport, EvalRequest, PolicySource
+from roboscribe_mcp.models.eval import EvalReport, PolicySource
 from roboscribe_mcp.models.server import EnvDetection, EnvList, JobStatus
 from roboscribe_mcp.models.source import SourceChunk, SourceSearch
-from roboscribe_mcp.errors import PathNotAllowed, RoboscribeError
 from roboscribe_mcp.server import text
 from roboscribe_mcp.server.files import check_free, check_submission_name, write_submission
 from roboscribe_mcp.server.jobs import JobRecord, wait_for
@@ -28,13 +28,14 @@ from roboscribe_mcp.server.state import ServerState, state
 from roboscribe_mcp.sim import registry, source
 from roboscribe_mcp.sim.introspect import introspect
 from roboscribe_mcp.sim.policy_files import load_policy_file
+from roboscribe_mcp.sim.requests import build_request
 
 CANCEL_WAIT_S = 15.0
 
 EnvName = Annotated[str, Field(description="robosuite env name as list_envs shows it, e.g. 'Lift' (case is forgiven)")]
-Robot = Annotated[Literal[SUPPORTED_ROBOTS], Field(description="robot model")]
+Robot = Annotated[RobotName, Field(description="robot model")]
 Controller = Annotated[
-    Literal[ARM_CONTROLLERS],
+    ControllerName,
     Field(description="arm controller inside robosuite's BASIC composite controller; OSC_POSE takes eef deltas"),
 ]
 PolicyCode = Annotated[
@@ -85,36 +86,16 @@ def _result(model: BaseModel, summary: str) -> CallToolResult:
 
 def _policy(st: ServerState, code: str | None, path: str | None) -> PolicySource:
     if (code is None) == (path is None):
-        raise ToolError("give exactly one of code (the policy source) or path (a .py file, stdio only)")
+        raise BadRequest("give exactly one of code (the policy source) or path (a .py file, stdio only)")
     if path is not None:
         if st.path_root is None:
             raise PathNotAllowed("path arguments are not accepted by this server (HTTP); pass the file's contents as code")
         return load_policy_file(path, st.path_root, st.settings.max_policy_bytes)
     if len(code.encode("utf-8")) > st.settings.max_policy_bytes:
-        raise ToolError(f"code is over the {st.settings.max_policy_bytes}-byte limit for a policy; shorten it")
+        raise BadRequest(f"code is over the {st.settings.max_policy_bytes}-byte limit for a policy; shorten it")
     if not code.strip():
-        raise ToolError("code is empty; pass the policy module's source with reset() and get_action(obs)")
+        raise BadRequest("code is empty; pass the policy module's source with reset() and get_action(obs)")
     return PolicySource(code=code)
-
-
-def _request(st: ServerState, env: str, robot: str, controller: str, horizon: int | None, episodes: int,
-             seeds: list[int] | None, seed_start: int, success_hold: int) -> EvalRequest:
-    card = registry.get_card(env)
-    if card.two_arm:
-        # The engine builds one single-arm robot per env (EnvConfig has one robot), so these would only crash.
-        raise ToolError(f"{card.name} is a two-arm task, and the evaluation engine runs single-arm envs only for now; "
-                        "pick an env that list_envs shows without two_arm")
-    if seeds is not None:
-        if not seeds:
-            raise ToolError("seeds is empty; leave it out to use seed_start, seed_start+1, ...")
-        if len(set(seeds)) != len(seeds) or min(seeds) < 0:
-            raise ToolError("seeds must be distinct non-negative integers")
-        episodes = len(seeds)
-    if episodes > st.settings.max_episodes:
-        raise ToolError(f"{episodes} episodes is more than this server runs in one call ({st.settings.max_episodes}); "
-                        "ask for fewer")
-    config = EnvConfig(env=card.name, robot=robot, controller=controller, horizon=horizon or card.default_horizon)
-    return EvalRequest(config=config, episodes=episodes, seeds=seeds, seed_start=seed_start, success_hold=success_hold)
 
 
 def _reporter(ctx: Context):
@@ -234,7 +215,8 @@ async def test_policy(
     st = state(ctx)
     with _tool_errors():
         policy = _policy(st, code, path)
-        request = _request(st, env, robot, controller, horizon, episodes, seeds, seed_start, success_hold)
+        request = build_request(env, robot, controller, horizon, episodes, seeds, seed_start, success_hold,
+                                st.settings.max_episodes)
         record = st.jobs.submit(policy, request, "test")
         return await _status(ctx, record, st.wait_budget(wait_s))
 
@@ -320,10 +302,10 @@ async def submit_policy(
     with _tool_errors():
         check_free(folder, check_submission_name(name), overwrite)
         policy = _policy(st, code, path)
-        card = registry.get_card(env)
-        request = _request(st, card.name, robot, controller, horizon, episodes or st.settings.submit_episodes, None,
-                           st.settings.submit_seed_start if seed_start is None else seed_start, success_hold)
-        task_text = task or card.description
+        request = build_request(env, robot, controller, horizon, episodes or st.settings.submit_episodes, None,
+                                st.settings.submit_seed_start if seed_start is None else seed_start, success_hold,
+                                st.settings.max_episodes)
+        task_text = task or registry.get_card(env).description
 
         def finish(report: EvalReport):
             return write_submission(folder, name, task_text, policy, report, overwrite)

@@ -81,8 +81,11 @@ def create_http_app(settings: ServerSettings, host: str, port: int, token: str) 
     return BearerTokenMiddleware(app, token)
 
 
-def run_http(settings: ServerSettings | None = None, host: str = "127.0.0.1", port: int = 8000, token: str | None = None) -> None:
-    """Serve streamable HTTP on host:port until interrupted; without a token, one is generated and printed to stderr."""
+def run_http(settings: ServerSettings | None, host: str, port: int, token: str | None = None) -> None:
+    """Serve streamable HTTP on host:port until interrupted; without a token, one is generated and printed to stderr.
+
+    The defaults (loopback, port 8765) are the `roboscribe-mcp http` command's, so there is one of each.
+    """
     settings = settings or ServerSettings()
     if settings.allow_paths:
         print("roboscribe-mcp: path arguments are refused over HTTP; pass policy code instead", file=sys.stderr)

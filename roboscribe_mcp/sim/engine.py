@@ -334,10 +334,10 @@ class Engine:
 
     def _run_dir(self, run_id: str) -> Path:
         if not run_id or not all(ch.isalnum() or ch == "-" for ch in run_id) or len(run_id) > 64:
-            raise UnknownRun(f"{run_id!r} is not a run id; run ids look like '20261213-101500-a1b2c3' and come from test_policy")
+            raise UnknownRun(f"{run_id!r} is not a run id; run ids look like '20261213-101500-a1b2c3'")
         path = self.runs_dir / run_id
         if not (path / "report.json").is_file():
-            raise UnknownRun(f"no run {run_id!r} is stored; run test_policy first and use the run_id of its report")
+            raise UnknownRun(f"no run {run_id!r} is stored")
         return path
 
     def _load_episode(self, run_id: str, episode: int) -> tuple[EvalReport, Trace]:

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from roboscribe_mcp.models.common import ARM_CONTROLLERS, DEFAULT_CONTROLLER, DEFAULT_ROBOT, SUPPORTED_ROBOTS, EnvConfig
+from roboscribe_mcp.models.common import DEFAULT_CONTROLLER, DEFAULT_ROBOT, EnvConfig
 from roboscribe_mcp.models.env import (
     ActionComponent,
     ActionInfo,
@@ -33,9 +33,9 @@ from roboscribe_mcp.models.env import (
     SourceSnippet,
 )
 from roboscribe_mcp.paths import cache_dir
-from roboscribe_mcp.sim.envs import ConfigError
-from roboscribe_mcp.sim.registry import get_card, resolve_env
 from roboscribe_mcp.errors import IntrospectionError
+from roboscribe_mcp.sim.registry import get_card
+from roboscribe_mcp.sim.requests import env_config
 
 # Bump when the Introspection model or what the child collects changes, so old cache files are ignored.
 CACHE_FORMAT = 1
@@ -54,21 +54,10 @@ def introspect(
     control_freq: int = 20,
 ) -> Introspection:
     """Observation keys, action layout, success source, geometry, scene facts and probes of a live env."""
-    name = resolve_env(env)
-    # Same checks as envs.controller_config, done here so a typo costs no child process.
-    if robot not in SUPPORTED_ROBOTS:
-        raise ConfigError(f"unsupported robot {robot!r}; use one of {', '.join(SUPPORTED_ROBOTS)}")
-    if controller not in ARM_CONTROLLERS:
-        raise ConfigError(f"unsupported controller {controller!r}; use one of {', '.join(ARM_CONTROLLERS)}")
-    card = get_card(name)
-    cfg = EnvConfig(
-        env=name,
-        robot=robot,
-        controller=controller,
-        horizon=card.default_horizon if horizon is None else horizon,
-        control_freq=control_freq,
-    )
-    path = cache_dir() / "introspect" / f"{name}-{robot}-{controller}-{cache_key(cfg, card)}.json"
+    # Validated here (UnknownEnv, ConfigError), so a typo costs no child process.
+    cfg = env_config(env, robot, controller, horizon, control_freq)
+    card = get_card(cfg.env)
+    path = cache_dir() / "introspect" / f"{cfg.env}-{cfg.robot}-{cfg.controller}-{cache_key(cfg, card)}.json"
     if path.is_file():
         try:
             return Introspection.model_validate_json(path.read_text(encoding="utf-8"))
@@ -140,8 +129,6 @@ def _run_in_child(cfg: dict[str, Any], two_arm: bool) -> dict[str, Any]:
         if proc.is_alive():
             proc.kill()
         proc.join(5)
-    if status == "config":
-        raise ConfigError(payload)
     if status != "ok":
         raise IntrospectionError(
             f"robosuite failed while building {cfg['env']} with {cfg['robot']} / {cfg['controller']}; "
@@ -156,8 +143,6 @@ def _child_main(conn, cfg: dict[str, Any], two_arm: bool) -> None:
     os.dup2(2, 1)
     try:
         conn.send(("ok", _collect(EnvConfig(**cfg), two_arm)))
-    except ConfigError as exc:
-        conn.send(("config", str(exc)))
     except BaseException:  # noqa: BLE001 - whatever happened, the parent gets the traceback as text
         conn.send(("error", traceback.format_exc()))
     finally:

@@ -23,6 +23,7 @@ from pathlib import Path, PurePosixPath
 from roboscribe_mcp.models.source import SourceChunk, SourceHit, SourceKind, SourceSearch
 from roboscribe_mcp.errors import (
     FileTooLarge,
+    NextStep,
     InvalidPattern,
     InvalidTarget,
     LineOutOfRange,
@@ -63,6 +64,7 @@ MAX_RESOLVE_HOPS = 64
 TEXT_SUFFIXES = frozenset({".py", ".xml", ".json", ".txt", ".md", ".rst", ".yaml", ".yml", ".toml", ".cfg", ".ini"})
 DEFAULT_SEARCH_SUFFIXES = frozenset({".py"})
 
+_SEARCH_THE_FILE = NextStep("search_source", "with path_glob set to that file instead")
 _EXAMPLES = (
     "give a path relative to it such as 'environments/manipulation/lift.py' "
     "or a dotted name like 'robosuite.environments.manipulation.lift.Lift'"
@@ -151,7 +153,7 @@ def _contained_real_path(target: str, root: Path) -> Path:
     return real
 
 
-def _missing_path_message(target: str, real: Path, root: Path) -> str:
+def _missing_path(target: str, real: Path, root: Path) -> PathNotFound:
     current = root
     for part in real.relative_to(root).parts:
         nxt = current / part
@@ -165,10 +167,11 @@ def _missing_path_message(target: str, real: Path, root: Path) -> str:
             prefix = "" if where == "." else where + "/"
             if close:
                 guesses = " or ".join(repr(prefix + name) for name in close)
-                return f"{target!r} does not exist in the robosuite package; did you mean {guesses}?"
+                return PathNotFound(f"{target!r} does not exist in the robosuite package; did you mean {guesses}?")
             break
         current = nxt
-    return f"{target!r} does not exist in the robosuite package; call {SEARCH_TOOL} to find the file, or {_EXAMPLES}"
+    return PathNotFound(f"{target!r} does not exist in the robosuite package; {_EXAMPLES}",
+                        NextStep("search_source", "to find the file"))
 
 
 def _file_kind(mode: int) -> str:
@@ -200,7 +203,7 @@ def _read_text(real: Path, target: str, root: Path) -> str:
     try:
         st = os.stat(real)
     except FileNotFoundError as exc:
-        raise PathNotFound(_missing_path_message(target, real, root)) from exc
+        raise _missing_path(target, real, root) from exc
     except OSError as exc:
         raise PathNotFound(f"{target!r} cannot be resolved ({exc.strerror}, e.g. a symlink loop); {_EXAMPLES}") from exc
     if not stat.S_ISREG(st.st_mode):
@@ -211,7 +214,7 @@ def _read_text(real: Path, target: str, root: Path) -> str:
         allowed = ", ".join(sorted(TEXT_SUFFIXES))
         raise UnsupportedFileType(f"{target!r} is not a text source file; only {allowed} files are served")
     if st.st_size > MAX_FILE_BYTES:
-        raise FileTooLarge(f"{target!r} is {st.st_size} bytes (limit {MAX_FILE_BYTES}); call {SEARCH_TOOL} with a path_glob for it instead")
+        raise FileTooLarge(f"{target!r} is {st.st_size} bytes (limit {MAX_FILE_BYTES})", _SEARCH_THE_FILE)
     # Binary read so size and NUL checks see raw bytes; O_NOFOLLOW/O_NONBLOCK guard against the file being
     # swapped for a symlink or FIFO between the checks above and the open.
     flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0)
@@ -224,7 +227,7 @@ def _read_text(real: Path, target: str, root: Path) -> str:
             raise NotAFile(f"{target!r} changed while being opened; give a regular source file")
         data = handle.read(MAX_FILE_BYTES + 1)
     if len(data) > MAX_FILE_BYTES:
-        raise FileTooLarge(f"{target!r} is over {MAX_FILE_BYTES} bytes; call {SEARCH_TOOL} with a path_glob for it instead")
+        raise FileTooLarge(f"{target!r} is over {MAX_FILE_BYTES} bytes", _SEARCH_THE_FILE)
     if b"\x00" in data:
         raise NotTextFile(f"{target!r} contains NUL bytes, so it is binary, not source; give a .py, .xml or .json file")
     try:
@@ -389,7 +392,8 @@ class _Resolver:
                     warnings.simplefilter("ignore", (SyntaxWarning, DeprecationWarning))
                     tree = ast.parse(text, filename=rel)
             except SyntaxError as exc:
-                raise NameNotFound(f"{rel} does not parse ({exc.msg}, line {exc.lineno}); read it as a file with {READ_TOOL}(target={rel!r})") from exc
+                raise NameNotFound(f"{rel} does not parse ({exc.msg}, line {exc.lineno})",
+                                   NextStep("read_source", f"on {rel!r} to read it as a file")) from exc
             module = _Module(parts=parts, path=candidate, is_package=is_package, tree=tree, lines=_split_lines(text))
             self.modules[parts] = module
             return module
@@ -473,7 +477,7 @@ class _Resolver:
         members = _member_names(module.tree.body)
         if module.is_package:
             members += sorted(_submodule_names(module.path.parent))
-        raise NameNotFound(self._unknown(name, module.dotted, members))
+        raise self._unknown(name, module.dotted, members)
 
     def descend(self, found: _Found, names: tuple[str, ...]) -> _Found:
         if not names:
@@ -497,7 +501,7 @@ class _Resolver:
                 owner = inherited.dotted.rsplit(".", 1)[0]
                 inherited.notes = [*found.notes, f"{found.dotted} does not define {name}; it inherits it from {owner}."]
                 return self.descend(inherited, rest)
-        raise NameNotFound(self._unknown(name, found.dotted, _member_names(node.body)))
+        raise self._unknown(name, found.dotted, _member_names(node.body))
 
     def _inherited(self, found: _Found, name: str) -> _Found | None:
         """The first definition of `name` along the bases, depth-first left to right (close to the MRO for robosuite's single inheritance)."""
@@ -519,12 +523,13 @@ class _Resolver:
                 continue
         return None
 
-    def _unknown(self, name: str, owner: str, members: list[str]) -> str:
+    def _unknown(self, name: str, owner: str, members: list[str]) -> NameNotFound:
         close = difflib.get_close_matches(name, members, n=3, cutoff=0.6)
         if close:
             guesses = " or ".join(repr(f"{owner}.{c}") for c in close)
-            return f"{owner} has no {name!r}; did you mean {guesses}?"
-        return f"{owner} has no {name!r}; call {SEARCH_TOOL} with pattern 'def {name}' or 'class {name}' to find where it is defined"
+            return NameNotFound(f"{owner} has no {name!r}; did you mean {guesses}?")
+        return NameNotFound(f"{owner} has no {name!r}",
+                            NextStep("search_source", f"for 'def {name}' or 'class {name}' to find where it is defined"))
 
 
 def _submodule_names(directory: Path) -> set[str]:
@@ -700,7 +705,8 @@ def _compile_pattern(pattern: object, regex: bool, case_sensitive: bool) -> re.P
         compiled = re.compile(pattern, flags)
     except re.error as exc:
         where = f" at position {exc.pos}" if exc.pos is not None else ""
-        raise InvalidPattern(f"invalid regex {pattern!r}: {exc.msg}{where}; fix it, or call {SEARCH_TOOL} with regex=false to search for the literal text") from exc
+        raise InvalidPattern(f"invalid regex {pattern!r}: {exc.msg}{where}; fix it, or search for the literal text",
+                             NextStep("search_source", "without regex")) from exc
     if _backtracking_risk(_sre_parse.parse(pattern, flags), in_repeat=False):
         raise InvalidPattern(
             f"regex {pattern!r} repeats a group that itself repeats (like '(a+)+'), which can take exponential time; "
