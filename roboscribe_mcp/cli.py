@@ -169,15 +169,15 @@ def source(
     if search is not None:
         found = search_source(search, regex=regex, path_glob=path_glob)
         for hit in found.hits:
-            out.print(f"{hit.path}:{hit.line}: {hit.text}", highlight=False, markup=False)
+            out.print(f"{hit.path}:{hit.line}: {hit.text}", highlight=False, markup=False, soft_wrap=True)
         err.print(f"{found.total_hits} hits" + (" (truncated)" if found.truncated else ""))
         return
     if not target:
         raise BadRequest("give a dotted name or a path, or --search PATTERN")
     chunk = read_source(target, start_line=start_line, max_lines=max_lines)
-    out.print(chunk.text.rstrip("\n"), highlight=False, markup=False)
+    out.print(chunk.text.rstrip("\n"), highlight=False, markup=False, soft_wrap=True)
     if chunk.message:
-        err.print(chunk.message, highlight=False, markup=False)
+        err.print(chunk.message, highlight=False, markup=False, soft_wrap=True)
 
 
 @app.command()

@@ -158,7 +158,7 @@ async def test_read_robosuite_source_returns_numbered_lines_of_an_object(client:
 async def test_read_robosuite_source_refuses_paths_outside_the_package(client: Client) -> None:
     result = await client.call_tool("read_robosuite_source", {"target": "../../../../etc/passwd"})
     assert result.is_error
-    assert "Error executing tool read_robosuite_source" in text_of(result)
+    assert "'../../../../etc/passwd' is outside the robosuite package ('..' is not allowed)" in text_of(result)
 
 
 async def test_search_robosuite_source_finds_where_success_is_defined(client: Client) -> None:
@@ -173,6 +173,7 @@ async def test_search_robosuite_source_finds_where_success_is_defined(client: Cl
 async def test_invalid_regex_is_a_tool_error(client: Client) -> None:
     result = await client.call_tool("search_robosuite_source", {"pattern": "(unclosed", "regex": True})
     assert result.is_error
+    assert text_of(result).endswith("fix it, or search for the literal text. Call search_robosuite_source without regex.")
 
 
 # --- test_policy, jobs and progress ---
@@ -236,7 +237,19 @@ async def test_test_policy_with_an_unknown_env_runs_nothing(client: Client) -> N
 
 async def test_two_arm_envs_are_refused_before_any_simulation(client: Client) -> None:
     result = await client.call_tool("test_policy", {"code": IDLE, "env": "TwoArmLift"})
-    assert result.is_error and "single-arm" in text_of(result)
+    assert result.is_error
+    assert text_of(result).endswith("single-arm envs only for now. Call list_envs and pick an env that is not two-arm.")
+
+
+@pytest.mark.parametrize(("arguments", "expected"), [
+    ({"seeds": [3, 3]}, "seeds must be distinct; repeated: 3"),
+    ({"seeds": []}, "seeds is empty; leave it out to use seed_start, seed_start+1, ..."),
+    ({"episodes": 500}, "500 episodes is more than this server runs in one call (200); ask for fewer"),
+    ({"code": "  "}, "code is empty; pass the policy module's source with reset() and get_action(obs)"),
+])
+async def test_test_policy_refuses_bad_requests_saying_what_to_change(client: Client, arguments: dict, expected: str) -> None:
+    result = await client.call_tool("test_policy", {"code": IDLE, "env": "Lift", **arguments})
+    assert result.is_error and text_of(result).endswith(expected)
 
 
 async def test_unknown_job_id_says_how_to_recover(client: Client) -> None:
@@ -387,8 +400,20 @@ async def test_env_card_resource_is_the_card_as_json(client: Client) -> None:
 
 
 async def test_unknown_env_card_resource_names_the_closest_env(client: Client) -> None:
-    with pytest.raises(MCPError, match="did you mean 'Lift'"):
+    with pytest.raises(MCPError) as caught:
         await client.read_resource("roboscribe://envs/Lfit")
+    assert caught.value.error.message == "unknown env 'Lfit'; did you mean 'Lift'? Call list_envs for all."
+
+
+async def test_missing_run_and_submission_resources_say_where_they_come_from(client: Client) -> None:
+    with pytest.raises(MCPError) as run:
+        await client.read_resource("roboscribe://runs/20000101-000000-abcdef/report")
+    assert run.value.error.message == ("no run '20000101-000000-abcdef' is stored. Call test_policy and use the run_id "
+                                       "of its report.")
+    with pytest.raises(MCPError) as submission:
+        await client.read_resource("roboscribe://policies/never_submitted")
+    assert submission.value.error.message == ("no submitted policy named 'never_submitted'. List the server's resources "
+                                              "to see the submitted ones.")
 
 
 async def test_traversal_in_a_resource_name_is_refused(client: Client) -> None:
@@ -448,8 +473,34 @@ async def test_revise_policy_from_a_run_id_attaches_its_diagnosis_and_code(clien
 
 
 async def test_prompt_with_an_unknown_env_is_an_error_naming_the_closest(client: Client) -> None:
-    with pytest.raises(MCPError, match="did you mean 'Lift'"):
+    with pytest.raises(MCPError) as caught:
         await client.get_prompt("write_policy", {"task": "lift", "env": "Lfit"})
+    assert caught.value.error.message == "unknown env 'Lfit'; did you mean 'Lift'? Call list_envs for all."
+
+
+async def test_a_prompt_argument_it_does_not_take_is_named_with_the_ones_it_does(client: Client) -> None:
+    with pytest.raises(MCPError) as caught:
+        await client.get_prompt("design_phases", {"task": "lift the cube", "robot": "Panda"})
+    assert caught.value.error.message == "design_phases takes no argument 'robot'; its arguments are: task (required), env"
+
+
+async def test_a_prompt_without_its_required_argument_says_which(client: Client) -> None:
+    with pytest.raises(MCPError) as caught:
+        await client.get_prompt("write_policy", {"task": "lift the cube"})
+    assert caught.value.error.message == ("write_policy needs 'env'; its arguments are: task (required), env (required), "
+                                          "plan, robot, controller")
+
+
+async def test_a_prompt_with_an_unsupported_robot_names_the_choices(client: Client) -> None:
+    with pytest.raises(MCPError) as caught:
+        await client.get_prompt("write_policy", {"task": "lift", "env": "Lift", "robot": "Baxter"})
+    assert caught.value.error.message.startswith("write_policy: unsupported robot 'Baxter'; use one of 'Panda'")
+
+
+async def test_revise_policy_of_an_unknown_run_says_where_run_ids_come_from(client: Client) -> None:
+    with pytest.raises(MCPError) as caught:
+        await client.get_prompt("revise_policy", {"report": "20000101-000000-abcdef"})
+    assert caught.value.error.message.endswith("Call test_policy and use the run_id of its report.")
 
 
 # --- paths and process hygiene ---
