@@ -171,6 +171,7 @@ def test_server_settings_out_of_range_are_refused_before_the_server_starts() -> 
     assert message == "error: wait_budget_s=9999.0: input should be less than or equal to 600"
 
 
+@pytest.mark.slow  # a fresh interpreter that imports the whole server
 def test_python_m_server_is_the_same_command_line() -> None:
     done = subprocess.run([sys.executable, "-m", "roboscribe_mcp.server", "http", "--help"], capture_output=True,
                           text=True, timeout=60, cwd=REPO)

@@ -39,6 +39,7 @@ def test_a_policy_that_does_nothing_fails_as_never_reached(engine):
     assert len(report.diagnosis) < 6000
 
 
+@pytest.mark.slow
 def test_contact_sheet_and_video_are_rendered_from_a_replay(engine, tmp_path):
     report = engine.evaluate(PolicySource(code=policy_code("lift_basic.py")), _lift(episodes=1, frames=True))
     png, caption, path = engine.render_contact_sheet(report.run_id, 0)
@@ -59,6 +60,7 @@ def test_unknown_run_and_episode_errors_say_what_to_do(engine):
         engine.render_contact_sheet(report.run_id, 7)
 
 
+@pytest.mark.slow
 def test_same_seeds_give_the_same_initial_states_and_outcomes_with_one_and_two_workers(tmp_path):
     request = _lift(episodes=4, seeds=[3, 11, 5, 42])
     policy = PolicySource(code=policy_code("lift_basic.py"))
@@ -80,6 +82,7 @@ def test_same_seeds_give_the_same_initial_states_and_outcomes_with_one_and_two_w
     assert not np.array_equal(states1[0], states1[1])
 
 
+@pytest.mark.slow
 def test_a_simulation_that_blows_up_is_unstable_and_never_a_success(monkeypatch, tmp_path):
     import os
 
@@ -111,6 +114,7 @@ def test_a_simulation_that_blows_up_is_unstable_and_never_a_success(monkeypatch,
     assert "unstable" in result["error"] and result["failure_step"] == 0
 
 
+@pytest.mark.slow
 def test_a_roboscribe_style_policy_class_that_imports_robosuite_utils_runs_unchanged(engine):
     report = engine.evaluate(PolicySource(code=policy_code("roboscribe_style_lift.py")), _lift(episodes=1))
     episode = report.episodes[0]

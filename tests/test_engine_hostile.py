@@ -16,6 +16,7 @@ from roboscribe_mcp.sim.sandbox import SandboxLimits
 from tests.conftest import policy_code
 
 SECRET = "sk-test-do-not-leak-4242"
+pytestmark = pytest.mark.slow  # the hostile corpus: dozens of sandboxes killed on purpose
 MARKER = "987654321"
 
 IDLE = "import numpy as np\nPHASE = 'idle'\ndef reset():\n    pass\n"

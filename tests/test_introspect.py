@@ -100,6 +100,7 @@ def test_lift_introspection_names_robot_gripper_and_probes(lift):
     assert lift.geometry == get_card("Lift").geometry
 
 
+@pytest.mark.slow
 def test_door_introspection_flags_hinge_qpos_as_scalar(cache):
     result = introspect("door")
     obs = {o.key: o for o in result.observations}

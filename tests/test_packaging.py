@@ -7,7 +7,10 @@ import sys
 import zipfile
 from pathlib import Path
 
+import pytest
+
 REPO = Path(__file__).resolve().parent.parent
+pytestmark = pytest.mark.slow  # builds a wheel
 
 
 def test_the_wheel_ships_the_env_cards_and_resources_inside_the_package(tmp_path):

@@ -32,6 +32,7 @@ def test_every_env_with_a_card_and_a_reference_policy_is_covered():
         assert required in stems
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("path", FILES, ids=lambda p: f"{p.parent.name}/{p.stem}")
 def test_shipped_policy_states_its_measured_success_and_succeeds_on_fixed_seeds(engine, path):
     consts = policy_constants(path.read_text(encoding="utf-8"))

@@ -14,7 +14,8 @@ import pytest
 from mcp import Client, MCPError
 
 from roboscribe_mcp.server import ServerSettings, create_server
-from roboscribe_mcp.sim.policy_files import BadPolicyFile, PathNotAllowed, load_policy_file
+from roboscribe_mcp.errors import BadPolicyFile, PathNotAllowed
+from roboscribe_mcp.sim.policy_files import load_policy_file
 
 pytestmark = pytest.mark.anyio
 
@@ -257,6 +258,7 @@ async def test_unknown_job_id_says_how_to_recover(client: Client) -> None:
     assert result.is_error and "test_policy" in text_of(result)
 
 
+@pytest.mark.slow
 async def test_cancelled_job_stops_its_episodes(client: Client) -> None:
     started = await client.call_tool(
         "test_policy", {"code": IDLE, "env": "Lift", "episodes": 20, "horizon": 200, "wait_s": 0}
@@ -271,6 +273,7 @@ async def test_cancelled_job_stops_its_episodes(client: Client) -> None:
     assert sum(report["outcomes"].values()) == 20
 
 
+@pytest.mark.slow
 async def test_concurrent_tests_queue_and_each_gets_its_own_report(client: Client) -> None:
     results: dict[str, dict] = {}
 
@@ -298,6 +301,7 @@ async def poll(client: Client, job_id: str) -> dict:
     raise AssertionError(f"job {job_id} still running after 600 polls")
 
 
+@pytest.mark.slow
 async def test_a_job_that_outlives_the_wait_budget_returns_a_handle_to_poll(tmp_path: Path) -> None:
     settings = ServerSettings(workers=1, runs_dir=tmp_path / "runs", submissions_dir=tmp_path / "subs",
                               wait_budget_s=0.2, warm_start=False)
@@ -431,6 +435,7 @@ async def test_constraints_resource_serves_the_file_or_says_it_is_missing(client
             await client.read_resource("roboscribe://constraints")
 
 
+@pytest.mark.slow
 async def test_episode_video_resource_is_an_mp4_blob(client: Client, idle_run: str) -> None:
     read = await client.read_resource(f"roboscribe://runs/{idle_run}/videos/0")
     content = read.contents[0]
@@ -537,6 +542,7 @@ def test_policy_path_must_be_a_py_file_inside_the_root(tmp_path: Path) -> None:
     assert load_policy_file(str(sibling / "evil.py"), None, 1000).code == "x = 1\n"  # the CLI reads any path it is given
 
 
+@pytest.mark.slow  # a whole server with its workers in a subprocess
 def test_server_process_never_imports_robosuite_or_mujoco(tmp_path: Path) -> None:
     script = f"""
 import json, sys

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from mcp import Client, StdioServerParameters
 
-pytestmark = pytest.mark.anyio
+pytestmark = [pytest.mark.anyio, pytest.mark.slow]  # a server subprocess each
 
 REPO = Path(__file__).resolve().parents[1]
 LIFT_BASIC = (Path(__file__).resolve().parent / "policies" / "lift_basic.py").read_text(encoding="utf-8")

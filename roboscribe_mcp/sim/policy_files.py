@@ -8,7 +8,7 @@ import stat
 from pathlib import Path
 
 from roboscribe_mcp.models.eval import PolicySource
-from roboscribe_mcp.errors import PolicyFileError, PathNotAllowed, BadPolicyFile
+from roboscribe_mcp.errors import BadPolicyFile, PathNotAllowed
 
 MAX_POLICY_BYTES = 1_000_000
 
