@@ -375,10 +375,17 @@ async def test_submit_policy_writes_a_standalone_file_and_its_report(client: Cli
     assert again.is_error and "overwrite=true" in text_of(again)
 
 
-@pytest.mark.parametrize("name", ["Lift", "../escape", "-dash", "a" * 65, "with space", ""])
+@pytest.mark.parametrize("name", ["Lift", "../escape", "-dash", "with space", ""])
 async def test_submit_policy_rejects_names_that_are_not_simple_file_names(client: Client, name: str) -> None:
     result = await client.call_tool("submit_policy", {"code": IDLE, "env": "Lift", "name": name})
     assert result.is_error
+    assert text_of(result).endswith(f"invalid submission name {name!r}: use 1-64 characters of a-z, 0-9, '_' and '-', "
+                                    "starting with a letter or digit, e.g. 'lift_topdown'")
+
+
+async def test_submit_policy_refuses_a_name_over_64_characters_in_its_arguments(client: Client) -> None:
+    result = await client.call_tool("submit_policy", {"code": IDLE, "env": "Lift", "name": "a" * 65})
+    assert result.is_error and "String should have at most 64 characters" in text_of(result)
 
 
 # --- resources ---
