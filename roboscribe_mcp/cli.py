@@ -11,7 +11,6 @@ import sys
 from pathlib import Path
 from typing import Annotated, Any, Optional
 
-import click
 import typer
 from pydantic import ValidationError
 from rich.console import Console
@@ -35,7 +34,7 @@ err = Console(stderr=True)
 class _Commands(TyperGroup):
     """Every command runs through here: a deliberate error is printed for the terminal, never as a traceback."""
 
-    def invoke(self, ctx: click.Context) -> Any:
+    def invoke(self, ctx: typer.Context) -> Any:
         try:
             return super().invoke(ctx)
         except RoboscribeError as exc:
@@ -224,7 +223,7 @@ def test(
 def _run_with_progress(engine, source, request: EvalRequest) -> EvalReport:
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[ok]} ok"), TimeElapsedColumn())
     with Progress(*columns, console=err, transient=True) as bar:
-        task = bar.add_task(f"{request.config.env} episodes", total=request.episodes if not request.seeds else len(request.seeds), ok=0)
+        task = bar.add_task(f"{request.config.env} episodes", total=request.episodes, ok=0)
 
         def on_episode(result, done, total, successes) -> None:
             bar.update(task, completed=done, ok=successes)
