@@ -64,7 +64,10 @@ class RoboscribeError(Exception):
         """The message with the next step worded for `surface`."""
         if self.next_step is None:
             return self.message
-        return f"{self.message.rstrip()} {self.next_step.render(surface)}"
+        message = self.message.rstrip()
+        if message and message[-1] not in ".?!":
+            message += "."
+        return f"{message} {self.next_step.render(surface)}".lstrip()
 
     def __str__(self) -> str:
         return self.describe("mcp")

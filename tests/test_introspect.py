@@ -11,11 +11,11 @@ from pathlib import Path
 import pytest
 
 import roboscribe_mcp
+from roboscribe_mcp.errors import ConfigError, IntrospectionError, UnknownEnv
 from roboscribe_mcp.models.common import EnvConfig
 from roboscribe_mcp.sim import introspect as introspect_module
-from roboscribe_mcp.sim.envs import ConfigError
-from roboscribe_mcp.sim.introspect import IntrospectionError, cache_key, introspect
-from roboscribe_mcp.sim.registry import UnknownEnv, get_card
+from roboscribe_mcp.sim.introspect import cache_key, introspect
+from roboscribe_mcp.sim.registry import get_card
 
 REPO = Path(roboscribe_mcp.__file__).resolve().parent.parent
 # A fresh interpreter, so "mujoco was never imported" means something (pytest may have imported it).
@@ -100,6 +100,7 @@ def test_lift_introspection_names_robot_gripper_and_probes(lift):
     assert lift.geometry == get_card("Lift").geometry
 
 
+@pytest.mark.slow
 def test_door_introspection_flags_hinge_qpos_as_scalar(cache):
     result = introspect("door")
     obs = {o.key: o for o in result.observations}

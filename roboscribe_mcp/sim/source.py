@@ -25,10 +25,30 @@ from wcmatch import glob as wcglob
 
 from roboscribe_mcp.errors import (FileTooLarge, InvalidPattern, InvalidTarget, LineOutOfRange, NameNotFound, NextStep,
                                    NotAFile, NotAFolder, NotTextFile, PathNotFound, PathOutsidePackage, RobosuiteNotFound,
-                                   SourceAccessError, UnsupportedFileType)
+                                   SourceAccessError, Surface, UnsupportedFileType)
 from roboscribe_mcp.models.source import SourceChunk, SourceEntry, SourceHit, SourceKind, SourceListing, SourceSearch
 
-READ_TOOL = "read_robosuite_source"
+# The paging and follow-up hints in results, worded for each surface (errors carry theirs as NextStep).
+_HINTS: dict[str, dict[str, str]] = {
+    "mcp": {
+        "more_object": "Call read_robosuite_source with the same target and start_line={n} for more.",
+        "more_lines": "Call read_robosuite_source with start_line={n} for more.",
+        "more_entries": "Call list_robosuite_source with start={n} for more.",
+        "read_entry": "Read a file with read_robosuite_source(target=path)",
+        "list_below": ", or list every file below with recursive=true.",
+        "read_hit": "Read around a hit with read_robosuite_source(target=path, start_line=line).",
+        "narrow": "narrow the pattern or path_glob, or raise max_hits (up to {n}).",
+    },
+    "cli": {
+        "more_object": "Run again with --start {n} for more.",
+        "more_lines": "Run again with --start {n} for more.",
+        "more_entries": "Run again with --start {n} for more.",
+        "read_entry": "Read a file with `roboscribe-mcp source PATH`",
+        "list_below": ", or list every file below with -r.",
+        "read_hit": "Read around a hit with `roboscribe-mcp source PATH --start LINE`.",
+        "narrow": "narrow the pattern or --glob.",
+    },
+}
 
 MAX_TARGET_CHARS = 1000
 MAX_FILE_BYTES = 2 * 1024 * 1024
@@ -446,7 +466,9 @@ def _numbered(number: int, line: str) -> str:
 
 
 def _chunk(*, target: str, rel: str, lines: list[str], window: tuple[int, int], start_line: int | None,
-           max_lines: int, kind: SourceKind, obj: griffe.Object | None = None, notes: list[str] | tuple[()] = ()) -> SourceChunk:
+           max_lines: int, kind: SourceKind, obj: griffe.Object | None = None, notes: list[str] | tuple[()] = (),
+           surface: Surface = "mcp") -> SourceChunk:
+    hints = _HINTS[surface]
     total = len(lines)
     first, last = window
     qualname = obj.path if obj is not None else None
@@ -475,11 +497,11 @@ def _chunk(*, target: str, rel: str, lines: list[str], window: tuple[int, int], 
         where = f"{label}, {f'line {first}' if first == last else f'lines {first}-{last}'} of {rel} ({total} lines)"
         message = f"Showing {where}." if not truncated and start == first else f"Showing lines {start}-{end} of {where}."
         if truncated:
-            message += f" Call {READ_TOOL} with the same target and start_line={next_start} for more."
+            message += " " + hints["more_object"].format(n=next_start)
     else:
         message = f"Showing lines {start}-{end} of {total}."
         if truncated:
-            message += f" Call {READ_TOOL} with start_line={next_start} for more."
+            message += " " + hints["more_lines"].format(n=next_start)
     if end < stop:
         message += f" (Stopped at the {MAX_TEXT_BYTES // 1000} KB text limit.)"
     if notes:
@@ -490,7 +512,8 @@ def _chunk(*, target: str, rel: str, lines: list[str], window: tuple[int, int], 
                        next_start_line=next_start, message=message)
 
 
-def read_source(target: str, start_line: int | None = None, max_lines: int = 200, *, root: Path | None = None) -> SourceChunk:
+def read_source(target: str, start_line: int | None = None, max_lines: int = 200, *, root: Path | None = None,
+                surface: Surface = "mcp") -> SourceChunk:
     """Numbered source for a robosuite file path or dotted name (module, class, function, method, assignment).
 
     A dotted name returns exactly the object's lines, decorators included, following re-exports and
@@ -503,14 +526,14 @@ def read_source(target: str, start_line: int | None = None, max_lines: int = 200
         real = _contained_real_path(cleaned, package_root)
         lines = _split_lines(_read_text(real, cleaned, package_root))
         return _chunk(target=cleaned, rel=_relative(real, package_root), lines=lines, window=(1, max(len(lines), 1)),
-                      start_line=start_line, max_lines=max_lines, kind="file")
+                      start_line=start_line, max_lines=max_lines, kind="file", surface=surface)
     parts = _dotted_parts(cleaned)
     package = _load_package(package_root, _tree_signature(package_root))
     obj, notes = _resolve(package, package_root, parts)
     lines = package.lines[Path(obj.filepath)]
     return _chunk(target=cleaned, rel=_relative(Path(obj.filepath), package_root), lines=lines,
                   window=_object_window(obj, lines), start_line=start_line, max_lines=max_lines, kind=_kind(obj),
-                  obj=obj, notes=notes)
+                  obj=obj, notes=notes, surface=surface)
 
 
 # ---------------------------------------------------------------- listing
@@ -532,12 +555,13 @@ def _entry(root: Path, rel: str) -> SourceEntry | None:
 
 
 def list_source(folder: str = "", recursive: bool = False, start: int = 1, max_entries: int = 200, *,
-                root: Path | None = None) -> SourceListing:
+                root: Path | None = None, surface: Surface = "mcp") -> SourceListing:
     """The files and folders in a robosuite folder ('' for the package root), with sizes, a page at a time.
 
     With `recursive`, every file below the folder instead of its direct entries. At most `max_entries` (capped
     at 500) per page from the 1-based `start`.
     """
+    hints = _HINTS[surface]
     package_root = _package_root(root)
     cleaned = "." if isinstance(folder, str) and folder.strip() in ("", "/") else _clean_target(folder)
     real = _contained_real_path(cleaned, package_root)
@@ -562,8 +586,8 @@ def list_source(folder: str = "", recursive: bool = False, start: int = 1, max_e
     else:
         message = f"Showing {first}-{last} of {what}."
         if last < len(entries):
-            message += f" Call list_robosuite_source with start={last + 1} for more."
-        message += f" Read a file with {READ_TOOL}(target=path)" + ("." if recursive else ", or list every file below with recursive=true.")
+            message += " " + hints["more_entries"].format(n=last + 1)
+        message += " " + hints["read_entry"] + ("." if recursive else hints["list_below"])
     return SourceListing(folder=rel, recursive=recursive, entries=page, total_entries=len(entries), start=first,
                          next_start=last + 1 if page and last < len(entries) else None,
                          truncated=bool(page) and last < len(entries), message=message)
@@ -636,6 +660,7 @@ def search_source(
     case_sensitive: bool = False,
     root: Path | None = None,
     time_budget_s: float = SEARCH_BUDGET_S,
+    surface: Surface = "mcp",
 ) -> SourceSearch:
     """Search robosuite's text files (code, MJCF and configs; those `path_glob` selects) line by line.
 
@@ -643,6 +668,7 @@ def search_source(
     1000) hits with `context` (capped at 10) lines either side, counts every hit, and stops after `time_budget_s`
     seconds. A regex still matching one line after MATCH_TIMEOUT_S is backtracking and is refused.
     """
+    hints = _HINTS[surface]
     package_root = _package_root(root)
     compiled = _compile_pattern(pattern, regex, case_sensitive)
     glob, matcher = _compile_glob(path_glob)
@@ -695,10 +721,10 @@ def search_source(
     else:
         message = f"{total} hit(s) in {searched} file(s) searched ({scope})."
         if total > len(hits):
-            message += (f" Showing the first {len(hits)} (from {len({hit.path for hit in hits})} file(s)); narrow the "
-                        f"pattern or path_glob, or raise max_hits (up to {MAX_HITS}).")
+            message += (f" Showing the first {len(hits)} (from {len({hit.path for hit in hits})} file(s)); "
+                        + hints["narrow"].format(n=MAX_HITS))
         if hits:
-            message += f" Read around a hit with {READ_TOOL}(target=path, start_line=line)."
+            message += " " + hints["read_hit"]
     if timed_out:
         message += (
             f" Stopped after the {time_budget_s:g} s time budget with {searched} of {len(candidates)} files searched, so counts are partial;"
