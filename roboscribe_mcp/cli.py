@@ -217,10 +217,10 @@ def _run_with_progress(engine, source, request: EvalRequest) -> EvalReport:
     with Progress(*columns, console=err, transient=True) as bar:
         task = bar.add_task(f"{request.config.env} episodes", total=request.episodes if not request.seeds else len(request.seeds), ok=0)
 
-        def on_episode(result, done, total, successes) -> None:
-            bar.update(task, completed=done, ok=successes)
+        def on_progress(progress) -> None:
+            bar.update(task, completed=progress.done, ok=progress.successes)
 
-        return engine.evaluate(source, request, on_episode=on_episode)
+        return engine.evaluate(source, request, on_progress=on_progress)
 
 
 def _print_report(report: EvalReport) -> None:

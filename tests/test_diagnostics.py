@@ -7,7 +7,7 @@ import pytest
 
 from roboscribe_mcp.models.eval import EpisodeResult
 from roboscribe_mcp.sim import diagnostics
-from roboscribe_mcp.sim.worker import Trace
+from roboscribe_mcp.sim.trace import Trace
 
 
 def _trace(eef, obj, phases, gripper=None) -> Trace:

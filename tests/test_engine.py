@@ -7,7 +7,8 @@ import pytest
 
 from roboscribe_mcp.models import EnvConfig
 from roboscribe_mcp.models.eval import EvalRequest, PolicySource
-from roboscribe_mcp.sim.engine import Engine, UnknownEpisode, UnknownRun
+from roboscribe_mcp.errors import UnknownEpisode, UnknownRun
+from roboscribe_mcp.sim.engine import Engine
 from tests.conftest import policy_code
 
 
@@ -50,7 +51,7 @@ def test_contact_sheet_and_video_are_rendered_from_a_replay(engine, tmp_path):
 
 
 def test_unknown_run_and_episode_errors_say_what_to_do(engine):
-    with pytest.raises(UnknownRun, match="run test_policy first"):
+    with pytest.raises(UnknownRun, match="no run '20990101-000000-abcdef' is stored .* Call test_policy"):
         engine.render_contact_sheet("20990101-000000-abcdef", 0)
     with pytest.raises(UnknownRun, match="not a run id"):
         engine.render_contact_sheet("../../etc", 0)
@@ -101,14 +102,14 @@ def test_a_simulation_that_blows_up_is_unstable_and_never_a_success(monkeypatch,
         task = EpisodeTask(eval_id="unstable", index=0, seed=0, config=EnvConfig(env="Lift", horizon=20),
                            code=policy_code("idle.py"), filename="idle.py", success_hold=1, step_timeout_s=2.0,
                            import_timeout_s=20.0, episode_timeout_s=60.0)
-        result, trace, _ = worker.run_episode(task)
+        result = worker.run_episode(task).result
     finally:
-        worker.close_sandbox()
+        worker.end_eval(None)
         worker.close_spare()
         os.close(read_fd)
         os.close(write_fd)
-    assert result["outcome"] == "unstable" and not result["success"]
-    assert "unstable" in result["error"] and result["failure_step"] == 0
+    assert result.outcome == "unstable" and not result.success
+    assert "unstable" in result.error and result.failure_step == 0
 
 
 def test_a_roboscribe_style_policy_class_that_imports_robosuite_utils_runs_unchanged(engine):

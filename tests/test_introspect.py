@@ -1,4 +1,4 @@
-"""Introspection: run in a spawned child, cached on disk, errors that say what to do next."""
+"""Introspection: run on a simulation worker, cached on disk, errors that say what to do next."""
 
 from __future__ import annotations
 
@@ -15,6 +15,8 @@ from roboscribe_mcp.models.common import EnvConfig
 from roboscribe_mcp.sim import introspect as introspect_module
 from roboscribe_mcp.sim.envs import ConfigError
 from roboscribe_mcp.sim.introspect import IntrospectionError, cache_key, introspect
+from roboscribe_mcp.sim.pool import WorkerPool
+from roboscribe_mcp.sim.sandbox import SandboxLimits
 from roboscribe_mcp.sim.registry import UnknownEnv, get_card
 
 REPO = Path(roboscribe_mcp.__file__).resolve().parent.parent
@@ -28,7 +30,7 @@ FIRST_CALL = (
 
 
 def _no_spawn(*args, **kwargs):
-    raise AssertionError("introspect spawned a child process")
+    raise AssertionError("introspect asked a simulation worker")
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +47,7 @@ def lift_cache(tmp_path_factory) -> tuple[Path, dict]:
 def lift(lift_cache, monkeypatch):
     root, _ = lift_cache
     monkeypatch.setenv("ROBOSCRIBE_CACHE_DIR", str(root))
-    monkeypatch.setattr(introspect_module, "_run_in_child", _no_spawn)
+    monkeypatch.setattr(introspect_module, "run_on_worker", _no_spawn)
     return introspect("Lift")
 
 
@@ -111,24 +113,24 @@ def test_door_introspection_flags_hinge_qpos_as_scalar(cache):
 
 
 def test_unknown_env_raises_before_spawning(cache, monkeypatch):
-    monkeypatch.setattr(introspect_module, "_run_in_child", _no_spawn)
+    monkeypatch.setattr(introspect_module, "run_on_worker", _no_spawn)
     with pytest.raises(UnknownEnv, match="did you mean 'Lift'"):
         introspect("Lfit")
 
 
 def test_bad_robot_or_controller_raises_config_error_before_spawning(cache, monkeypatch):
-    monkeypatch.setattr(introspect_module, "_run_in_child", _no_spawn)
+    monkeypatch.setattr(introspect_module, "run_on_worker", _no_spawn)
     with pytest.raises(ConfigError, match="unsupported robot 'Bender'"):
         introspect("Lift", robot="Bender")
     with pytest.raises(ConfigError, match="unsupported controller 'OSC'"):
         introspect("Lift", controller="OSC")
 
 
-def test_a_crash_in_the_child_becomes_an_introspection_error_with_its_message():
-    # A config the child rejects before importing robosuite, so the crash costs only a spawn.
+def test_a_crash_on_the_worker_becomes_an_introspection_error_with_its_message():
+    # A config the worker rejects before building an env, so the crash costs only a worker start.
     bad = {**EnvConfig(env="Lift").model_dump(), "horizon": 0}
-    with pytest.raises(IntrospectionError, match="horizon"):
-        introspect_module._run_in_child(bad, two_arm=False)
+    with WorkerPool(1, SandboxLimits()) as pool, pytest.raises(IntrospectionError, match="horizon"):
+        introspect_module.run_on_worker(pool, bad, two_arm=False)
 
 
 def test_cache_key_depends_on_horizon_and_controller():

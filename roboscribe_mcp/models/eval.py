@@ -110,6 +110,16 @@ class EpisodeResult(BaseModel):
     sim_seconds: float = 0.0
 
 
+class EpisodeProgress(BaseModel):
+    """An episode a worker is running now: how far it got and in which phase."""
+
+    index: int
+    seed: int
+    steps: int = Field(description="simulation steps done so far")
+    horizon: int
+    phase: str | None = Field(None, description="the policy's PHASE at its last report")
+
+
 class PhaseStat(BaseModel):
     name: str
     episodes_entered: int

@@ -7,10 +7,10 @@ from typing import Literal
 from pydantic import BaseModel, Field
 
 from roboscribe_mcp.models.env import EnvCandidate, EnvSummary
-from roboscribe_mcp.models.eval import EvalReport, EpisodeResult, FailureCluster, PhaseStat, SandboxLevel
+from roboscribe_mcp.models.eval import EpisodeProgress, EvalReport, EpisodeResult, FailureCluster, PhaseStat, SandboxLevel
 
 JobKind = Literal["test", "submit"]
-JobState = Literal["running", "done", "cancelled", "failed"]
+JobState = Literal["queued", "running", "done", "cancelled", "failed"]
 
 EPISODE_NOTE_CHARS = 200
 
@@ -145,11 +145,17 @@ class Submission(BaseModel):
 
 
 class JobStatus(BaseModel):
-    """An evaluation job: finished with its report, or still running with its progress and how to wait for it."""
+    """An evaluation job: queued with its place in line, running with its progress, or finished with its report."""
 
     job_id: str = Field(description="the job's id; it is also the run_id of its report")
     kind: JobKind = Field(description="'test' for test_policy, 'submit' for submit_policy's verification")
-    status: JobState
+    status: JobState = Field(description="'queued' until a worker starts its first episode, then 'running' until it ends")
+    queue_place: int | None = Field(
+        None, description="when queued: 1 if it starts at the next free worker, 2 if one other queued job goes first, ..."
+    )
+    running_episodes: list[EpisodeProgress] = Field(
+        default_factory=list, description="when running: the episodes on a worker now, with steps done and phase"
+    )
     episodes_done: int
     episodes_total: int
     successes: int = Field(description="successful episodes so far")

@@ -5,16 +5,14 @@ Plain functions with no MCP in them; the tools turn their errors into tool error
 
 from __future__ import annotations
 
-import os
 import re
-import stat
-import tempfile
 from datetime import datetime, timezone
 from pathlib import Path
 
 from roboscribe_mcp import __version__
 from roboscribe_mcp.models.eval import EvalReport, PolicySource
 from roboscribe_mcp.models.server import Submission
+from roboscribe_mcp.sim.runs import write_atomic
 from roboscribe_mcp.sim.policy_files import BadPolicyFile, PathNotAllowed, PolicyFileError
 from roboscribe_mcp.errors import BadSubmissionName, SubmissionExists
 
@@ -74,23 +72,6 @@ def submission_header(name: str, task: str, report: EvalReport, written_at: date
     return "\n".join(lines) + "\n"
 
 
-def _write_new(folder: Path, target: Path, data: bytes, overwrite: bool) -> None:
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{target.name}.", suffix=".partial")
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
-            handle.flush()
-            os.fsync(handle.fileno())
-        if overwrite:
-            os.replace(tmp, target)
-        else:
-            # link() fails if the target exists, so two submissions of one name cannot both win.
-            os.link(tmp, target)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
 def write_submission(
     folder: Path, name: str, task: str, policy: PolicySource, report: EvalReport, overwrite: bool
 ) -> Submission:
@@ -101,13 +82,14 @@ def write_submission(
     written_at = datetime.now(timezone.utc)
     text = submission_header(name, task, report, written_at) + policy.code
     try:
-        _write_new(folder, target, text.encode("utf-8"), overwrite)
+        # Without overwrite, of two submissions racing for one name exactly one wins.
+        write_atomic(target, text, replace=overwrite)
     except FileExistsError:
         raise SubmissionExists(
             f"a submitted policy named {name!r} appeared at {target} while this one was being verified; "
             f"the verification run is {report.run_id}: submit again with another name or overwrite=true"
         ) from None
-    _write_new(folder, report_path, report.model_dump_json(indent=1).encode("utf-8"), overwrite=True)
+    write_atomic(report_path, report.model_dump_json(indent=1))
     cfg = report.config
     return Submission(
         name=name,

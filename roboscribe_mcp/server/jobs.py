@@ -1,9 +1,9 @@
 """Job handles over the engine's evaluations: progress fan-out, bounded waits, lifetimes and submissions.
 
-The engine calls `on_episode` from its dispatch threads. Nothing here touches the event loop from
-those threads: each waiting tool call owns a thread-safe queue that the callback fills, and drains
-it from the loop through `anyio.to_thread`. A job outlives the call that started it; its handle is
-kept for `ttl_s` after it finishes.
+The engine calls `on_progress` from its dispatch threads as episodes start, advance and end. Nothing
+here touches the event loop from those threads: each waiting tool call owns a thread-safe queue that
+the callback fills, and drains it from the loop through `anyio.to_thread`. A job outlives the call that
+started it; its handle is kept for `ttl_s` after it finishes, and its run is not pruned while it lives.
 """
 
 from __future__ import annotations
@@ -17,16 +17,16 @@ from dataclasses import dataclass, field
 import anyio
 import anyio.to_thread
 
-from roboscribe_mcp.models.eval import EpisodeResult, EvalReport, EvalRequest, PolicySource
+from roboscribe_mcp.models.eval import EvalReport, EvalRequest, PolicySource
 from roboscribe_mcp.models.server import JobKind, JobStatus, PolicyReport, Submission
-from roboscribe_mcp.sim.engine import Engine, EvalJob
+from roboscribe_mcp.sim.engine import Engine, EvalJob, JobProgress, episode_line
 from roboscribe_mcp.errors import UnknownJob, TooManyJobs
 
 # A waiting call wakes at least this often, so a thread abandoned by a cancelled call ends soon.
 _POLL_S = 1.0
 _FINISHED = object()
 
-ProgressFn = Callable[[int, int, int], Awaitable[None]]
+ProgressFn = Callable[[JobProgress], Awaitable[None]]
 # Runs in the job's watcher thread once the report exists (submit_policy writes its file here).
 FinishFn = Callable[[EvalReport], Submission]
 
@@ -36,6 +36,7 @@ class JobRecord:
     """One job: the engine's EvalJob plus what the server adds (kind, listeners, submission, lifetime)."""
 
     kind: JobKind
+    engine: Engine
     on_finish: FinishFn | None = None
     job: EvalJob | None = None
     started: float = field(default_factory=time.monotonic)
@@ -58,8 +59,8 @@ class JobRecord:
         for listener in listeners:
             listener.put(item)
 
-    def on_episode(self, result: EpisodeResult, done: int, total: int, successes: int) -> None:
-        self._publish((done, total, successes))
+    def on_progress(self, progress: JobProgress) -> None:
+        self._publish(progress)
 
     def listen(self) -> queue.SimpleQueue:
         listener: queue.SimpleQueue = queue.SimpleQueue()
@@ -74,20 +75,20 @@ class JobRecord:
             if listener in self._listeners:
                 self._listeners.remove(listener)
 
-    def progress(self) -> tuple[int, int, int]:
+    def progress(self) -> JobProgress:
         assert self.job is not None
-        return self.job.progress()
+        return self.engine.progress(self.job)
 
     def status(self, ttl_s: float) -> JobStatus:
         """A snapshot as the tool result shows it."""
-        done, total, successes = self.progress()
+        progress = self.progress()
+        done, total, successes = progress.done, progress.total, progress.successes
         now = time.monotonic()
         end = self.finished_at if self.finished_at is not None else now
         if not self.finished.is_set():
-            state, message = "running", (
-                f"job {self.id} is still running: {done}/{total} episodes done, {successes} succeeded. "
-                f"Call get_test_result(job_id={self.id!r}) to wait for it, or cancel_test to stop it."
-            )
+            state = "queued" if progress.state == "queued" else "running"
+            message = (f"job {self.id} {progress_text(progress, self.engine.workers)}. "
+                       f"Call get_test_result(job_id={self.id!r}) to wait for it, or cancel_test to stop it.")
         elif self.error is not None:
             state, message = "failed", f"job {self.id} failed: {self.error}"
         elif self.job.cancelled.is_set():
@@ -104,6 +105,8 @@ class JobRecord:
             job_id=self.id,
             kind=self.kind,
             status=state,
+            queue_place=progress.place if state == "queued" else None,
+            running_episodes=list(progress.running) if state == "running" else [],
             episodes_done=done,
             episodes_total=total,
             successes=successes,
@@ -140,8 +143,8 @@ class JobTable:
                     f"{active} evaluations are already queued or running (the limit is {self.max_active}); "
                     "wait for one with get_test_result or stop one with cancel_test, then try again"
                 )
-            record = JobRecord(kind=kind, on_finish=on_finish)
-            record.job = self.engine.submit(policy, request, on_episode=record.on_episode)
+            record = JobRecord(kind=kind, engine=self.engine, on_finish=on_finish)
+            record.job = self.engine.submit(policy, request, on_progress=record.on_progress)
             self._records[record.id] = record
         threading.Thread(target=self._watch, args=(record,), daemon=True, name=f"roboscribe-job-{record.id}").start()
         return record
@@ -181,24 +184,26 @@ class JobTable:
                 self.engine.cancel(record.job)
 
     def prune(self) -> None:
+        """Forget handles that expired; their runs become prunable like any other."""
         now = time.monotonic()
         with self._lock:
-            for job_id in [
-                k for k, r in self._records.items() if r.finished_at is not None and now - r.finished_at > self.ttl_s
-            ]:
-                del self._records[job_id]
+            expired = [r for r in self._records.values() if r.finished_at is not None and now - r.finished_at > self.ttl_s]
+            for record in expired:
+                del self._records[record.id]
+        for record in expired:
+            self.engine.release(record.job)
 
 
 async def wait_for(record: JobRecord, timeout: float, on_progress: ProgressFn | None = None) -> None:
-    """Wait up to `timeout` seconds for the job to finish, calling `on_progress(done, total, successes)` as episodes end."""
+    """Wait up to `timeout` seconds for the job to finish, calling `on_progress(JobProgress)` as it moves."""
     listener = record.listen()
-    last: tuple[int, int, int] | None = None
+    last: JobProgress | None = None
 
-    async def report(progress: tuple[int, int, int]) -> None:
+    async def report(progress: JobProgress) -> None:
         nonlocal last
         if on_progress is not None and progress != last:
             last = progress
-            await on_progress(*progress)
+            await on_progress(progress)
 
     try:
         await report(record.progress())
@@ -229,3 +234,17 @@ def _next(listener: queue.SimpleQueue, timeout: float) -> object | None:
         except queue.Empty:
             break
     return item
+
+
+def progress_text(progress: JobProgress, workers: int) -> str:
+    """'is queued: 1st in line ...' or 'is running: 3/20 episodes done, ...; now episode 4 at step 240/500 ...'."""
+    if progress.state == "queued":
+        ahead = progress.place - 1 if progress.place else 0
+        when = ("it starts as soon as a worker finishes its current episode" if not ahead
+                else f"{ahead} queued job{'s' if ahead > 1 else ''} start{'s' if ahead == 1 else ''} before it")
+        return (f"is queued: the {workers} simulation workers are busy with other jobs' episodes, and {when}; "
+                f"none of its {progress.total} episodes has started")
+    text = f"is running: {progress.done}/{progress.total} episodes done, {progress.successes} succeeded"
+    if progress.running:
+        text += "; now " + ", ".join(episode_line(e) for e in progress.running)
+    return text

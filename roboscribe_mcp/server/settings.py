@@ -16,6 +16,11 @@ class ServerSettings(BaseModel):
 
     workers: int | None = Field(None, ge=1, le=64, description="simulation worker processes; default one per core")
     runs_dir: Path | None = Field(None, description="where evaluation runs are stored; default <user cache>/runs")
+    runs_max_gb: float = Field(
+        2.0, gt=0, description="stored runs are pruned, oldest first, to stay under this many GB (runs a job handle "
+        "still names, and runs written in the last hour, are kept)"
+    )
+    runs_max_age_days: float = Field(14.0, gt=0, description="stored runs older than this many days are pruned")
     submissions_dir: Path = Field(
         Path("policies"), description="where submit_policy writes; a relative path is taken from the working directory"
     )

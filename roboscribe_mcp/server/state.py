@@ -46,7 +46,9 @@ def state(ctx: Context) -> ServerState:
 def make_lifespan(settings: ServerSettings) -> Callable[[Any], AbstractAsyncContextManager[ServerState]]:
     @asynccontextmanager
     async def lifespan(_server: Any) -> AsyncIterator[ServerState]:
-        engine = Engine(workers=settings.workers, runs_dir=settings.runs_dir)
+        engine = Engine(workers=settings.workers, runs_dir=settings.runs_dir,
+                        runs_max_bytes=int(settings.runs_max_gb * 1024**3),
+                        runs_max_age_s=settings.runs_max_age_days * 86400)
         if settings.warm_start:
             # Workers import robosuite in the background, so the first test_policy finds them warm.
             engine.start()

@@ -22,10 +22,11 @@ from roboscribe_mcp.models.source import SourceChunk, SourceSearch
 from roboscribe_mcp.errors import PathNotAllowed, RoboscribeError
 from roboscribe_mcp.server import text
 from roboscribe_mcp.server.files import check_free, check_submission_name, write_submission
-from roboscribe_mcp.server.jobs import JobRecord, wait_for
+from roboscribe_mcp.server.jobs import JobRecord, progress_text, wait_for
 from roboscribe_mcp.server.settings import ServerSettings
 from roboscribe_mcp.server.state import ServerState, state
 from roboscribe_mcp.sim import registry, source
+from roboscribe_mcp.sim.engine import JobProgress
 from roboscribe_mcp.sim.introspect import introspect
 from roboscribe_mcp.sim.policy_files import load_policy_file
 
@@ -117,15 +118,15 @@ def _request(st: ServerState, env: str, robot: str, controller: str, horizon: in
     return EvalRequest(config=config, episodes=episodes, seeds=seeds, seed_start=seed_start, success_hold=success_hold)
 
 
-def _reporter(ctx: Context):
-    async def report(done: int, total: int, successes: int) -> None:
-        await ctx.report_progress(done, total, f"{done}/{total} episodes done, {successes} succeeded")
+def _reporter(ctx: Context, record: JobRecord):
+    async def report(progress: JobProgress) -> None:
+        await ctx.report_progress(progress.fraction, progress.total, f"job {record.id} {progress_text(progress, record.engine.workers)}")
 
     return report
 
 
 async def _status(ctx: Context, record: JobRecord, wait_s: float) -> CallToolResult:
-    await wait_for(record, wait_s, _reporter(ctx))
+    await wait_for(record, wait_s, _reporter(ctx, record))
     status = record.status(state(ctx).settings.job_ttl_s)
     return _result(status, text.job_status(status))
 
@@ -153,6 +154,7 @@ async def detect_env(
 
 
 async def inspect_env(
+    ctx: Context,
     env: EnvName,
     robot: Robot = DEFAULT_ROBOT,
     controller: Controller = DEFAULT_CONTROLLER,
@@ -166,7 +168,8 @@ async def inspect_env(
     call for an env, robot and controller takes a few seconds, later ones are instant.
     """
     with _tool_errors():
-        info = await anyio.to_thread.run_sync(lambda: introspect(env, robot, controller, horizon))
+        pool = state(ctx).engine.pool
+        info = await anyio.to_thread.run_sync(lambda: introspect(env, robot, controller, horizon, pool=pool))
     return _result(info, text.introspection(info))
 
 

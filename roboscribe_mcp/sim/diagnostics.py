@@ -11,7 +11,7 @@ from collections import defaultdict
 import numpy as np
 
 from roboscribe_mcp.models.eval import EpisodeResult, FailureCluster, PhaseSpan, PhaseStat
-from roboscribe_mcp.sim.worker import Trace
+from roboscribe_mcp.sim.trace import Trace
 
 REACH_M = 0.05
 MOVED_M = 0.01

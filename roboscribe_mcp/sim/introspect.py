@@ -1,8 +1,8 @@
 """Introspection: what a live robosuite env says about itself (observations, actions, success source, scene).
 
-The env is built in a spawned child process, so the caller (the asyncio server) never imports MuJoCo:
-robosuite and mujoco are imported only inside the child's functions. Results are cached on disk,
-keyed by everything that can change them.
+The env is built on a simulation worker (an `introspect` request to the pool), so the caller (the
+asyncio server) never imports MuJoCo: robosuite and mujoco are imported only inside the worker-side
+functions. Results are cached on disk, keyed by everything that can change them.
 """
 
 from __future__ import annotations
@@ -11,8 +11,6 @@ import hashlib
 import importlib.metadata
 import inspect
 import json
-import multiprocessing
-import os
 import re
 import textwrap
 import traceback
@@ -34,12 +32,15 @@ from roboscribe_mcp.models.env import (
 )
 from roboscribe_mcp.paths import cache_dir
 from roboscribe_mcp.sim.envs import ConfigError
+from roboscribe_mcp.sim.pool import WorkerPool
 from roboscribe_mcp.sim.registry import get_card, resolve_env
-from roboscribe_mcp.errors import IntrospectionError
+from roboscribe_mcp.sim.runs import write_atomic
+from roboscribe_mcp.sim.sandbox import SandboxLimits
+from roboscribe_mcp.errors import IntrospectionError, WorkerFailed
 
 # Bump when the Introspection model or what the child collects changes, so old cache files are ignored.
 CACHE_FORMAT = 1
-CHILD_TIMEOUT_S = 300.0
+WORKER_TIMEOUT_S = 300.0
 SAMPLE_LEN = 8
 SOURCE_METHODS = ("reward", "_check_success", "staged_rewards")
 # Classes whose reward/_check_success are abstract stubs or generic helpers, not task definitions.
@@ -52,10 +53,15 @@ def introspect(
     controller: str = DEFAULT_CONTROLLER,
     horizon: int | None = None,
     control_freq: int = 20,
+    pool: WorkerPool | None = None,
 ) -> Introspection:
-    """Observation keys, action layout, success source, geometry, scene facts and probes of a live env."""
+    """Observation keys, action layout, success source, geometry, scene facts and probes of a live env.
+
+    It runs on a worker of `pool` (the engine's, so a server builds envs only in its workers), or, without
+    one, on a worker started for this call.
+    """
     name = resolve_env(env)
-    # Same checks as envs.controller_config, done here so a typo costs no child process.
+    # Same checks as envs.controller_config, done here so a typo costs no simulation.
     if robot not in SUPPORTED_ROBOTS:
         raise ConfigError(f"unsupported robot {robot!r}; use one of {', '.join(SUPPORTED_ROBOTS)}")
     if controller not in ARM_CONTROLLERS:
@@ -74,12 +80,13 @@ def introspect(
             return Introspection.model_validate_json(path.read_text(encoding="utf-8"))
         except (OSError, ValidationError):
             pass  # unreadable or from an older format: recompute and overwrite
-    raw = _run_in_child(cfg.model_dump(), card.two_arm)
+    if pool is None:
+        with WorkerPool(1, SandboxLimits()) as own:
+            raw = run_on_worker(own, cfg.model_dump(), card.two_arm)
+    else:
+        raw = run_on_worker(pool, cfg.model_dump(), card.two_arm)
     result = _with_card(raw, card)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".{os.getpid()}.tmp")
-    tmp.write_text(result.model_dump_json(indent=1), encoding="utf-8")
-    os.replace(tmp, path)  # atomic: a concurrent reader sees the old file or the new one, never half
+    write_atomic(path, result.model_dump_json(indent=1))  # a concurrent reader sees the old file or the new one
     return result
 
 
@@ -116,52 +123,38 @@ def _with_card(raw: dict[str, Any], card: EnvCard) -> Introspection:
     return Introspection.model_validate({**raw, "geometry": [g.model_dump() for g in card.geometry]})
 
 
-def _run_in_child(cfg: dict[str, Any], two_arm: bool) -> dict[str, Any]:
-    """Run _collect in a fresh spawned process and return its result."""
-    ctx = multiprocessing.get_context("spawn")
-    receiver, sender = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_child_main, args=(sender, cfg, two_arm), name=f"introspect-{cfg['env']}", daemon=True)
-    proc.start()
-    sender.close()
+def run_on_worker(pool: WorkerPool, cfg: dict[str, Any], two_arm: bool) -> dict[str, Any]:
+    """Run _collect on a worker of `pool` and return its result."""
     try:
-        if not receiver.poll(CHILD_TIMEOUT_S):
-            raise IntrospectionError(
-                f"introspecting {cfg['env']} took longer than {CHILD_TIMEOUT_S:.0f} s; the machine may be overloaded, try again"
-            )
-        status, payload = receiver.recv()
-    except EOFError:
-        proc.join(5)
+        reply = pool.call({"op": "introspect", "config": cfg, "two_arm": two_arm}, timeout=WORKER_TIMEOUT_S)
+    except TimeoutError:
         raise IntrospectionError(
-            f"the introspection process for {cfg['env']} died (exit code {proc.exitcode}) before answering; "
-            "try again, and check its stderr and the machine's memory if it keeps dying"
+            f"introspecting {cfg['env']} took longer than {WORKER_TIMEOUT_S:.0f} s; the machine may be overloaded, try again"
         ) from None
-    finally:
-        receiver.close()
-        if proc.is_alive():
-            proc.kill()
-        proc.join(5)
+    except WorkerFailed as exc:
+        raise IntrospectionError(
+            f"the simulation worker failed while introspecting {cfg['env']} ({exc}); try again, and check its stderr "
+            "and the machine's memory if it keeps failing"
+        ) from None
+    status, payload = reply["reply"]
     if status == "config":
         raise ConfigError(payload)
     if status != "ok":
         raise IntrospectionError(
             f"robosuite failed while building {cfg['env']} with {cfg['robot']} / {cfg['controller']}; "
-            f"try another robot or controller. The child's traceback:\n{payload}"
+            f"try another robot or controller. The worker's traceback:\n{payload}"
         )
     return payload
 
 
-def _child_main(conn, cfg: dict[str, Any], two_arm: bool) -> None:
-    # Before anything imports mujoco: headless rendering, and stdout kept clean for a stdio MCP parent.
-    os.environ["MUJOCO_GL"] = "egl"
-    os.dup2(2, 1)
+def collect_reply(cfg: dict[str, Any], two_arm: bool) -> tuple[str, Any]:
+    """On the worker: ("ok", result), ("config", message) or ("error", traceback text)."""
     try:
-        conn.send(("ok", _collect(EnvConfig(**cfg), two_arm)))
+        return "ok", _collect(EnvConfig(**cfg), two_arm)
     except ConfigError as exc:
-        conn.send(("config", str(exc)))
-    except BaseException:  # noqa: BLE001 - whatever happened, the parent gets the traceback as text
-        conn.send(("error", traceback.format_exc()))
-    finally:
-        conn.close()
+        return "config", str(exc)
+    except Exception:  # noqa: BLE001 - whatever happened, the caller gets the traceback as text
+        return "error", traceback.format_exc()
 
 
 def _collect(cfg: EnvConfig, two_arm: bool) -> dict[str, Any]:

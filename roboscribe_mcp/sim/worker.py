@@ -1,8 +1,9 @@
 """The simulation worker: a trusted process that keeps robosuite environments warm and runs episodes.
 
 It steps the simulator, validates and clips the actions the sandboxed policy returns, decides success
-itself, records the per-step trace, and renders frames on request by replaying an episode's actions.
-It is started with the spawn method and talks to the engine over a multiprocessing pipe.
+itself, records the per-step trace, renders frames on request by replaying an episode's actions, and
+describes envs for introspection. The engine's pool starts it as `python -m roboscribe_mcp.sim.worker`
+and talks to it over pipes; during an episode it sends a short progress message about every 0.5 s.
 """
 
 from __future__ import annotations
@@ -13,19 +14,27 @@ import sys
 import time
 import traceback
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 
 import numpy as np
 
 from roboscribe_mcp.models.common import EnvConfig
+from roboscribe_mcp.models.eval import EpisodeResult, Outcome, SandboxLevel
 from roboscribe_mcp.sim import scene
 from roboscribe_mcp.sim.sandbox import PolicyFailed, Sandbox, SandboxDied, SandboxLimits, SandboxTimeout
+from roboscribe_mcp.sim.trace import Trace
 
 MAX_WARM_ENVS = 4
+# Sandboxes kept loaded per worker, one per evaluation: the fair scheduler interleaves evaluations.
+MAX_WARM_SANDBOXES = 3
+PROGRESS_EVERY_S = 0.5
 # MuJoCo resets the state itself on these (mjWARN_BADQACC etc.); any increase during an episode means the
 # simulation went unstable, so the rest of the episode is not physics any more.
 _UNSTABLE_WARNINGS = ("mjWARN_BADQACC", "mjWARN_BADQVEL", "mjWARN_BADQPOS")
+
+ProgressFn = Callable[[int, "str | None"], None]
 
 
 @dataclass
@@ -46,48 +55,35 @@ class EpisodeTask:
 
 
 @dataclass
-class Trace:
-    """Per-step record of one episode; row t is the state the policy acted on at step t."""
+class EpisodeRun:
+    """What a worker sends back for one episode."""
 
-    actions: np.ndarray
-    eef_pos: np.ndarray
-    eef_quat: np.ndarray
-    gripper: np.ndarray
-    reward: np.ndarray
-    phase_ids: np.ndarray
-    phase_names: list[str]
-    objects: dict[str, np.ndarray]
-    probes: dict[str, np.ndarray]
+    result: EpisodeResult
+    trace: Trace | None = None
+    init_state: np.ndarray | None = None
+    sandbox: SandboxLevel | None = None
+    extra_obs: list[str] = field(default_factory=list)
 
-    def to_arrays(self, prefix: str) -> dict[str, np.ndarray]:
-        out = {
-            f"{prefix}actions": self.actions,
-            f"{prefix}eef_pos": self.eef_pos,
-            f"{prefix}eef_quat": self.eef_quat,
-            f"{prefix}gripper": self.gripper,
-            f"{prefix}reward": self.reward,
-            f"{prefix}phase_ids": self.phase_ids,
-            f"{prefix}phase_names": np.array(self.phase_names, dtype=str),
-        }
-        out.update({f"{prefix}obj/{k}": v for k, v in self.objects.items()})
-        out.update({f"{prefix}probe/{k}": v for k, v in self.probes.items()})
-        return out
 
-    @classmethod
-    def from_arrays(cls, arrays, prefix: str) -> "Trace":
-        objects = {k[len(prefix) + 4:]: arrays[k] for k in arrays if k.startswith(f"{prefix}obj/")}
-        probes = {k[len(prefix) + 6:]: arrays[k] for k in arrays if k.startswith(f"{prefix}probe/")}
-        return cls(
-            actions=arrays[f"{prefix}actions"],
-            eef_pos=arrays[f"{prefix}eef_pos"],
-            eef_quat=arrays[f"{prefix}eef_quat"],
-            gripper=arrays[f"{prefix}gripper"],
-            reward=arrays[f"{prefix}reward"],
-            phase_ids=arrays[f"{prefix}phase_ids"],
-            phase_names=[str(p) for p in arrays[f"{prefix}phase_names"]],
-            objects=objects,
-            probes=probes,
-        )
+@dataclass(frozen=True)
+class Ending:
+    """Why an episode ended: exactly one outcome, with the fields that explain it."""
+
+    outcome: Outcome
+    error: str | None = None
+    failure_step: int | None = None
+    steps_to_success: int | None = None
+    error_type: str | None = None
+    error_line: int | None = None
+    signal: str | None = None
+
+
+class _EpisodeOver(Exception):
+    """Raised inside the step loop to end an episode with its ending."""
+
+    def __init__(self, ending: Ending) -> None:
+        super().__init__(ending.outcome)
+        self.ending = ending
 
 
 def trace_object_keys(env_name: str, obs: dict) -> list[tuple[str, str]]:
@@ -167,16 +163,128 @@ def _warning_counts(env) -> int:
     return sum(int(data.warning[getattr(mujoco.mjtWarning, name)].number) for name in _UNSTABLE_WARNINGS)
 
 
+class _Episode:
+    """One episode in progress: each step is act, validate, clip, step, record; an ending stops it."""
+
+    def __init__(self, task: EpisodeTask, env, sandbox: Sandbox, facts, cancel, on_progress: ProgressFn | None) -> None:
+        from roboscribe_mcp.sim.envs import reset_with_seed
+
+        self.task, self.env, self.sandbox, self.facts, self.cancel = task, env, sandbox, facts, cancel
+        self.on_progress = on_progress
+        self.started = time.perf_counter()
+        self.obs = reset_with_seed(env, task.seed)
+        self.init_state = env.sim.get_state().flatten()
+        self.low, self.high = env.action_spec
+        self.recorder = _Recorder(task.config.horizon, self.low.size, trace_object_keys(task.config.env, self.obs),
+                                  scene.probes(task.config.env))
+        self.warnings_at_start = _warning_counts(env)
+        self.steps = self.clipped = self.hold = 0
+        self.total_reward, self.max_reward = 0.0, float("-inf")
+        self.phase: str | None = None
+        self._last_progress = self.started
+
+    def run(self) -> Ending:
+        self.phase = self.sandbox.reset(self.task.step_timeout_s)
+        for t in range(self.task.config.horizon):
+            self._check_budget(t)
+            raw = self._act()
+            action = self._clip(self._validate(t, raw))
+            self.recorder.record(t, self.obs, action, self.phase)
+            self.steps = t + 1
+            reward = self._step(t, action)
+            self._record(t, reward)
+            if self._succeeded():
+                return Ending("success", steps_to_success=t + 1)
+        return Ending("horizon")
+
+    def _check_budget(self, t: int) -> None:
+        if self.cancel.is_set():
+            raise _EpisodeOver(Ending("cancelled", error="the evaluation was cancelled"))
+        now = time.perf_counter()
+        if now - self.started > self.task.episode_timeout_s:
+            raise _EpisodeOver(Ending("episode_timeout", error=f"the episode used its whole budget of {self.task.episode_timeout_s:g} s at step {t}"))
+        if self.on_progress is not None and now - self._last_progress >= PROGRESS_EVERY_S:
+            self._last_progress = now
+            self.on_progress(t, self.phase)
+
+    def _act(self) -> np.ndarray:
+        if self.facts:
+            self.obs.update(scene.compute_extra_obs(self.env, self.facts))
+        # The first call may JIT-compile (numba in robosuite.utils.transform_utils): give it the import budget.
+        budget = self.task.step_timeout_s if self.sandbox.warmed else max(self.task.step_timeout_s, self.task.import_timeout_s)
+        raw, self.phase = self.sandbox.act(self.obs, budget)
+        return raw
+
+    def _validate(self, t: int, raw: np.ndarray) -> np.ndarray:
+        problem = _action_problem(raw, self.low.size)
+        if problem:
+            self.recorder.record(t, self.obs, np.zeros(self.low.size), self.phase)
+            self.steps = t + 1
+            raise _EpisodeOver(Ending("invalid_action", error=f"step {t}: {problem}", failure_step=t))
+        return raw
+
+    def _clip(self, raw: np.ndarray) -> np.ndarray:
+        action = np.clip(raw, self.low, self.high)
+        if not np.array_equal(action, raw):
+            self.clipped += 1
+        return action
+
+    def _step(self, t: int, action: np.ndarray) -> float:
+        try:
+            self.obs, reward, _, _ = self.env.step(action)
+        except Exception as exc:  # noqa: BLE001 - MuJoCo/robosuite failing mid-step is an unstable sim
+            raise _EpisodeOver(Ending("unstable", error=f"step {t}: the simulator raised {type(exc).__name__}: {exc}", failure_step=t)) from None
+        if _warning_counts(self.env) > self.warnings_at_start or not np.isfinite(self.env.sim.data.qpos).all():
+            raise _EpisodeOver(Ending("unstable", failure_step=t, error=f"step {t}: MuJoCo reported an unstable simulation "
+                                      "(bad qacc/qvel/qpos); check for huge or oscillating actions"))
+        return float(reward)
+
+    def _record(self, t: int, reward: float) -> None:
+        self.recorder.record_after(t, self.env, reward)
+        self.total_reward += reward
+        self.max_reward = max(self.max_reward, reward)
+
+    def _succeeded(self) -> bool:
+        if not self.env._check_success():
+            self.hold = 0
+            return False
+        self.hold += 1
+        return self.hold >= self.task.success_hold
+
+    def ending_for(self, exc: Exception) -> Ending:
+        """The ending of a sandbox failure during the loop."""
+        steps = self.steps
+        if isinstance(exc, PolicyFailed):
+            return _policy_ending(exc.info, "step", failure_step=steps)
+        if isinstance(exc, SandboxTimeout):
+            limit = self.task.step_timeout_s if steps else max(self.task.step_timeout_s, self.task.import_timeout_s)
+            return Ending("step_timeout", failure_step=steps, error=f"step {steps}: get_action did not return within "
+                          f"{limit:g} s (phase {self.phase!r}); the policy process was killed")
+        assert isinstance(exc, SandboxDied)
+        return Ending("crash", signal=exc.signal_name, failure_step=steps, error=f"step {steps}: {exc}")
+
+    def result(self, ending: Ending, output: tuple[str, int]) -> EpisodeResult:
+        trace_probes = self.recorder.probes
+        return EpisodeResult(
+            index=self.task.index, seed=self.task.seed, success=ending.outcome == "success", outcome=ending.outcome,
+            steps=self.steps, steps_to_success=ending.steps_to_success, error=ending.error, error_type=ending.error_type,
+            error_line=ending.error_line, signal=ending.signal, failure_step=ending.failure_step,
+            clipped_actions=self.clipped, total_reward=self.total_reward,
+            max_reward=self.max_reward if self.steps else 0.0, final_phase=self.phase,
+            probes_final={k: float(v[self.steps - 1]) for k, v in trace_probes.items() if self.steps},
+            output=output[0], output_chars=output[1], sim_seconds=time.perf_counter() - self.started,
+        )
+
+
 class Worker:
-    """The state of one worker process: warm environments and the current evaluation's sandbox."""
+    """The state of one worker process: warm environments, and a loaded sandbox per recent evaluation."""
 
     def __init__(self, cancel_event) -> None:
         self.cancel = cancel_event
         self.envs: OrderedDict[tuple, object] = OrderedDict()
-        self.eval_id: str | None = None
-        self.sandbox: Sandbox | None = None
-        self.fatal: dict | None = None
-        self.levels: dict = {}
+        self.sandboxes: OrderedDict[str, Sandbox] = OrderedDict()
+        # An evaluation whose policy failed to load fails every later episode the same way, without a retry.
+        self.fatal: dict[str, Ending] = {}
         self.spare: Sandbox | None = None
         self.spare_limits: SandboxLimits | None = None
 
@@ -200,17 +308,16 @@ class Worker:
         return env
 
     # sandbox lifecycle
-    def _switch_eval(self, task: EpisodeTask) -> None:
-        if self.eval_id == task.eval_id:
-            return
-        self.close_sandbox()
-        self.eval_id = task.eval_id
-        self.fatal = None
-
-    def close_sandbox(self) -> None:
-        if self.sandbox is not None:
-            self.sandbox.close()
-            self.sandbox = None
+    def end_eval(self, eval_id: str | None) -> None:
+        """Let an evaluation's sandbox go (every evaluation's when `eval_id` is None)."""
+        for key in list(self.sandboxes) if eval_id is None else [eval_id]:
+            sandbox = self.sandboxes.pop(key, None)
+            if sandbox is not None:
+                sandbox.close()
+        if eval_id is None:
+            self.fatal.clear()
+        else:
+            self.fatal.pop(eval_id, None)
 
     def prepare_spare(self, limits: SandboxLimits) -> None:
         """Start the next evaluation's sandbox now, so its interpreter start is off the critical path."""
@@ -225,129 +332,63 @@ class Worker:
             self.spare = None
 
     def _ensure_sandbox(self, task: EpisodeTask) -> Sandbox:
-        if self.sandbox is not None and self.sandbox.alive():
-            return self.sandbox
-        if self.sandbox is not None:
-            self.sandbox.kill()
+        sandbox = self.sandboxes.get(task.eval_id)
+        if sandbox is not None and sandbox.alive():
+            self.sandboxes.move_to_end(task.eval_id)
+            return sandbox
+        if sandbox is not None:
+            sandbox.kill()
         self.prepare_spare(task.limits)
-        self.sandbox, self.spare = self.spare, None
-        self.sandbox.load(task.code, task.filename, task.import_timeout_s)
-        self.levels = dict(self.sandbox.levels, extra_obs=list(self.sandbox.extra_obs))
-        return self.sandbox
+        sandbox, self.spare = self.spare, None
+        self.sandboxes[task.eval_id] = sandbox
+        while len(self.sandboxes) > MAX_WARM_SANDBOXES:
+            _, old = self.sandboxes.popitem(last=False)
+            old.close()
+        sandbox.load(task.code, task.filename, task.import_timeout_s)
+        return sandbox
 
-    # episodes
-    def run_episode(self, task: EpisodeTask) -> tuple[dict, Trace | None, np.ndarray | None]:
-        self._switch_eval(task)
-        result = {"index": task.index, "seed": task.seed, "success": False, "steps": 0}
-        if self.fatal is not None:
-            return result | self.fatal, None, None
+    def _load(self, task: EpisodeTask) -> tuple[Sandbox, list]:
+        """The evaluation's loaded sandbox and the scene facts its policy asked for; raises _EpisodeOver if it cannot load."""
         try:
             sandbox = self._ensure_sandbox(task)
-            facts = scene.resolve_extra_obs(task.config.env, sandbox.extra_obs)
+            return sandbox, scene.resolve_extra_obs(task.config.env, sandbox.extra_obs)
         except PolicyFailed as exc:
-            self.fatal = _failure_fields(exc.info, "import")
-            return result | self.fatal, None, None
+            ending = _policy_ending(exc.info, "import")
         except SandboxTimeout as exc:
-            self.fatal = {"outcome": "step_timeout", "error": str(exc), "error_type": "ImportTimeout"}
-            return result | self.fatal, None, None
+            ending = Ending("step_timeout", error=str(exc), error_type="ImportTimeout")
         except SandboxDied as exc:
-            self.fatal = {"outcome": "crash", "error": f"at import: {exc}", "signal": exc.signal_name}
-            return result | self.fatal, None, None
+            ending = Ending("crash", error=f"at import: {exc}", signal=exc.signal_name)
         except scene.UnknownSceneFact as exc:
-            self.fatal = {"outcome": "exception", "error": str(exc.args[0]), "error_type": "UnknownSceneFact"}
-            return result | self.fatal, None, None
+            ending = Ending("exception", error=str(exc.args[0]), error_type="UnknownSceneFact")
+        self.fatal[task.eval_id] = ending
+        raise _EpisodeOver(ending)
 
-        from roboscribe_mcp.sim.envs import reset_with_seed
-
-        env = self.env_for(task.config)
-        started = time.perf_counter()
-        obs = reset_with_seed(env, task.seed)
-        init_state = env.sim.get_state().flatten()
-        low, high = env.action_spec
-        horizon = task.config.horizon
-        recorder = _Recorder(horizon, low.size, trace_object_keys(task.config.env, obs), scene.probes(task.config.env))
-        warnings_at_start = _warning_counts(env)
-        fields: dict = {"outcome": "horizon"}
-        clipped = 0
-        hold = 0
-        total_reward = 0.0
-        max_reward = float("-inf")
-        steps = 0
-        phase: str | None = None
-        self.cancel.clear()
+    # episodes
+    def run_episode(self, task: EpisodeTask, on_progress: ProgressFn | None = None) -> EpisodeRun:
+        """Run one episode of `task` to its ending; `on_progress(step, phase)` is called about every 0.5 s."""
         try:
-            phase = sandbox.reset(task.step_timeout_s)
-            for t in range(horizon):
-                if self.cancel.is_set():
-                    fields = {"outcome": "cancelled", "error": "the evaluation was cancelled"}
-                    break
-                if time.perf_counter() - started > task.episode_timeout_s:
-                    fields = {"outcome": "episode_timeout", "error": f"the episode used its whole budget of {task.episode_timeout_s:g} s at step {t}"}
-                    break
-                if facts:
-                    obs.update(scene.compute_extra_obs(env, facts))
-                # The first call may JIT-compile (numba in robosuite.utils.transform_utils): give it the import budget.
-                budget = task.step_timeout_s if sandbox.warmed else max(task.step_timeout_s, task.import_timeout_s)
-                raw, phase = sandbox.act(obs, budget)
-                problem = _action_problem(raw, low.size)
-                if problem:
-                    recorder.record(t, obs, np.zeros(low.size), phase)
-                    steps = t + 1
-                    fields = {"outcome": "invalid_action", "error": f"step {t}: {problem}", "failure_step": t}
-                    break
-                action = np.clip(raw, low, high)
-                if not np.array_equal(action, raw):
-                    clipped += 1
-                recorder.record(t, obs, action, phase)
-                steps = t + 1
-                try:
-                    obs, reward, _, _ = env.step(action)
-                except Exception as exc:  # noqa: BLE001 - MuJoCo/robosuite failing mid-step is an unstable sim
-                    fields = {"outcome": "unstable", "error": f"step {t}: the simulator raised {type(exc).__name__}: {exc}", "failure_step": t}
-                    break
-                reward = float(reward)
-                recorder.record_after(t, env, reward)
-                total_reward += reward
-                max_reward = max(max_reward, reward)
-                if _warning_counts(env) > warnings_at_start or not np.isfinite(env.sim.data.qpos).all():
-                    fields = {"outcome": "unstable", "error": f"step {t}: MuJoCo reported an unstable simulation (bad qacc/qvel/qpos); check for huge or oscillating actions", "failure_step": t}
-                    break
-                if env._check_success():
-                    hold += 1
-                    if hold >= task.success_hold:
-                        fields = {"outcome": "success", "success": True, "steps_to_success": t + 1}
-                        break
-                else:
-                    hold = 0
-        except PolicyFailed as exc:
-            fields = _failure_fields(exc.info, "step") | {"failure_step": steps}
-        except SandboxTimeout:
-            limit = task.step_timeout_s if steps else max(task.step_timeout_s, task.import_timeout_s)
-            fields = {"outcome": "step_timeout", "failure_step": steps,
-                      "error": f"step {steps}: get_action did not return within {limit:g} s (phase {phase!r}); the policy process was killed"}
-            self.sandbox = None
-        except SandboxDied as exc:
-            fields = {"outcome": "crash", "signal": exc.signal_name, "failure_step": steps, "error": f"step {steps}: {exc}"}
-            self.sandbox = None
-        if self.sandbox is not None:
-            self.sandbox.collect_output()
-            text, chars = self.sandbox.take_output()
-            fields["output"], fields["output_chars"] = text, chars
-        elif sandbox is not None:
-            text, chars = sandbox.take_output()
-            fields["output"], fields["output_chars"] = text, chars
-        result.update(fields)
-        result.update(
-            steps=steps,
-            clipped_actions=clipped,
-            total_reward=total_reward,
-            max_reward=max_reward if steps else 0.0,
-            final_phase=phase,
-            sim_seconds=time.perf_counter() - started,
-        )
-        trace = recorder.finish(steps)
-        result["probes_final"] = {k: float(v[-1]) for k, v in trace.probes.items() if v.size}
-        return result, trace, init_state
+            fatal = self.fatal.get(task.eval_id)
+            if fatal is not None:
+                raise _EpisodeOver(fatal)
+            sandbox, facts = self._load(task)
+        except _EpisodeOver as over:
+            return EpisodeRun(EpisodeResult(index=task.index, seed=task.seed, success=False, steps=0, **_fields(over.ending)))
+        self.cancel.clear()
+        episode = _Episode(task, self.env_for(task.config), sandbox, facts, self.cancel, on_progress)
+        try:
+            ending = episode.run()
+        except _EpisodeOver as over:
+            ending = over.ending
+        except (PolicyFailed, SandboxTimeout, SandboxDied) as exc:
+            ending = episode.ending_for(exc)
+            if not isinstance(exc, PolicyFailed):
+                self.sandboxes.pop(task.eval_id, None)  # dead or killed: the next episode loads a fresh one
+        if self.sandboxes.get(task.eval_id) is sandbox:
+            sandbox.collect_output()
+        output = sandbox.take_output()
+        trace = episode.recorder.finish(episode.steps)
+        return EpisodeRun(episode.result(ending, output), trace, episode.init_state,
+                          _sandbox_level(sandbox.levels), list(sandbox.extra_obs))
 
     # rendering
     def render(self, cfg: EnvConfig, seed: int, actions: np.ndarray, steps: list[int], camera: str, size: int,
@@ -392,7 +433,7 @@ def _action_problem(raw: np.ndarray, expected: int) -> str | None:
     return None
 
 
-def _failure_fields(info: dict, stage: str) -> dict:
+def _policy_ending(info: dict, stage: str, failure_step: int | None = None) -> Ending:
     kind = info.get("kind", "exception")
     where = info.get("where", stage)
     line = info.get("line")
@@ -401,7 +442,21 @@ def _failure_fields(info: dict, stage: str) -> dict:
     outcome = {"memory_limit": "memory_limit", "invalid_action": "invalid_action"}.get(kind, "exception")
     if outcome == "memory_limit":
         message += "; the policy hit the sandbox's address-space limit"
-    return {"outcome": outcome, "error": message, "error_type": info.get("type"), "error_line": line}
+    return Ending(outcome, error=message, error_type=info.get("type"), error_line=line, failure_step=failure_step)
+
+
+def _fields(ending: Ending) -> dict:
+    return {k: v for k, v in ending.__dict__.items() if v is not None}
+
+
+def _sandbox_level(levels: dict) -> SandboxLevel:
+    namespaces = list(levels.get("namespaces", []))
+    return SandboxLevel(
+        rlimits=list(levels.get("rlimits", [])),
+        namespaces=namespaces,
+        network="none" if "network" in namespaces else "open",
+        filesystem=str(levels.get("filesystem", "none")),
+    )
 
 
 class PipeFlag:
@@ -424,8 +479,9 @@ class PipeFlag:
 
 
 def serve(conn_in: Connection, conn_out: Connection, cancel: PipeFlag) -> None:
-    """Serve the engine's requests until told to stop or the engine goes away."""
+    """Serve the pool's requests until told to stop or the pool goes away."""
     from roboscribe_mcp.sim.envs import quiet_robosuite
+    from roboscribe_mcp.sim.introspect import collect_reply
 
     quiet_robosuite()
     import robosuite  # noqa: F401 - pay the import once, at start
@@ -433,6 +489,10 @@ def serve(conn_in: Connection, conn_out: Connection, cancel: PipeFlag) -> None:
     worker = Worker(cancel)
     worker.prepare_spare(SandboxLimits())
     conn_out.send({"op": "ready", "pid": os.getpid()})
+
+    def progress(steps: int, phase: str | None) -> None:
+        conn_out.send({"op": "progress", "steps": steps, "phase": phase})
+
     while True:
         try:
             message = conn_in.recv()
@@ -443,28 +503,25 @@ def serve(conn_in: Connection, conn_out: Connection, cancel: PipeFlag) -> None:
             break
         try:
             if op == "episode":
-                result, trace, init_state = worker.run_episode(message["task"])
-                conn_out.send({"op": "episode", "result": result, "trace": trace, "init_state": init_state, "levels": worker.levels})
+                conn_out.send({"op": "episode", "run": worker.run_episode(message["task"], progress)})
             elif op == "end_eval":
-                worker.close_sandbox()
-                worker.eval_id = None
+                worker.end_eval(message.get("eval_id"))
                 conn_out.send({"op": "ok"})
                 worker.prepare_spare(message.get("limits") or SandboxLimits())
-            elif op == "warm":
-                worker.env_for(message["config"])
-                conn_out.send({"op": "ok"})
             elif op == "render":
                 conn_out.send({"op": "render", **worker.render(**message["args"])})
+            elif op == "introspect":
+                conn_out.send({"op": "introspect", "reply": collect_reply(message["config"], message["two_arm"])})
             else:
                 conn_out.send({"op": "error", "error": f"unknown op {op!r}"})
-        except Exception as exc:  # noqa: BLE001 - report to the engine and keep serving
+        except Exception as exc:  # noqa: BLE001 - report to the pool and keep serving
             conn_out.send({"op": "error", "error": f"{type(exc).__name__}: {exc}", "traceback": traceback.format_exc()})
-    worker.close_sandbox()
+    worker.end_eval(None)
     worker.close_spare()
 
 
 def main(argv: list[str]) -> None:
-    """`python -m roboscribe_mcp.sim.worker IN_FD OUT_FD CANCEL_FD`, started by the engine."""
+    """`python -m roboscribe_mcp.sim.worker IN_FD OUT_FD CANCEL_FD`, started by the pool."""
     in_fd, out_fd, cancel_fd = (int(x) for x in argv[:3])
     serve(Connection(in_fd, writable=False), Connection(out_fd, readable=False), PipeFlag(cancel_fd))
 
@@ -473,7 +530,7 @@ if __name__ == "__main__":
     # Nothing a worker (robosuite, MuJoCo, a renderer) prints may reach the MCP stdio stream.
     os.dup2(2, 1)
     os.environ.setdefault("MUJOCO_GL", "egl")
-    # Run the module under its real name, so what it pickles (Trace) unpickles in the engine.
+    # Run the module under its real name, so what it pickles (EpisodeRun) unpickles in the engine.
     from roboscribe_mcp.sim.worker import main as _main
 
     _main(sys.argv[1:])
