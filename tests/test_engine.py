@@ -7,7 +7,7 @@ import pytest
 
 from roboscribe_mcp.models import EnvConfig
 from roboscribe_mcp.models.eval import EvalRequest, PolicySource
-from roboscribe_mcp.errors import UnknownEpisode, UnknownRun
+from roboscribe_mcp.errors import RunStillRunning, UnknownEpisode, UnknownRun
 from roboscribe_mcp.sim.engine import Engine
 from tests.conftest import policy_code
 
@@ -58,6 +58,25 @@ def test_unknown_run_and_episode_errors_say_what_to_do(engine):
     report = engine.evaluate(PolicySource(code=policy_code("idle.py")), _lift(episodes=1, horizon=5))
     with pytest.raises(UnknownEpisode, match="episodes 0-0"):
         engine.render_contact_sheet(report.run_id, 7)
+
+
+def test_a_run_still_going_says_how_far_it_is_and_progress_counts_steps_inside_episodes(engine):
+    seen = []
+    job = engine.submit(PolicySource(code=policy_code("idle.py")), _lift(episodes=1, horizon=200), on_progress=seen.append)
+    try:
+        with pytest.raises(RunStillRunning) as raised:
+            engine.load_report(job.id)
+        text = str(raised.value)
+        assert text.startswith(f"run {job.id} has no report yet: it is still "), text
+        assert "of its 1 episodes started" in text or "0/1 episodes done" in text
+        assert text.endswith("Call get_test_result to wait for it.")
+        report = engine.wait(job, 300)
+    finally:
+        engine.release(job)
+    assert engine.load_report(job.id).run_id == report.run_id
+    inside = [e for p in seen for e in p.running if 0 < e.steps < 200]
+    assert inside and inside[0].horizon == 200 and inside[0].index == 0
+    assert seen[-1].state == "finished" and seen[-1].done == 1 and not seen[-1].running
 
 
 def test_same_seeds_give_the_same_initial_states_and_outcomes_with_one_and_two_workers(tmp_path):

@@ -49,7 +49,8 @@ class FairScheduler:
     """Which job's episode goes next: plain bookkeeping, no threads, no workers.
 
     `served` counts the episodes a job has been handed, starting from a virtual value for a job that
-    arrives while others run (the least served in flight minus the head start). The next episode goes
+    arrives while others run (the least served in flight minus the head start, but not below a job
+    still waiting for its first episode). The next episode goes
     to the least served job with episodes left; a tie goes to the worker's previous job (its sandbox is
     loaded), then to the job that arrived first.
     """
@@ -60,8 +61,10 @@ class FairScheduler:
         self._order = itertools.count()
 
     def add(self, job_id: str, items: Sequence[Any]) -> None:
-        in_flight = [e.served for e in self._entries.values()]
-        start = max(0, min(in_flight) - self.head_start) if in_flight else 0
+        entries = self._entries.values()
+        start = max(0, min(e.served for e in entries) - self.head_start) if entries else 0
+        # Never ahead of a job that is still waiting for its first episode: newcomers keep their arrival order.
+        start = max([start] + [e.served for e in entries if not e.started])
         self._entries[job_id] = _Entry(job_id, next(self._order), start, deque(items))
 
     def take(self, affinity: Hashable | None = None) -> tuple[str, Any] | None:
