@@ -90,3 +90,11 @@ def test_a_four_episode_check_behind_a_forty_episode_run_finishes_in_under_twice
     shared = _finish_time(2, [("run", 0.0, 40), ("check", 0.5, 4)], "check") - 0.5
     assert alone == 2.0
     assert shared / alone < 2.0, (shared, alone)
+
+
+def test_the_head_start_holds_even_when_the_long_job_has_only_just_begun() -> None:
+    scheduler = FairScheduler(head_start=4)
+    scheduler.add("long", range(40))
+    _take(scheduler, 2)
+    scheduler.add("check", range(4))
+    assert _take(scheduler, 5) == ["check"] * 4 + ["long"]

@@ -62,7 +62,8 @@ class FairScheduler:
 
     def add(self, job_id: str, items: Sequence[Any]) -> None:
         entries = self._entries.values()
-        start = max(0, min(e.served for e in entries) - self.head_start) if entries else 0
+        # Below zero when the others have just begun: the head start holds however far they have got.
+        start = min(e.served for e in entries) - self.head_start if entries else 0
         # Never ahead of a job that is still waiting for its first episode: newcomers keep their arrival order.
         start = max([start] + [e.served for e in entries if not e.started])
         self._entries[job_id] = _Entry(job_id, next(self._order), start, deque(items))
@@ -276,6 +277,7 @@ class WorkerPool:
     def drop(self, job_id: str) -> list[Any]:
         """Unqueue a job's episodes that no worker has started; returns them."""
         with self._cond:
+            self._cond.notify_all()  # idle workers holding its sandbox can let it go
             return self._scheduler.drop(job_id)
 
     def interrupt(self, job_id: str) -> None:
@@ -300,6 +302,8 @@ class WorkerPool:
                 taken = self._scheduler.take(handle.last_job)
                 if taken is not None:
                     handle.last_job = handle.current_job = taken[0]
+                    if not self._scheduler.pending(taken[0]):
+                        self._cond.notify_all()  # idle workers holding its sandbox can let it go
                     return ("episode", *taken)
                 self._cond.wait()
             return None
