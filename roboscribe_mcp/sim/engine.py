@@ -210,7 +210,7 @@ class Engine:
             where = f"it is still running: {p.done}/{p.total} episodes done, {p.successes} succeeded"
             if p.running:
                 where += "; now " + ", ".join(episode_line(e) for e in p.running)
-        raise RunStillRunning(f"run {run_id} has no report yet: {where}")
+        raise RunStillRunning(f"run {run_id} has no report yet: {where}.")
 
     def _contact_sheet(self, run_id: str, episode: int, camera: str, size: int) -> tuple[bytes, str, Path]:
         report, trace = self.store.load_episode(run_id, episode)

@@ -112,14 +112,14 @@ class RunStore:
     def folder(self, run_id: str) -> Path:
         """The folder of a run id (which need not exist yet); refuses anything that is not a run id."""
         if not _RUN_ID_RE.fullmatch(run_id or ""):
-            raise UnknownRun(f"{run_id!r} is not a run id; run ids look like '20261213-101500-a1b2c3' and come from test_policy")
+            raise UnknownRun(f"{run_id!r} is not a run id; run ids look like '20261213-101500-a1b2c3'.")
         return self.root / run_id
 
     def stored(self, run_id: str) -> Path:
         """The folder of a stored run."""
         path = self.folder(run_id)
         if not (path / "report.json").is_file():
-            raise UnknownRun(f"no run {run_id!r} is stored (never run here, or pruned after {self.max_age_s / 86400:g} days)")
+            raise UnknownRun(f"no run {run_id!r} is stored (never run here, or pruned after {self.max_age_s / 86400:g} days).")
         return path
 
     def frames_path(self, run_id: str, episode: int) -> Path:

@@ -345,6 +345,8 @@ class Worker:
             _, old = self.sandboxes.popitem(last=False)
             old.close()
         sandbox.load(task.code, task.filename, task.import_timeout_s)
+        # Start the next spare now: with evaluations interleaved, the next switch should not wait for an interpreter.
+        self.prepare_spare(task.limits)
         return sandbox
 
     def _load(self, task: EpisodeTask) -> tuple[Sandbox, list]:
