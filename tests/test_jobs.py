@@ -34,7 +34,7 @@ def test_a_queued_job_says_it_is_queued_and_its_place_in_line() -> None:
     status = _record(_StubEngine(JobProgress("queued", 2, 0, 4, 0))).status(ttl_s=60)
     assert status.status == "queued" and status.queue_place == 2 and status.running_episodes == []
     assert status.message.startswith(
-        "job 20261215-120000-abcdef is queued: the 2 simulation workers are busy with other jobs' episodes, "
+        "job 20261215-120000-abcdef is queued: all 2 simulation workers are busy with other jobs' episodes, "
         "and 1 queued job starts before it; none of its 4 episodes has started."
     )
 

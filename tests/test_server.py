@@ -248,7 +248,7 @@ async def test_cancelled_job_stops_its_episodes(client: Client) -> None:
     started = await client.call_tool(
         "test_policy", {"code": IDLE, "env": "Lift", "episodes": 20, "horizon": 200, "wait_s": 0}
     )
-    assert started.structured_content["status"] == "running"
+    assert started.structured_content["status"] in ("queued", "running")
     job_id = started.structured_content["job_id"]
     result = await client.call_tool("cancel_test", {"job_id": job_id})
     status = result.structured_content
@@ -256,6 +256,22 @@ async def test_cancelled_job_stops_its_episodes(client: Client) -> None:
     report = status["report"]
     assert report["requested"] == 20 and report["outcomes"].get("cancelled", 0) >= 15
     assert sum(report["outcomes"].values()) == 20
+
+
+async def test_a_job_behind_another_says_it_is_queued_and_a_running_runs_report_says_how_far_it_is(client: Client) -> None:
+    first = await client.call_tool("test_policy", {"code": IDLE, "env": "Lift", "episodes": 4, "horizon": 400, "wait_s": 0})
+    second = await client.call_tool("test_policy", {"code": IDLE, "env": "Lift", "episodes": 1, "horizon": 20, "wait_s": 0})
+    first_id, second_id = first.structured_content["job_id"], second.structured_content["job_id"]
+    try:
+        # One worker, busy with the first job's 400-step episode: the second waits for it.
+        queued = second.structured_content
+        assert queued["status"] == "queued" and queued["queue_place"] in (1, 2), queued
+        assert f"job {second_id} is queued: the simulation worker is busy" in text_of(second)
+        with pytest.raises(MCPError, match=f"run {first_id} has no report yet: it is still (queued|running)"):
+            await client.read_resource(f"roboscribe://runs/{first_id}/report")
+    finally:
+        for job_id in (first_id, second_id):
+            await client.call_tool("cancel_test", {"job_id": job_id})
 
 
 async def test_concurrent_tests_queue_and_each_gets_its_own_report(client: Client) -> None:
@@ -276,11 +292,11 @@ async def test_concurrent_tests_queue_and_each_gets_its_own_report(client: Clien
 
 
 async def poll(client: Client, job_id: str) -> dict:
-    """get_test_result until the job is no longer running; each call waits at most the server's budget."""
+    """get_test_result until the job is no longer queued or running; each call waits at most the server's budget."""
     for _ in range(600):
         polled = await client.call_tool("get_test_result", {"job_id": job_id, "wait_s": 30})
         assert not polled.is_error, text_of(polled)
-        if polled.structured_content["status"] != "running":
+        if polled.structured_content["status"] not in ("queued", "running"):
             return polled.structured_content
     raise AssertionError(f"job {job_id} still running after 600 polls")
 
@@ -291,7 +307,7 @@ async def test_a_job_that_outlives_the_wait_budget_returns_a_handle_to_poll(tmp_
     async with Client(create_server(settings)) as tiny:
         first = await tiny.call_tool("test_policy", {"code": IDLE, "env": "Lift", "episodes": 1, "horizon": 20})
         status = first.structured_content
-        assert status["status"] == "running" and status["expires_in_s"] is None and status["report"] is None
+        assert status["status"] in ("queued", "running") and status["expires_in_s"] is None and status["report"] is None
         assert "get_test_result(job_id=" in text_of(first)
         done = await poll(tiny, status["job_id"])
         assert done["status"] == "done" and done["report"]["run_id"] == status["job_id"]
@@ -300,7 +316,7 @@ async def test_a_job_that_outlives_the_wait_budget_returns_a_handle_to_poll(tmp_
         submitted = await tiny.call_tool(
             "submit_policy", {"code": IDLE, "env": "Lift", "name": "idle", "episodes": 1, "horizon": 20, "wait_s": 0}
         )
-        assert submitted.structured_content["status"] == "running"
+        assert submitted.structured_content["status"] in ("queued", "running")
         assert not (tmp_path / "subs" / "idle.py").exists()
         finished = await poll(tiny, submitted.structured_content["job_id"])
         assert finished["kind"] == "submit" and finished["submission"]["seeds"] == [10000]

@@ -242,7 +242,8 @@ def progress_text(progress: JobProgress, workers: int) -> str:
         ahead = progress.place - 1 if progress.place else 0
         when = ("it starts as soon as a worker finishes its current episode" if not ahead
                 else f"{ahead} queued job{'s' if ahead > 1 else ''} start{'s' if ahead == 1 else ''} before it")
-        return (f"is queued: the {workers} simulation workers are busy with other jobs' episodes, and {when}; "
+        busy = "the simulation worker is" if workers == 1 else f"all {workers} simulation workers are"
+        return (f"is queued: {busy} busy with other jobs' episodes, and {when}; "
                 f"none of its {progress.total} episodes has started")
     text = f"is running: {progress.done}/{progress.total} episodes done, {progress.successes} succeeded"
     if progress.running:
