@@ -50,9 +50,8 @@ class FairScheduler:
 
     `served` counts the episodes a job has been handed, starting from a virtual value for a job that
     arrives while others run (the least served in flight minus the head start, but not below a job
-    still waiting for its first episode). The next episode goes
-    to the least served job with episodes left; a tie goes to the worker's previous job (its sandbox is
-    loaded), then to the job that arrived first.
+    still waiting for its first episode). The next episode goes to the least served job with episodes
+    left; a tie goes to the worker's previous job (its sandbox is loaded), then to the earlier job.
     """
 
     def __init__(self, head_start: int) -> None:
