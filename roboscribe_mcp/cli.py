@@ -236,10 +236,10 @@ def _run_with_progress(engine, source, request: EvalRequest) -> EvalReport:
     with Progress(*columns, console=err, transient=True) as bar:
         task = bar.add_task(f"{request.config.env} episodes", total=request.episodes, ok=0)
 
-        def on_episode(result, done, total, successes) -> None:
-            bar.update(task, completed=done, ok=successes)
+        def on_progress(progress) -> None:
+            bar.update(task, completed=progress.done, ok=progress.successes)
 
-        return engine.evaluate(source, request, on_episode=on_episode)
+        return engine.evaluate(source, request, on_progress=on_progress)
 
 
 def _print_report(report: EvalReport) -> None:
@@ -262,15 +262,19 @@ RunsDir = Annotated[Optional[Path], typer.Option(help="Where evaluation runs are
 SubmissionsDir = Annotated[Path, typer.Option(help="Where submit_policy writes its files.")]
 WaitBudget = Annotated[float, typer.Option(help="Seconds a tool call waits for an evaluation before returning a job handle.")]
 Warm = Annotated[bool, typer.Option(help="Start the simulation workers with the server (--no-warm: at the first test).")]
+RunsMaxGb = Annotated[float, typer.Option(help="Prune stored runs, oldest first, beyond this many GB.")]
+RunsMaxDays = Annotated[float, typer.Option(help="Prune stored runs older than this many days.")]
 
 
-def _settings(workers: int | None, runs_dir: Path | None, submissions_dir: Path, wait_budget: float, warm: bool):
+def _settings(workers: int | None, runs_dir: Path | None, submissions_dir: Path, wait_budget: float, warm: bool,
+              runs_max_gb: float, runs_max_days: float):
     from roboscribe_mcp.server import ServerSettings
     from roboscribe_mcp.sim.requests import explain
 
     try:
         return ServerSettings(workers=workers, runs_dir=runs_dir, submissions_dir=submissions_dir,
-                              wait_budget_s=wait_budget, warm_start=warm)
+                              wait_budget_s=wait_budget, warm_start=warm, runs_max_gb=runs_max_gb,
+                              runs_max_age_days=runs_max_days)
     except ValidationError as exc:
         raise ConfigError(explain(exc)) from exc
 
@@ -282,11 +286,13 @@ def stdio(
     submissions_dir: SubmissionsDir = Path("policies"),
     wait_budget: WaitBudget = 40.0,
     warm: Warm = True,
+    runs_max_gb: RunsMaxGb = 2.0,
+    runs_max_days: RunsMaxDays = 14.0,
 ) -> None:
     """Serve MCP over stdio (for Claude Desktop, Claude Code, Cursor, VS Code)."""
     from roboscribe_mcp.server import run_stdio
 
-    run_stdio(_settings(workers, runs_dir, submissions_dir, wait_budget, warm))
+    run_stdio(_settings(workers, runs_dir, submissions_dir, wait_budget, warm, runs_max_gb, runs_max_days))
 
 
 @app.command()
@@ -299,11 +305,13 @@ def http(
     submissions_dir: SubmissionsDir = Path("policies"),
     wait_budget: WaitBudget = 40.0,
     warm: Warm = True,
+    runs_max_gb: RunsMaxGb = 2.0,
+    runs_max_days: RunsMaxDays = 14.0,
 ) -> None:
     """Serve MCP over streamable HTTP, with a bearer token and Host/Origin checks."""
     from roboscribe_mcp.server import run_http
 
-    run_http(_settings(workers, runs_dir, submissions_dir, wait_budget, warm), host=host, port=port, token=token)
+    run_http(_settings(workers, runs_dir, submissions_dir, wait_budget, warm, runs_max_gb, runs_max_days), host=host, port=port, token=token)
 
 
 if __name__ == "__main__":

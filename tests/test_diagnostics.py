@@ -10,7 +10,7 @@ from roboscribe_mcp.models.common import EnvConfig
 from roboscribe_mcp.models.eval import EpisodeResult, EvalRequest
 from roboscribe_mcp.sim import diagnostics
 from roboscribe_mcp.sim.registry import get_card, list_envs
-from roboscribe_mcp.sim.worker import Trace
+from roboscribe_mcp.sim.trace import Trace
 
 
 def _trace(eef, obj, phases, gripper=None) -> Trace:

@@ -7,7 +7,8 @@ import pytest
 
 from roboscribe_mcp.models import EnvConfig
 from roboscribe_mcp.models.eval import EvalRequest, PolicySource
-from roboscribe_mcp.sim.engine import Engine, UnknownEpisode, UnknownRun
+from roboscribe_mcp.errors import RunStillRunning, UnknownEpisode, UnknownRun
+from roboscribe_mcp.sim.engine import Engine
 from tests.conftest import policy_code
 
 
@@ -51,13 +52,32 @@ def test_contact_sheet_and_video_are_rendered_from_a_replay(engine, tmp_path):
 
 
 def test_unknown_run_and_episode_errors_say_what_to_do(engine):
-    with pytest.raises(UnknownRun, match="no run .* is stored"):
+    with pytest.raises(UnknownRun, match=r"no run '20990101-000000-abcdef' is stored \(never run here, or pruned after 14 days\)\. Call test_policy"):
         engine.render_contact_sheet("20990101-000000-abcdef", 0)
     with pytest.raises(UnknownRun, match="not a run id"):
         engine.render_contact_sheet("../../etc", 0)
     report = engine.evaluate(PolicySource(code=policy_code("idle.py")), _lift(episodes=1, horizon=5))
     with pytest.raises(UnknownEpisode, match="episodes 0-0"):
         engine.render_contact_sheet(report.run_id, 7)
+
+
+def test_a_run_still_going_says_how_far_it_is_and_progress_counts_steps_inside_episodes(engine):
+    seen = []
+    job = engine.submit(PolicySource(code=policy_code("idle.py")), _lift(episodes=1, horizon=200), on_progress=seen.append)
+    try:
+        with pytest.raises(RunStillRunning) as raised:
+            engine.load_report(job.id)
+        text = str(raised.value)
+        assert text.startswith(f"run {job.id} has no report yet: it is still "), text
+        assert "of its 1 episodes started" in text or "0/1 episodes done" in text
+        assert text.endswith("Call get_test_result to wait for it.")
+        report = engine.wait(job, 300)
+    finally:
+        engine.release(job)
+    assert engine.load_report(job.id).run_id == report.run_id
+    inside = [e for p in seen for e in p.running if 0 < e.steps < 200]
+    assert inside and inside[0].horizon == 200 and inside[0].index == 0
+    assert seen[-1].state == "finished" and seen[-1].done == 1 and not seen[-1].running
 
 
 @pytest.mark.slow
@@ -104,14 +124,14 @@ def test_a_simulation_that_blows_up_is_unstable_and_never_a_success(monkeypatch,
         task = EpisodeTask(eval_id="unstable", index=0, seed=0, config=EnvConfig(env="Lift", horizon=20),
                            code=policy_code("idle.py"), filename="idle.py", success_hold=1, step_timeout_s=2.0,
                            import_timeout_s=20.0, episode_timeout_s=60.0)
-        result, trace, _ = worker.run_episode(task)
+        result = worker.run_episode(task).result
     finally:
-        worker.close_sandbox()
+        worker.end_eval(None)
         worker.close_spare()
         os.close(read_fd)
         os.close(write_fd)
-    assert result["outcome"] == "unstable" and not result["success"]
-    assert "unstable" in result["error"] and result["failure_step"] == 0
+    assert result.outcome == "unstable" and not result.success
+    assert "unstable" in result.error and result.failure_step == 0
 
 
 @pytest.mark.slow

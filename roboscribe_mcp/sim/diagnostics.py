@@ -13,7 +13,7 @@ import numpy as np
 
 from roboscribe_mcp.models.env import EnvCard, TraceObject
 from roboscribe_mcp.models.eval import OUTPUT_LIMIT_MAX, EpisodeResult, FailureCluster, PhaseSpan, PhaseStat
-from roboscribe_mcp.sim.worker import Trace
+from roboscribe_mcp.sim.trace import Trace
 
 REACH_M = 0.05
 MOVED_M = 0.01

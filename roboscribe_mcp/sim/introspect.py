@@ -1,8 +1,8 @@
 """Introspection: what a live robosuite env says about itself (observations, actions, success source, scene).
 
-The env is built in a spawned child process, so the caller (the asyncio server) never imports MuJoCo:
-robosuite and mujoco are imported only inside the child's functions. Results are cached on disk,
-keyed by everything that can change them.
+The env is built on a simulation worker (an `introspect` request to the pool), so the caller (the
+asyncio server) never imports MuJoCo: robosuite and mujoco are imported only inside the worker-side
+functions. Results are cached on disk, keyed by everything that can change them.
 """
 
 from __future__ import annotations
@@ -11,8 +11,6 @@ import hashlib
 import importlib.metadata
 import inspect
 import json
-import multiprocessing
-import os
 import re
 import textwrap
 import traceback
@@ -33,13 +31,16 @@ from roboscribe_mcp.models.env import (
     SourceSnippet,
 )
 from roboscribe_mcp.paths import cache_dir
-from roboscribe_mcp.errors import IntrospectionError
+from roboscribe_mcp.errors import ConfigError, IntrospectionError, WorkerFailed
+from roboscribe_mcp.sim.pool import WorkerPool
 from roboscribe_mcp.sim.registry import get_card
 from roboscribe_mcp.sim.requests import env_config
+from roboscribe_mcp.sim.runs import write_atomic
+from roboscribe_mcp.sim.sandbox import SandboxLimits
 
 # Bump when the Introspection model or what the child collects changes, so old cache files are ignored.
 CACHE_FORMAT = 1
-CHILD_TIMEOUT_S = 300.0
+WORKER_TIMEOUT_S = 300.0
 SAMPLE_LEN = 8
 SOURCE_METHODS = ("reward", "_check_success", "staged_rewards")
 # Classes whose reward/_check_success are abstract stubs or generic helpers, not task definitions.
@@ -52,9 +53,14 @@ def introspect(
     controller: str = DEFAULT_CONTROLLER,
     horizon: int | None = None,
     control_freq: int = 20,
+    pool: WorkerPool | None = None,
 ) -> Introspection:
-    """Observation keys, action layout, success source, geometry, scene facts and probes of a live env."""
-    # Validated here (UnknownEnv, ConfigError), so a typo costs no child process.
+    """Observation keys, action layout, success source, geometry, scene facts and probes of a live env.
+
+    It runs on a worker of `pool` (the engine's, so a server builds envs only in its workers), or, without
+    one, on a worker started for this call.
+    """
+    # Validated here (UnknownEnv, ConfigError), so a typo costs no simulation.
     cfg = env_config(env, robot, controller, horizon, control_freq)
     card = get_card(cfg.env)
     path = cache_dir() / "introspect" / f"{cfg.env}-{cfg.robot}-{cfg.controller}-{cache_key(cfg, card)}.json"
@@ -63,12 +69,13 @@ def introspect(
             return Introspection.model_validate_json(path.read_text(encoding="utf-8"))
         except (OSError, ValidationError):
             pass  # unreadable or from an older format: recompute and overwrite
-    raw = _run_in_child(cfg.model_dump(), card.two_arm)
+    if pool is None:
+        with WorkerPool(1, SandboxLimits()) as own:
+            raw = run_on_worker(own, cfg.model_dump(), card.two_arm)
+    else:
+        raw = run_on_worker(pool, cfg.model_dump(), card.two_arm)
     result = _with_card(raw, card)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(f".{os.getpid()}.tmp")
-    tmp.write_text(result.model_dump_json(indent=1), encoding="utf-8")
-    os.replace(tmp, path)  # atomic: a concurrent reader sees the old file or the new one, never half
+    write_atomic(path, result.model_dump_json(indent=1))  # a concurrent reader sees the old file or the new one
     return result
 
 
@@ -105,48 +112,38 @@ def _with_card(raw: dict[str, Any], card: EnvCard) -> Introspection:
     return Introspection.model_validate({**raw, "geometry": [g.model_dump() for g in card.geometry]})
 
 
-def _run_in_child(cfg: dict[str, Any], two_arm: bool) -> dict[str, Any]:
-    """Run _collect in a fresh spawned process and return its result."""
-    ctx = multiprocessing.get_context("spawn")
-    receiver, sender = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_child_main, args=(sender, cfg, two_arm), name=f"introspect-{cfg['env']}", daemon=True)
-    proc.start()
-    sender.close()
+def run_on_worker(pool: WorkerPool, cfg: dict[str, Any], two_arm: bool) -> dict[str, Any]:
+    """Run _collect on a worker of `pool` and return its result."""
     try:
-        if not receiver.poll(CHILD_TIMEOUT_S):
-            raise IntrospectionError(
-                f"introspecting {cfg['env']} took longer than {CHILD_TIMEOUT_S:.0f} s; the machine may be overloaded, try again"
-            )
-        status, payload = receiver.recv()
-    except EOFError:
-        proc.join(5)
+        reply = pool.call({"op": "introspect", "config": cfg, "two_arm": two_arm}, timeout=WORKER_TIMEOUT_S)
+    except TimeoutError:
         raise IntrospectionError(
-            f"the introspection process for {cfg['env']} died (exit code {proc.exitcode}) before answering; "
-            "try again, and check its stderr and the machine's memory if it keeps dying"
+            f"introspecting {cfg['env']} took longer than {WORKER_TIMEOUT_S:.0f} s; the machine may be overloaded, try again"
         ) from None
-    finally:
-        receiver.close()
-        if proc.is_alive():
-            proc.kill()
-        proc.join(5)
+    except WorkerFailed as exc:
+        raise IntrospectionError(
+            f"the simulation worker failed while introspecting {cfg['env']} ({exc}); try again, and check its stderr "
+            "and the machine's memory if it keeps failing"
+        ) from None
+    status, payload = reply["reply"]
+    if status == "config":
+        raise ConfigError(payload)
     if status != "ok":
         raise IntrospectionError(
             f"robosuite failed while building {cfg['env']} with {cfg['robot']} / {cfg['controller']}; "
-            f"try another robot or controller. The child's traceback:\n{payload}"
+            f"try another robot or controller. The worker's traceback:\n{payload}"
         )
     return payload
 
 
-def _child_main(conn, cfg: dict[str, Any], two_arm: bool) -> None:
-    # Before anything imports mujoco: headless rendering, and stdout kept clean for a stdio MCP parent.
-    os.environ["MUJOCO_GL"] = "egl"
-    os.dup2(2, 1)
+def collect_reply(cfg: dict[str, Any], two_arm: bool) -> tuple[str, Any]:
+    """On the worker: ("ok", result), ("config", message) or ("error", traceback text)."""
     try:
-        conn.send(("ok", _collect(EnvConfig(**cfg), two_arm)))
-    except BaseException:  # noqa: BLE001 - whatever happened, the parent gets the traceback as text
-        conn.send(("error", traceback.format_exc()))
-    finally:
-        conn.close()
+        return "ok", _collect(EnvConfig(**cfg), two_arm)
+    except ConfigError as exc:
+        return "config", str(exc)
+    except Exception:  # noqa: BLE001 - whatever happened, the caller gets the traceback as text
+        return "error", traceback.format_exc()
 
 
 def _collect(cfg: EnvConfig, two_arm: bool) -> dict[str, Any]:
