@@ -25,6 +25,7 @@ from roboscribe_mcp.paths import cache_dir
 from roboscribe_mcp.sim import diagnostics, report as reports
 from roboscribe_mcp.sim.media import check_frames, contact_sheet, step_caption
 from roboscribe_mcp.sim.pool import WorkerHandle, WorkerPool
+from roboscribe_mcp.sim.registry import get_card
 from roboscribe_mcp.sim.runs import DEFAULT_MAX_AGE_S, DEFAULT_MAX_BYTES, RunStore, atomic_target, new_run_id, write_atomic
 from roboscribe_mcp.sim.sandbox import SandboxLimits
 from roboscribe_mcp.sim.trace import Trace
@@ -292,7 +293,7 @@ class Engine:
         return lambda: self._record(job, run)
 
     def _record(self, job: EvalJob, run: EpisodeRun) -> None:
-        result = reports.annotate_episode(run.result, run.trace, job.request.config.horizon)
+        result = reports.annotate_episode(run.result, run.trace, job.request.config.horizon, get_card(job.request.config.env))
         with job.lock:
             job.results[result.index] = result
             job.running.pop(result.index, None)

@@ -10,16 +10,17 @@ from importlib.metadata import PackageNotFoundError, version
 import numpy as np
 
 from roboscribe_mcp import __version__
+from roboscribe_mcp.models.env import EnvCard
 from roboscribe_mcp.models.eval import EpisodeResult, EvalReport, EvalRequest, PolicySource, SandboxLevel
 from roboscribe_mcp.sim import diagnostics
 from roboscribe_mcp.sim.trace import Trace
 
 
-def annotate_episode(result: EpisodeResult, trace: Trace | None, horizon: int) -> EpisodeResult:
-    """The episode with its phase spans, failure class and evidence filled in from its trace."""
+def annotate_episode(result: EpisodeResult, trace: Trace | None, horizon: int, card: EnvCard | None = None) -> EpisodeResult:
+    """The episode with its phase spans, failure class and evidence filled in from its trace (and its env's card)."""
     if trace is not None:
         result.phases = diagnostics.phase_spans(trace)
-    failure_class, evidence, step = diagnostics.classify(result, trace, horizon)
+    failure_class, evidence, step = diagnostics.classify(result, trace, horizon, card=card)
     result.failure_class, result.evidence = failure_class, evidence
     if step is not None and result.failure_step is None:
         result.failure_step = step
@@ -42,6 +43,7 @@ def build_report(run_id: str, request: EvalRequest, policy: PolicySource, seeds:
     report = EvalReport(
         run_id=run_id,
         config=request.config,
+        settings=request.settings(),
         policy_sha256=policy.sha256,
         policy_filename=policy.filename,
         seeds=seeds,
