@@ -214,14 +214,19 @@ def _walk_files(root: Path, top: Path) -> list[str]:
     return sorted(files)
 
 
-def _read_text(real: Path, target: str, root: Path) -> str:
-    """The UTF-8 text of a regular, small, contained file; refuses everything else with a named error."""
+def _stat(real: Path, target: str, root: Path) -> os.stat_result:
+    """os.stat of a contained path; a missing or unresolvable one is PathNotFound with what to try instead."""
     try:
-        st = os.stat(real)
+        return os.stat(real)
     except FileNotFoundError as exc:
         raise _not_found(target, real, root) from exc
     except OSError as exc:
         raise PathNotFound(f"{target!r} cannot be resolved ({exc.strerror}, e.g. a symlink loop); {_EXAMPLES}") from exc
+
+
+def _read_text(real: Path, target: str, root: Path) -> str:
+    """The UTF-8 text of a regular, small, contained file; refuses everything else with a named error."""
+    st = _stat(real, target, root)
     if stat.S_ISDIR(st.st_mode):
         rel = _relative(real, root)
         names = _folder_names(real)
@@ -566,12 +571,7 @@ def list_source(folder: str = "", recursive: bool = False, start: int = 1, max_e
     cleaned = "." if isinstance(folder, str) and folder.strip() in ("", "/") else _clean_target(folder)
     real = _contained_real_path(cleaned, package_root)
     rel = _relative(real, package_root)
-    try:
-        st = os.stat(real)
-    except FileNotFoundError as exc:
-        raise _not_found(cleaned, real, package_root) from exc
-    except OSError as exc:
-        raise PathNotFound(f"{cleaned!r} cannot be resolved ({exc.strerror}); {_EXAMPLES}") from exc
+    st = _stat(real, cleaned, package_root)
     if not stat.S_ISDIR(st.st_mode):
         raise NotAFolder(f"{cleaned!r} is a {_file_kind(st.st_mode)}, not a folder.",
                          next_step=NextStep("read_source", f"on {rel!r} to read it"))
