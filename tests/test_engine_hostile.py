@@ -16,7 +16,8 @@ from roboscribe_mcp.sim.sandbox import SandboxLimits
 from tests.conftest import policy_code
 
 SECRET = "sk-test-do-not-leak-4242"
-MARKER = "987654321"
+# Unique to this test run, so a concurrent run elsewhere on the machine is not mistaken for ours.
+MARKER = f"98765{os.getpid()}"
 
 IDLE = "import numpy as np\nPHASE = 'idle'\ndef reset():\n    pass\n"
 
@@ -39,28 +40,52 @@ HOSTILE = {
 }
 
 
-def _leftovers() -> list[str]:
-    """Processes a finished evaluation left behind: its grandchild, or sandboxes beyond the worker's one spare."""
-    found, sandboxes = [], []
-    for pid in os.listdir("/proc"):
-        if not pid.isdigit():
-            continue
+def _children_by_parent() -> dict[int, list[int]]:
+    children: dict[int, list[int]] = {}
+    for pid in filter(str.isdigit, os.listdir("/proc")):
         try:
-            cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            stat = Path(f"/proc/{pid}/stat").read_text(encoding="utf-8", errors="replace")
         except OSError:
             continue
-        if MARKER in cmdline and "sandbox_main.py" not in cmdline:
-            found.append(cmdline[:120])
-        elif "sandbox_main.py" in cmdline:
-            sandboxes.append(cmdline[:120])
-    # The worker keeps one spare sandbox warm (a relay parent plus the confined child): that is not a leftover.
-    return found + (sandboxes if len(sandboxes) > 2 else [])
+        # The command name may hold spaces and parentheses: the parent id follows the last ')'.
+        ppid = int(stat.rsplit(")", 1)[1].split()[1])
+        children.setdefault(ppid, []).append(int(pid))
+    return children
 
 
-def _no_leftovers_within(seconds: float) -> list[str]:
+def _descendants(roots: list[int]) -> list[int]:
+    children, found, todo = _children_by_parent(), [], list(roots)
+    while todo:
+        kids = children.get(todo.pop(), [])
+        found.extend(kids)
+        todo.extend(kids)
+    return found
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+    except OSError:
+        return ""
+
+
+def _leftovers(engine: Engine) -> list[str]:
+    """What a finished evaluation of this engine left behind: processes beyond each worker's one spare sandbox.
+
+    Only this engine's workers' descendants count (another roboscribe-mcp server may run on the machine),
+    plus anything carrying this test run's marker, wherever it was reparented to.
+    """
+    found = [_cmdline(int(pid))[:120] for pid in filter(str.isdigit, os.listdir("/proc")) if MARKER in _cmdline(int(pid))]
+    workers = engine.worker_pids()
+    below = [cmd for cmd in map(_cmdline, _descendants(workers)) if cmd and MARKER not in cmd]
+    # Each worker keeps one spare sandbox warm (a relay parent plus the confined child): that is not a leftover.
+    return found + (below if len(below) > 2 * len(workers) else [])
+
+
+def _no_leftovers_within(engine: Engine, seconds: float) -> list[str]:
     deadline = time.monotonic() + seconds
     while True:
-        left = _leftovers()
+        left = _leftovers(engine)
         if not left or time.monotonic() > deadline:
             return left
         time.sleep(0.05)
@@ -94,7 +119,7 @@ def test_hostile_policy_gets_its_own_outcome_in_time_and_the_next_run_works(engi
         assert evidence in (episode.error or ""), episode.error
     assert elapsed < 3.0 + 6.0, f"{name} took {elapsed:.1f} s"
     assert SECRET not in json.dumps(report.model_dump(mode="json"))
-    assert _no_leftovers_within(5.0) == []
+    assert _no_leftovers_within(engine, 5.0) == []
     follow_up = engine.evaluate(PolicySource(code=policy_code("lift_basic.py")), _request(horizon=120))
     assert follow_up.succeeded == 1, follow_up.diagnosis
 
@@ -127,24 +152,15 @@ def test_sandbox_level_in_force_is_reported(engine):
 
 
 def test_closing_the_engine_leaves_no_sandbox_behind(tmp_path):
-    # A limit no other engine in this session uses marks this engine's sandboxes on their command line.
-    mark = 1234 * 1024**2
-    with Engine(workers=1, runs_dir=tmp_path, limits=SandboxLimits(address_space_bytes=mark)) as eng:
+    with Engine(workers=1, runs_dir=tmp_path) as eng:
         eng.evaluate(PolicySource(code=policy_code("idle.py")), _request(horizon=3))
-        assert _sandboxes_marked(mark), "the worker should hold a spare sandbox while open"
+        sandboxes = [pid for pid in _descendants(eng.worker_pids()) if "sandbox_main.py" in _cmdline(pid)]
+        assert sandboxes, "the worker should hold a spare sandbox while open"
     deadline = time.monotonic() + 5.0
-    while _sandboxes_marked(mark) and time.monotonic() < deadline:
+    while _alive(sandboxes) and time.monotonic() < deadline:
         time.sleep(0.05)
-    assert not _sandboxes_marked(mark)
+    assert not _alive(sandboxes)
 
 
-def _sandboxes_marked(mark: int) -> list[int]:
-    pids = []
-    for pid in filter(str.isdigit, os.listdir("/proc")):
-        try:
-            cmdline = Path(f"/proc/{pid}/cmdline").read_bytes()
-        except OSError:
-            continue
-        if b"sandbox_main.py" in cmdline and str(mark).encode() in cmdline:
-            pids.append(int(pid))
-    return pids
+def _alive(pids: list[int]) -> list[int]:
+    return [pid for pid in pids if "sandbox_main.py" in _cmdline(pid)]

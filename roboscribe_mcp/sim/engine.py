@@ -234,6 +234,10 @@ class Engine:
         for handle in self._handles:
             handle.stop()
 
+    def worker_pids(self) -> list[int]:
+        """The process ids of this engine's running workers (their sandboxes are their descendants)."""
+        return [h.process.pid for h in self._handles if h.process is not None and h.process.poll() is None]
+
     def __enter__(self) -> "Engine":
         return self
 
