@@ -12,7 +12,7 @@ import pytest
 from roboscribe_mcp.models import EnvConfig
 from roboscribe_mcp.models.eval import EvalRequest, PolicySource
 from roboscribe_mcp.sim.engine import Engine
-from roboscribe_mcp.sim.sandbox import SandboxLimits
+from roboscribe_mcp.sim.sandbox import SandboxLimits, level_from_report, level_note
 from tests.conftest import policy_code
 
 SECRET = "sk-test-do-not-leak-4242"
@@ -34,6 +34,10 @@ HOSTILE = {
     "gc_hunt": ("import gc\n" + IDLE + "def get_action(obs):\n"
                 "    found = [o for o in gc.get_objects() if type(o).__name__ in ('Lift', 'MjSim', 'MjData')]\n"
                 "    if found:\n        raise RuntimeError('found the simulator')\n    return np.zeros(7)\n", "horizon", None),
+    # Bounded at 2000 forks of sleeping children, so a missing cap cannot exhaust the machine's process table.
+    "fork_bomb": ("import os, time\n" + IDLE + "def get_action(obs):\n    for _ in range(2000):\n        if os.fork() == 0:\n"
+                  "            time.sleep(60)\n            os._exit(0)\n    return np.zeros(7)\n",
+                  "exception", "the policy hit the sandbox's cap of 64 processes"),
     "grandchild": ("import subprocess, sys\n" + IDLE +
                    f"CHILD = subprocess.Popen([sys.executable, '-c', 'import time; time.sleep({MARKER})'])\n"
                    "def get_action(obs):\n    while True:\n        pass\n", "step_timeout", "did not return within"),
@@ -148,18 +152,34 @@ def test_sandbox_level_in_force_is_reported(engine):
     assert level.separate_process and level.env_scrubbed
     assert "address_space_bytes" in level.rlimits
     assert level.network in ("none", "open")
-    assert "Sandbox:" in report.diagnosis
+    assert level.process_cap == SandboxLimits().processes and level.process_cap_by
+    assert f"at most {level.process_cap} processes" in report.diagnosis
+
+
+def test_a_sandbox_level_claims_nothing_its_report_did_not_measure():
+    level = level_from_report({})
+    assert not level.separate_process and not level.env_scrubbed and not level.pid_one
+    assert (level.network, level.filesystem, level.process_cap) == ("unknown", "none", None)
+    assert level_note(level) == ("Sandbox: NOT a separate process, limits none, no process cap, network unknown, "
+                                 "filesystem none, namespaces none, environment NOT scrubbed.")
 
 
 def test_closing_the_engine_leaves_no_sandbox_behind(tmp_path):
     with Engine(workers=1, runs_dir=tmp_path) as eng:
         eng.evaluate(PolicySource(code=policy_code("idle.py")), _request(horizon=3))
-        sandboxes = [pid for pid in _descendants(eng.worker_pids()) if "sandbox_main.py" in _cmdline(pid)]
+        # The worker starts its spare just after it reports the evaluation's end: give it a moment.
+        deadline = time.monotonic() + 5.0
+        while not (sandboxes := _sandboxes_of(eng)) and time.monotonic() < deadline:
+            time.sleep(0.05)
         assert sandboxes, "the worker should hold a spare sandbox while open"
     deadline = time.monotonic() + 5.0
     while _alive(sandboxes) and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not _alive(sandboxes)
+
+
+def _sandboxes_of(engine: Engine) -> list[int]:
+    return [pid for pid in _descendants(engine.worker_pids()) if "sandbox_main.py" in _cmdline(pid)]
 
 
 def _alive(pids: list[int]) -> list[int]:

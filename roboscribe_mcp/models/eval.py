@@ -128,14 +128,17 @@ class FailureCluster(BaseModel):
 
 
 class SandboxLevel(BaseModel):
-    """The isolation actually in force for the policy process."""
+    """The isolation the policy process found in force when it checked its own state after confining itself."""
 
-    separate_process: bool = True
-    rlimits: list[str] = Field(default_factory=list)
+    separate_process: bool = Field(False, description="the policy ran in a process other than the simulation worker")
+    rlimits: list[str] = Field(default_factory=list, description="resource limits the kernel reads back as set")
     namespaces: list[str] = Field(default_factory=list, description="kernel namespaces entered: user, network, pid")
-    network: Literal["none", "open"] = "open"
-    filesystem: str = Field("none", description="'landlock-abiN' when writes are confined to the sandbox folder")
-    env_scrubbed: bool = True
+    pid_one: bool = Field(False, description="the policy is PID 1 of its own PID namespace: its processes die with it")
+    network: Literal["none", "open", "unknown"] = Field("unknown", description="'none' when no route leads off the machine")
+    filesystem: str = Field("none", description="'landlock-abiN' when a write outside the sandbox folder was refused")
+    env_scrubbed: bool = Field(False, description="the environment held only the variables the sandbox passes on")
+    process_cap: int | None = Field(None, description="the most processes and threads the sandbox may hold, or None")
+    process_cap_by: list[str] = Field(default_factory=list, description="what enforces it: pids-cgroup, rlimit-nproc")
 
 
 class EvalReport(BaseModel):

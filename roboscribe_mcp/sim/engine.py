@@ -29,10 +29,10 @@ from pathlib import Path
 import numpy as np
 
 from roboscribe_mcp import __version__
-from roboscribe_mcp.models.eval import EpisodeResult, EvalReport, EvalRequest, PolicySource, SandboxLevel
+from roboscribe_mcp.models.eval import EpisodeResult, EvalReport, EvalRequest, PolicySource
 from roboscribe_mcp.paths import cache_dir
 from roboscribe_mcp.sim import diagnostics
-from roboscribe_mcp.sim.sandbox import SandboxLimits
+from roboscribe_mcp.sim.sandbox import SandboxLimits, level_from_report, level_note
 from roboscribe_mcp.sim.worker import EpisodeTask, Trace
 from roboscribe_mcp.errors import EngineError, UnknownRun, UnknownEpisode, WorkerFailed
 
@@ -483,7 +483,7 @@ class Engine:
             outcomes[r.outcome] = outcomes.get(r.outcome, 0) + 1
         stats = diagnostics.phase_statistics(results)
         clusters = diagnostics.failure_clusters(results)
-        sandbox = _sandbox_level(job.levels)
+        sandbox = level_from_report(job.levels)
         report = EvalReport(
             run_id=job.id,
             config=job.request.config,
@@ -511,7 +511,7 @@ class Engine:
         )
         report.diagnosis = diagnostics.diagnosis_text(
             env=job.request.config.env, run_id=job.id, results=results, succeeded=succeeded, interval=interval,
-            stats=stats, clusters=clusters, sandbox_note=_sandbox_note(sandbox),
+            stats=stats, clusters=clusters, sandbox_note=level_note(sandbox),
         )
         return report
 
@@ -580,21 +580,6 @@ def _write_atomic(path: Path, data: bytes) -> None:
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
-
-
-def _sandbox_level(levels: dict) -> SandboxLevel:
-    namespaces = list(levels.get("namespaces", []))
-    return SandboxLevel(
-        rlimits=list(levels.get("rlimits", [])),
-        namespaces=namespaces,
-        network="none" if "network" in namespaces else "open",
-        filesystem=str(levels.get("filesystem", "none")),
-    )
-
-
-def _sandbox_note(level: SandboxLevel) -> str:
-    return (f"Sandbox: separate process, limits {', '.join(level.rlimits) or 'none'}, network {level.network}, "
-            f"filesystem {level.filesystem}, namespaces {', '.join(level.namespaces) or 'none'}.")
 
 
 def _robosuite_version() -> str:

@@ -13,12 +13,14 @@ import subprocess
 import sys
 import tempfile
 import time
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from roboscribe_mcp.errors import SandboxDied, SandboxTimeout, PolicyFailed
+from roboscribe_mcp.errors import PolicyFailed, SandboxDied, SandboxTimeout
+from roboscribe_mcp.models.eval import SandboxLevel
 
 _HEADER = struct.Struct("<I")
 _MAX_HEADER = 64 * 1024
@@ -36,6 +38,71 @@ class SandboxLimits:
     cpu_seconds: int = 3600
     file_size_bytes: int = 16 * 1024**2
     open_files: int = 256
+    # Processes and threads together (the kernel counts both): numpy and a policy need a handful.
+    processes: int = 64
+
+
+def _pids_cgroup(limit: int) -> str | None:
+    """A fresh cgroup holding at most `limit` tasks, where this process may make one (root, or a delegated tree).
+
+    The sandbox joins it before anything else, so the cap covers every process it or the policy starts.
+    """
+    try:
+        with open("/proc/self/cgroup", encoding="utf-8") as handle:
+            own = [line.rstrip("\n").split(":", 2) for line in handle]
+        with open("/proc/self/mountinfo", encoding="utf-8") as handle:
+            mounts = [line.split() for line in handle]
+    except OSError:
+        return None
+    for fields in mounts:
+        fstype, options = fields[fields.index("-") + 1], fields[-1].split(",")
+        if fstype == "cgroup" and "pids" in options:
+            path = next((p for _, ctl, p in own if "pids" in ctl.split(",")), None)
+        elif fstype == "cgroup2":
+            path = next((p for hid, ctl, p in own if hid == "0" and not ctl), None)
+        else:
+            continue
+        if path is None:
+            continue
+        # /proc/self/cgroup names the path from the hierarchy's root; the mount may show only a subtree of it.
+        root = fields[3]
+        if root != "/" and (path == root or path.startswith(root + "/")):
+            path = path[len(root):]
+        folder = os.path.join(fields[4], path.lstrip("/"), f"roboscribe-sandbox-{uuid.uuid4().hex[:12]}")
+        try:
+            os.mkdir(folder, 0o755)
+        except OSError:
+            continue
+        try:
+            with open(os.path.join(folder, "pids.max"), "w", encoding="utf-8") as handle:
+                handle.write(str(limit))
+            return folder
+        except OSError:
+            # A cgroup2 tree without the pids controller enabled for its children: no cap here.
+            _remove_cgroup(folder)
+    return None
+
+
+def _remove_cgroup(folder: str) -> None:
+    """Kill whatever is still in the cgroup (processes that left the process group too), then remove it."""
+    for _ in range(50):
+        try:
+            with open(os.path.join(folder, "cgroup.procs"), encoding="utf-8") as handle:
+                pids = [int(line) for line in handle if line.strip()]
+        except OSError:
+            return
+        for pid in pids:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except OSError:
+                pass
+        try:
+            os.rmdir(folder)
+            return
+        except FileNotFoundError:
+            return
+        except OSError:
+            time.sleep(0.01)
 
 
 @dataclass
@@ -46,8 +113,8 @@ class Sandbox:
     rfd: int
     wfd: int
     workdir: str
+    cgroup: str | None = None
     extra_obs: list[str] = field(default_factory=list)
-    has_reset: bool = True
     levels: dict = field(default_factory=dict)
     output_text: str = ""
     output_chars: int = 0
@@ -59,11 +126,14 @@ class Sandbox:
         workdir = tempfile.mkdtemp(prefix="roboscribe-sandbox-")
         to_child_r, to_child_w = os.pipe()
         from_child_r, from_child_w = os.pipe()
-        config = {"rfd": to_child_r, "wfd": from_child_w, "workdir": workdir, "limits": limits.__dict__}
+        cgroup = _pids_cgroup(limits.processes)
+        config = {"rfd": to_child_r, "wfd": from_child_w, "workdir": workdir, "limits": limits.__dict__, "cgroup": cgroup,
+                  "parent_pid": os.getpid()}
         env = {key: os.environ[key] for key in _ENV_PASSTHROUGH if key in os.environ}
         env.update(OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", HOME=workdir, TMPDIR=workdir, PYTHONDONTWRITEBYTECODE="1",
                    NUMBA_CACHE_DIR=os.path.join(workdir, ".numba"), NUMBA_NUM_THREADS="1")
         env.setdefault("MUJOCO_GL", "egl")
+        config["env_allowed"] = sorted(env)
         try:
             process = subprocess.Popen(
                 [sys.executable, "-I", str(_SANDBOX_MAIN), json.dumps(config)],
@@ -75,10 +145,14 @@ class Sandbox:
                 env=env,
                 start_new_session=True,
             )
+        except BaseException:
+            if cgroup is not None:
+                _remove_cgroup(cgroup)
+            raise
         finally:
             os.close(to_child_r)
             os.close(from_child_w)
-        return cls(process=process, rfd=from_child_r, wfd=to_child_w, workdir=workdir)
+        return cls(process=process, rfd=from_child_r, wfd=to_child_w, workdir=workdir, cgroup=cgroup)
 
     def load(self, code: str, filename: str, import_timeout: float) -> None:
         """Hand the waiting child its policy file and wait for the import to finish."""
@@ -99,15 +173,7 @@ class Sandbox:
             self.kill()
             raise PolicyFailed(ready)
         self.extra_obs = list(ready.get("extra_obs", []))
-        self.has_reset = bool(ready.get("has_reset", True))
         self.levels = dict(ready.get("levels", {}))
-
-    @classmethod
-    def start(cls, code: str, filename: str, limits: SandboxLimits, import_timeout: float) -> "Sandbox":
-        """Spawn and load in one go."""
-        sandbox = cls.spawn(limits)
-        sandbox.load(code, filename, import_timeout)
-        return sandbox
 
     def reset(self, timeout: float) -> str | None:
         self._send(("reset",))
@@ -169,6 +235,9 @@ class Sandbox:
             except OSError:
                 pass
         self.rfd = self.wfd = -1
+        if self.cgroup is not None:
+            _remove_cgroup(self.cgroup)
+            self.cgroup = None
         shutil.rmtree(self.workdir, ignore_errors=True)
 
     def _keep_output(self, message: dict) -> None:
@@ -249,6 +318,32 @@ class Sandbox:
             }.get(name, name)
             return SandboxDied(f"the policy process was killed by {hint}", signal_name=name, exit_code=None)
         return SandboxDied(f"the policy process exited with code {code} (os._exit or a fatal error in the interpreter)", exit_code=code)
+
+
+def level_from_report(levels: dict) -> SandboxLevel:
+    """The sandbox level as the policy process measured it (see sandbox_main.check_own_state); unknown is off."""
+    processes = levels.get("processes") if isinstance(levels.get("processes"), dict) else {}
+    cap = processes.get("cap")
+    network = levels.get("network")
+    return SandboxLevel(
+        separate_process=levels.get("separate_process") is True,
+        rlimits=[str(name) for name in levels.get("rlimits", [])],
+        namespaces=[str(name) for name in levels.get("namespaces", [])],
+        pid_one=levels.get("pid_one") is True,
+        network=network if network in ("none", "open") else "unknown",
+        filesystem=str(levels.get("filesystem", "none")),
+        env_scrubbed=levels.get("env_scrubbed") is True,
+        process_cap=int(cap) if isinstance(cap, int) else None,
+        process_cap_by=[str(name) for name in processes.get("by", [])],
+    )
+
+
+def level_note(level: SandboxLevel) -> str:
+    """One sentence for a report's diagnosis: what confined the policy, as it measured itself."""
+    cap = f"at most {level.process_cap} processes ({', '.join(level.process_cap_by)})" if level.process_cap else "no process cap"
+    return (f"Sandbox: {'separate process' if level.separate_process else 'NOT a separate process'}, "
+            f"limits {', '.join(level.rlimits) or 'none'}, {cap}, network {level.network}, filesystem {level.filesystem}, "
+            f"namespaces {', '.join(level.namespaces) or 'none'}, environment {'scrubbed' if level.env_scrubbed else 'NOT scrubbed'}.")
 
 
 def _safe_filename(filename: str) -> str:

@@ -1,16 +1,19 @@
 """The policy sandbox: an untrusted child that loads one policy file and answers observations with actions.
 
 Run as a script (`python -I sandbox_main.py CONFIG_JSON`), never imported by the trusted side, so it needs
-nothing but the standard library and numpy. It confines itself before it loads the policy:
-resource limits, then new user/network/PID namespaces where the kernel allows (the policy becomes PID 1 of
-its own namespace, so every process it spawns dies with it), then Landlock (writes only in its own folder,
-reads only in Python's install tree). Everything it sends back is data: a JSON header and raw float64
-bytes, never a pickle.
+nothing but the standard library and numpy. It confines itself before it loads the policy: it joins the
+pids cgroup the trusted side made for it (a cap on its processes), sets resource limits, leaves root for
+an unprivileged uid, enters new user/network/PID namespaces where the kernel allows (the policy becomes
+PID 1 of its own namespace, so every process it spawns dies with it; RLIMIT_NPROC then counts only the
+sandbox's own processes), then Landlock (writes only in its own folder, reads only in Python's install
+tree). Then it checks its own state, and that check is what it reports as the sandbox level.
+Everything it sends back is data: a JSON header and raw float64 bytes, never a pickle.
 """
 
 from __future__ import annotations
 
 import ctypes
+import errno
 import importlib.util
 import io
 import json
@@ -18,6 +21,7 @@ import os
 import pickle
 import resource
 import signal
+import socket
 import struct
 import sys
 import sysconfig
@@ -26,12 +30,19 @@ import traceback
 _HEADER = struct.Struct("<I")
 MAX_PHASE_CHARS = 64
 STDOUT_KEEP = 8192
+# The process cap in force, once measured: a fork refused with EAGAIN under it is that cap speaking.
+PROCESS_CAP: int | None = None
 
 _CLONE_NEWUSER = 0x10000000
 _CLONE_NEWNET = 0x40000000
 _CLONE_NEWPID = 0x20000000
 _PR_SET_NO_NEW_PRIVS = 38
 _PR_SET_PDEATHSIG = 1
+_PR_SET_DUMPABLE = 4
+# The uid a sandbox started as root runs under (nobody): root is exempt from RLIMIT_NPROC, and owns files.
+_SANDBOX_UID = 65534
+# An address that is never local (TEST-NET-1): connecting a UDP socket to it needs only a route.
+_PROBE_ADDRESS = ("192.0.2.1", 9)
 _SYS_LANDLOCK_CREATE_RULESET = 444
 _SYS_LANDLOCK_ADD_RULE = 445
 _SYS_LANDLOCK_RESTRICT_SELF = 446
@@ -80,6 +91,15 @@ class Channel:
     def __init__(self, rfd: int, wfd: int) -> None:
         self.rfd, self.wfd = rfd, wfd
 
+    def forget(self) -> None:
+        """In a forked copy of the sandbox: close the pipes, so only the original answers the worker."""
+        for fd in (self.rfd, self.wfd):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+        self.rfd = self.wfd = -1
+
     def _read_exact(self, n: int) -> bytes:
         chunks, remaining = [], n
         while remaining:
@@ -116,7 +136,9 @@ def apply_limits(limits: dict) -> list[str]:
         value = limits.get(key)
         if value:
             resource.setrlimit(which, (int(value), int(value)))
-            applied.append(key)
+            # Reported only when the kernel reads back what was asked.
+            if resource.getrlimit(which) == (int(value), int(value)):
+                applied.append(key)
     resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
     # A file past the size limit should fail the write (OSError), not kill the process with SIGXFSZ.
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
@@ -132,9 +154,45 @@ def _write_proc(path: str, text: str) -> None:
         handle.write(text)
 
 
-def enter_namespaces() -> list[str]:
-    """New user, network and PID namespaces, as far as the kernel lets us; returns what took effect."""
+def join_cgroup(folder: str) -> None:
+    """Move this process into the cgroup that caps its processes, before anything could fork."""
+    try:
+        _write_proc(os.path.join(folder, "cgroup.procs"), str(os.getpid()))
+    except OSError:
+        pass
+
+
+def _can_leave_root(read_roots: list[str]) -> bool:
+    """Whether `nobody` could still read Python and make a user namespace (tried in a throwaway child)."""
+    pid = os.fork()
+    if pid == 0:
+        try:
+            os.setgroups([])
+            os.setresgid(_SANDBOX_UID, _SANDBOX_UID, _SANDBOX_UID)
+            os.setresuid(_SANDBOX_UID, _SANDBOX_UID, _SANDBOX_UID)
+            # A Python installed in root's home (pyenv) is out of nobody's reach: then stay root.
+            readable = all(os.access(root, os.R_OK) for root in read_roots)
+            os._exit(0 if readable and _libc().unshare(_CLONE_NEWUSER) == 0 else 1)
+        except BaseException:
+            os._exit(1)
+    _, status = os.waitpid(pid, 0)
+    return os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0
+
+
+def enter_namespaces(workdir: str, read_roots: list[str]) -> list[str]:
+    """New user, network and PID namespaces, as far as the kernel lets us; returns what the call accepted.
+
+    Started as root, the sandbox first becomes `nobody` (owning its folder) if that uid can still make a
+    user namespace and read Python; otherwise it stays root (the pids cgroup then is the only process cap).
+    """
     libc = _libc()
+    if os.getuid() == 0 and _can_leave_root(read_roots):
+        os.chown(workdir, _SANDBOX_UID, _SANDBOX_UID)
+        os.setgroups([])
+        os.setresgid(_SANDBOX_UID, _SANDBOX_UID, _SANDBOX_UID)
+        os.setresuid(_SANDBOX_UID, _SANDBOX_UID, _SANDBOX_UID)
+        # Changing uid made the process undumpable, which hands /proc/self (and its uid_map) to root.
+        libc.prctl(_PR_SET_DUMPABLE, 1, 0, 0, 0)
     uid, gid = os.getuid(), os.getgid()
     if libc.unshare(_CLONE_NEWUSER | _CLONE_NEWNET | _CLONE_NEWPID) == 0:
         try:
@@ -149,6 +207,65 @@ def enter_namespaces() -> list[str]:
         if libc.unshare(flag) == 0:
             done.append(name)
     return done
+
+
+def _namespace_ids() -> dict[str, str]:
+    ids = {}
+    for name, link in (("user", "user"), ("network", "net"), ("pid", "pid")):
+        try:
+            ids[name] = os.readlink(f"/proc/self/ns/{link}")
+        except OSError:
+            pass
+    return ids
+
+
+def _outside_uid() -> int | None:
+    """This process's uid as the initial user namespace sees it, from its own uid map."""
+    try:
+        with open("/proc/self/uid_map", encoding="utf-8") as handle:
+            inside, outside, _ = handle.readline().split()
+    except (OSError, ValueError):
+        return None
+    return int(outside) + os.getuid() - int(inside)
+
+
+def process_cap(initial_user_ns: str) -> dict:
+    """The cap on this sandbox's processes that the kernel enforces, read back from the kernel's own state."""
+    caps = {}
+    try:
+        with open("/proc/self/cgroup", encoding="utf-8") as handle:
+            own = [line.rstrip("\n").split(":", 2) for line in handle]
+        with open("/proc/self/mountinfo", encoding="utf-8") as handle:
+            mounts = [line.split() for line in handle]
+    except OSError:
+        own, mounts = [], []
+    for fields in mounts:
+        fstype, options = fields[fields.index("-") + 1], fields[-1].split(",")
+        if fstype == "cgroup" and "pids" in options:
+            path = next((p for _, ctl, p in own if "pids" in ctl.split(",")), None)
+        elif fstype == "cgroup2":
+            path = next((p for hid, ctl, p in own if hid == "0" and not ctl), None)
+        else:
+            continue
+        if path in (None, "/"):
+            continue
+        root = fields[3]
+        if root != "/" and path.startswith(root + "/"):
+            path = path[len(root):]
+        try:
+            with open(os.path.join(fields[4], path.lstrip("/"), "pids.max"), encoding="utf-8") as handle:
+                value = handle.read().strip()
+        except OSError:
+            continue
+        if value.isdigit():
+            caps["pids-cgroup"] = int(value)
+    # RLIMIT_NPROC binds only a uid other than the initial root, and counts only this sandbox's processes
+    # when it is applied inside the sandbox's own user namespace.
+    soft, _ = resource.getrlimit(resource.RLIMIT_NPROC)
+    own_user_ns = _namespace_ids().get("user") not in (None, initial_user_ns)
+    if soft != resource.RLIM_INFINITY and own_user_ns and _outside_uid() not in (None, 0):
+        caps["rlimit-nproc"] = int(soft)
+    return {"cap": min(caps.values()) if caps else None, "by": sorted(caps)}
 
 
 def become_pid_one() -> None:
@@ -234,13 +351,58 @@ def python_read_roots() -> list[str]:
     return sorted(os.path.realpath(r) for r in roots if os.path.exists(r))
 
 
+def network_reachable() -> bool:
+    """Whether a route leads off this machine: a UDP connect sends nothing but needs one."""
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            probe.connect(_PROBE_ADDRESS)
+    except OSError:
+        return False
+    return True
+
+
+def write_outside_refused(workdir: str) -> bool:
+    """Whether creating a file next to (not inside) the sandbox folder is refused."""
+    probe = os.path.join(os.path.dirname(workdir), f".roboscribe-probe-{os.getpid()}-{os.urandom(4).hex()}")
+    try:
+        fd = os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except OSError:
+        return True
+    os.close(fd)
+    os.unlink(probe)
+    return False
+
+
+def check_own_state(config: dict, rlimits: list[str], entered: dict[str, str], landlock: str, processes: dict) -> dict:
+    """What this process can observe of its own confinement; this, not what was attempted, is reported."""
+    now = _namespace_ids()
+    namespaces = [name for name in ("user", "network", "pid") if name in now and now[name] != entered.get(name)]
+    allowed = set(config.get("env_allowed", []))
+    unexpected = sorted(name for name in os.environ if name not in allowed)
+    return {
+        "separate_process": bool(config.get("parent_pid")) and os.getpid() != config["parent_pid"],
+        "rlimits": rlimits,
+        "namespaces": namespaces,
+        "pid_one": os.getpid() == 1,
+        "network": "open" if network_reachable() else "none",
+        "filesystem": landlock if write_outside_refused(config["workdir"]) else "none",
+        "env_scrubbed": not unexpected,
+        "env_unexpected": unexpected[:20],
+        "processes": processes,
+    }
+
+
 def policy_error(exc: BaseException, policy_path: str, where: str) -> dict:
     """The evidence for an exception raised by policy code: type, message, the policy line it came from."""
     line = None
     for frame, lineno in traceback.walk_tb(exc.__traceback__):
         if os.path.realpath(frame.f_code.co_filename) == policy_path:
             line = lineno
-    kind = "memory_limit" if isinstance(exc, MemoryError) else "exception"
+    kind = "exception"
+    if isinstance(exc, MemoryError):
+        kind = "memory_limit"
+    elif isinstance(exc, BlockingIOError) and exc.errno == errno.EAGAIN and PROCESS_CAP:
+        kind = "process_limit"
     text = "".join(traceback.format_exception(type(exc), exc, exc.__traceback__))
     return {
         "t": "error",
@@ -250,6 +412,7 @@ def policy_error(exc: BaseException, policy_path: str, where: str) -> dict:
         "message": str(exc)[:2000],
         "line": line,
         "traceback": text[-4000:],
+        "process_cap": PROCESS_CAP,
     }
 
 
@@ -301,7 +464,7 @@ def serve(chan: Channel, config: dict, levels: dict, output: BoundedOutput) -> N
         chan.send(policy_error(exc, policy_path, "import") | {"output": output.take()})
         return
     reset = getattr(target, "reset", None)
-    chan.send({"t": "ready", "extra_obs": extra, "has_reset": callable(reset), "levels": levels, "output": output.take()})
+    chan.send({"t": "ready", "extra_obs": extra, "levels": levels, "output": output.take()})
     while True:
         try:
             message = chan.recv()
@@ -338,17 +501,30 @@ def serve(chan: Channel, config: dict, levels: dict, output: BoundedOutput) -> N
 
 
 def main() -> None:
+    global PROCESS_CAP
     config = json.loads(sys.argv[1])
+    if config.get("cgroup"):
+        join_cgroup(config["cgroup"])
+    entered = _namespace_ids()
     chan = Channel(config["rfd"], config["wfd"])
     output = BoundedOutput()
     sys.stdout = sys.stderr = output
-    levels = {"rlimits": apply_limits(config.get("limits", {}))}
-    namespaces = enter_namespaces() if config.get("namespaces", True) else []
+    rlimits = apply_limits(config.get("limits", {}))
+    read_roots = python_read_roots()
+    namespaces = enter_namespaces(config["workdir"], read_roots)
+    if "user" in namespaces:
+        cap = int(config.get("limits", {}).get("processes") or 0)
+        if cap:
+            resource.setrlimit(resource.RLIMIT_NPROC, (cap, cap))
     if "pid" in namespaces:
         become_pid_one()
-    levels["namespaces"] = namespaces
     os.chdir(config["workdir"])
-    levels["filesystem"] = enter_landlock(config["workdir"], python_read_roots()) if config.get("landlock", True) else "none"
+    processes = process_cap(entered.get("user", ""))
+    PROCESS_CAP = processes["cap"]
+    landlock = enter_landlock(config["workdir"], read_roots)
+    levels = check_own_state(config, rlimits, entered, landlock, processes)
+    # A process the policy forks must not speak for it on the protocol pipes.
+    os.register_at_fork(after_in_child=chan.forget)
     serve(chan, config, levels, output)
 
 

@@ -401,6 +401,8 @@ def _failure_fields(info: dict, stage: str) -> dict:
     outcome = {"memory_limit": "memory_limit", "invalid_action": "invalid_action"}.get(kind, "exception")
     if outcome == "memory_limit":
         message += "; the policy hit the sandbox's address-space limit"
+    elif kind == "process_limit":
+        message += f"; the policy hit the sandbox's cap of {info.get('process_cap')} processes (threads count too)"
     return {"outcome": outcome, "error": message, "error_type": info.get("type"), "error_line": line}
 
 
