@@ -25,6 +25,14 @@ from roboscribe_mcp.models.eval import SandboxLevel
 _HEADER = struct.Struct("<I")
 _MAX_HEADER = 64 * 1024
 _MAX_PAYLOAD = 4096 * 8
+# Worker-to-sandbox frames start with a kind byte: a pickle (trusted side only), or a step's observation as
+# one flat float64 buffer laid out by the last layout frame (names, dtypes, shapes).
+_PICKLED, _FLAT_STEP = b"P", b"S"
+# Observation dtypes a float64 carries exactly, so the sandbox can hand the policy its arrays as they were.
+_FLAT_KINDS = {"f": 8, "b": 1, "i": 4, "u": 4}
+# How long act() polls for the policy's reply before it blocks (see Sandbox._fill); measured in
+# bench/eval_throughput.py.
+SPIN_SECONDS = 0.0
 _SANDBOX_MAIN = Path(__file__).with_name("sandbox_main.py")
 # Variables a policy may legitimately want; everything else (API keys, tokens) stays out of its environment.
 _ENV_PASSTHROUGH = ("PATH", "LANG", "LC_ALL", "TZ", "MUJOCO_GL", "PYOPENGL_PLATFORM", "OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE")
@@ -119,6 +127,9 @@ class Sandbox:
     output_text: str = ""
     output_chars: int = 0
     warmed: bool = False
+    layout: tuple | None = None
+    asked_at: float | None = None
+    inbox: bytearray = field(default_factory=bytearray)
 
     @classmethod
     def spawn(cls, limits: SandboxLimits) -> "Sandbox":
@@ -152,6 +163,8 @@ class Sandbox:
         finally:
             os.close(to_child_r)
             os.close(from_child_w)
+        # Non-blocking, so a read takes whatever arrived and a wait is select's alone (see _fill).
+        os.set_blocking(from_child_r, False)
         return cls(process=process, rfd=from_child_r, wfd=to_child_w, workdir=workdir, cgroup=cgroup)
 
     def load(self, code: str, filename: str, import_timeout: float) -> None:
@@ -176,17 +189,23 @@ class Sandbox:
         self.levels = dict(ready.get("levels", {}))
 
     def reset(self, timeout: float) -> str | None:
+        deadline = time.monotonic() + timeout
+        self._drop_unread_action(deadline)
         self._send(("reset",))
-        reply = self._recv(time.monotonic() + timeout)
+        reply = self._recv(deadline)
         if reply["t"] == "error":
             raise PolicyFailed(reply)
         return reply.get("phase")
 
-    def act(self, obs: dict, timeout: float) -> tuple[np.ndarray, str | None]:
-        """The policy's action for `obs` (float64, as returned) and its PHASE after the call."""
-        self._send(("step", obs))
-        deadline = time.monotonic() + timeout
-        reply = self._recv(deadline, want_payload=True)
+    def send_obs(self, obs: dict) -> None:
+        """Ask for the policy's action for `obs`; `receive_action` collects it."""
+        self._write(self._step_frame(obs))
+        self.asked_at = time.monotonic()
+
+    def receive_action(self, timeout: float) -> tuple[np.ndarray, str | None]:
+        """The policy's action (float64, as returned) and its PHASE after the call, `timeout` after it was asked."""
+        asked_at, self.asked_at = self.asked_at, None
+        reply = self._recv(asked_at + timeout, want_payload=True, spin=SPIN_SECONDS)
         self.warmed = True
         if reply["t"] == "error":
             raise PolicyFailed(reply)
@@ -194,11 +213,32 @@ class Sandbox:
             raise self._protocol_error(f"unexpected message {reply['t']!r}")
         return reply["payload"], reply.get("phase")
 
+    def _drop_unread_action(self, deadline: float) -> None:
+        """Read and drop the reply to an observation asked for after the episode had in fact ended."""
+        if self.asked_at is not None:
+            self.asked_at = None
+            self._recv(deadline, want_payload=True)
+
+    def _step_frame(self, obs: dict) -> bytes:
+        """The observation as one float64 buffer (a layout frame first when its keys or shapes changed)."""
+        values = list(obs.values())
+        if not all(isinstance(v, np.ndarray) and v.dtype.itemsize <= _FLAT_KINDS.get(v.dtype.kind, 0) for v in values):
+            return _frame(_PICKLED + pickle.dumps(("step", obs), protocol=pickle.HIGHEST_PROTOCOL))
+        layout = tuple((key, v.dtype.str, v.shape) for key, v in zip(obs, values))
+        prefix = b""
+        if layout != self.layout:
+            prefix = _frame(_PICKLED + pickle.dumps(("layout", layout), protocol=pickle.HIGHEST_PROTOCOL))
+            self.layout = layout
+        flat = np.concatenate([v.ravel() for v in values], dtype=np.float64) if values else np.empty(0)
+        return prefix + _frame(_FLAT_STEP + flat.tobytes())
+
     def collect_output(self, timeout: float = 2.0) -> None:
         """Fetch what the policy printed since the last call (bounded by the sandbox)."""
+        deadline = time.monotonic() + timeout
         try:
+            self._drop_unread_action(deadline)
             self._send(("output",))
-            self._keep_output(self._recv(time.monotonic() + timeout))
+            self._keep_output(self._recv(deadline))
         except (SandboxDied, SandboxTimeout):
             pass
 
@@ -249,8 +289,9 @@ class Sandbox:
             self.output_chars += int(output.get("chars", 0))
 
     def _send(self, message: tuple) -> None:
-        data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
-        frame = _HEADER.pack(len(data)) + data
+        self._write(_frame(_PICKLED + pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)))
+
+    def _write(self, frame: bytes) -> None:
         view = memoryview(frame)
         try:
             while view:
@@ -258,37 +299,64 @@ class Sandbox:
         except (BrokenPipeError, OSError):
             raise self._death() from None
 
-    def _read_exact(self, n: int, deadline: float) -> bytes:
-        chunks, remaining = [], n
-        while remaining:
+    def _fill(self, deadline: float, spin: float) -> None:
+        """Append what the sandbox sent to the inbox; wait for it until `deadline`.
+
+        With `spin`, poll that long first: a reply that comes within it is taken without the sleep and
+        wake-up of a blocking wait, which on a VM costs more than the policy's own compute.
+        """
+        if spin:
+            until = time.perf_counter() + spin
+            while True:
+                try:
+                    chunk = os.read(self.rfd, 1 << 16)
+                except BlockingIOError:
+                    if time.perf_counter() < until:
+                        continue
+                    break
+                if not chunk:
+                    raise self._death()
+                self.inbox += chunk
+                return
+        while True:
             wait = deadline - time.monotonic()
             if wait <= 0 or not select.select([self.rfd], [], [], wait)[0]:
                 if not self.alive():
                     raise self._death()
                 self.kill()
                 raise SandboxTimeout()
-            chunk = os.read(self.rfd, min(remaining, 1 << 20))
+            try:
+                chunk = os.read(self.rfd, 1 << 16)
+            except BlockingIOError:
+                continue
             if not chunk:
                 raise self._death()
-            chunks.append(chunk)
-            remaining -= len(chunk)
-        return b"".join(chunks)
+            self.inbox += chunk
+            return
 
-    def _recv(self, deadline: float, want_payload: bool = False) -> dict:
+    def _take(self, n: int, deadline: float, spin: float = 0.0) -> bytes:
+        while len(self.inbox) < n:
+            self._fill(deadline, spin)
+            spin = 0.0
+        data = bytes(self.inbox[:n])
+        del self.inbox[:n]
+        return data
+
+    def _recv(self, deadline: float, want_payload: bool = False, spin: float = 0.0) -> dict:
         # The sandbox is untrusted: lengths are bounded, the header is JSON, the payload raw float64.
-        (size,) = _HEADER.unpack(self._read_exact(_HEADER.size, deadline))
+        (size,) = _HEADER.unpack(self._take(_HEADER.size, deadline, spin))
         if size > _MAX_HEADER:
             raise self._protocol_error("oversize header")
         try:
-            header = json.loads(self._read_exact(size, deadline))
+            header = json.loads(self._take(size, deadline))
         except ValueError:
             raise self._protocol_error("header is not JSON") from None
         if not isinstance(header, dict) or not isinstance(header.get("t"), str):
             raise self._protocol_error("header is not an object with a type")
-        (psize,) = _HEADER.unpack(self._read_exact(_HEADER.size, deadline))
+        (psize,) = _HEADER.unpack(self._take(_HEADER.size, deadline))
         if psize > _MAX_PAYLOAD or psize % 8:
             raise self._protocol_error("bad payload size")
-        payload = self._read_exact(psize, deadline) if psize else b""
+        payload = self._take(psize, deadline) if psize else b""
         if want_payload:
             header["payload"] = np.frombuffer(payload, dtype=np.float64).copy()
         phase = header.get("phase")
@@ -318,6 +386,10 @@ class Sandbox:
             }.get(name, name)
             return SandboxDied(f"the policy process was killed by {hint}", signal_name=name, exit_code=None)
         return SandboxDied(f"the policy process exited with code {code} (os._exit or a fatal error in the interpreter)", exit_code=code)
+
+
+def _frame(body: bytes) -> bytes:
+    return _HEADER.pack(len(body)) + body
 
 
 def level_from_report(levels: dict) -> SandboxLevel:

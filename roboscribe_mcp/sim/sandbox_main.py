@@ -86,10 +86,12 @@ class BoundedOutput(io.TextIOBase):
 
 
 class Channel:
-    """Length-prefixed frames over two pipe fds."""
+    """Length-prefixed frames over two pipe fds; a step's observation arrives as one flat float64 buffer."""
 
     def __init__(self, rfd: int, wfd: int) -> None:
         self.rfd, self.wfd = rfd, wfd
+        self.inbox = bytearray()
+        self.layout: list[tuple[str, object, tuple, int, int]] = []
 
     def forget(self) -> None:
         """In a forked copy of the sandbox: close the pipes, so only the original answers the worker."""
@@ -100,20 +102,47 @@ class Channel:
                 pass
         self.rfd = self.wfd = -1
 
-    def _read_exact(self, n: int) -> bytes:
-        chunks, remaining = [], n
-        while remaining:
-            chunk = os.read(self.rfd, remaining)
+    def _take(self, n: int) -> bytes:
+        while len(self.inbox) < n:
+            chunk = os.read(self.rfd, 1 << 16)
             if not chunk:
                 raise EOFError
-            chunks.append(chunk)
-            remaining -= len(chunk)
-        return b"".join(chunks)
+            self.inbox += chunk
+        data = bytes(self.inbox[:n])
+        del self.inbox[:n]
+        return data
 
     def recv(self):
-        (size,) = _HEADER.unpack(self._read_exact(_HEADER.size))
-        # The worker is trusted: its messages (observation dicts) may be pickles.
-        return pickle.loads(self._read_exact(size))
+        while True:
+            (size,) = _HEADER.unpack(self._take(_HEADER.size))
+            body = self._take(size)
+            if body[:1] == b"S":
+                return ("step", self._observation(body))
+            # The worker is trusted: its other messages may be pickles.
+            message = pickle.loads(body[1:])
+            if message[0] != "layout":
+                return message
+            self._set_layout(message[1])
+
+    def _set_layout(self, layout) -> None:
+        import numpy as np
+
+        self.layout, start = [], 0
+        for name, dtype, shape in layout:
+            size = int(np.prod(shape, dtype=np.int64))
+            self.layout.append((name, np.dtype(dtype), tuple(shape), start, start + size))
+            start += size
+
+    def _observation(self, body: bytes) -> dict:
+        import numpy as np
+
+        # One writable copy per step: the policy may change its arrays in place or keep them.
+        flat = np.frombuffer(body, dtype=np.float64, offset=1).copy()
+        obs = {}
+        for name, dtype, shape, start, stop in self.layout:
+            value = flat[start:stop].reshape(shape)
+            obs[name] = value if dtype == np.float64 else value.astype(dtype)
+        return obs
 
     def send(self, header: dict, payload: bytes = b"") -> None:
         head = json.dumps(header).encode()

@@ -277,18 +277,20 @@ class Worker:
         self.cancel.clear()
         try:
             phase = sandbox.reset(task.step_timeout_s)
+            if facts:
+                obs.update(scene.compute_extra_obs(env, facts))
+            sandbox.send_obs(obs)
             for t in range(horizon):
+                # The policy is computing its action for `obs` (sent as soon as it existed) while we got here.
                 if self.cancel.is_set():
                     fields = {"outcome": "cancelled", "error": "the evaluation was cancelled"}
                     break
                 if time.perf_counter() - started > task.episode_timeout_s:
                     fields = {"outcome": "episode_timeout", "error": f"the episode used its whole budget of {task.episode_timeout_s:g} s at step {t}"}
                     break
-                if facts:
-                    obs.update(scene.compute_extra_obs(env, facts))
                 # The first call may JIT-compile (numba in robosuite.utils.transform_utils): give it the import budget.
                 budget = task.step_timeout_s if sandbox.warmed else max(task.step_timeout_s, task.import_timeout_s)
-                raw, phase = sandbox.act(obs, budget)
+                raw, phase = sandbox.receive_action(budget)
                 problem = _action_problem(raw, low.size)
                 if problem:
                     recorder.record(t, obs, np.zeros(low.size), phase)
@@ -305,6 +307,12 @@ class Worker:
                 except Exception as exc:  # noqa: BLE001 - MuJoCo/robosuite failing mid-step is an unstable sim
                     fields = {"outcome": "unstable", "error": f"step {t}: the simulator raised {type(exc).__name__}: {exc}", "failure_step": t}
                     break
+                if facts:
+                    obs.update(scene.compute_extra_obs(env, facts))
+                # Ask for the next action before checking this step, so the policy's compute and its two process
+                # wake-ups overlap our bookkeeping; if the episode ends here, that reply is read and dropped.
+                if t + 1 < horizon:
+                    sandbox.send_obs(obs)
                 reward = float(reward)
                 recorder.record_after(t, env, reward)
                 total_reward += reward
