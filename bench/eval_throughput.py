@@ -2,10 +2,13 @@
 
 (a) bare loop: the policy imported in this process, one env, reset_with_seed, step, _check_success;
 (b) the engine with 1 worker; (c) the engine with 2 workers: same policy, same seeds, warm.
-Prints steps per second for each and the ratios b/a and c/a (goals: >= 0.95 and >= 1.8 on 2 cores), and the
-overhead of an evaluation beyond its episodes, cold (fresh engine: goal <= 3 s) and warm (goal <= 0.3 s).
+The three run interleaved, --rounds times (default 5), and the ratios are the medians over the rounds:
+b/a (goal >= 1.0: per worker at least parity with the bare loop) and c/a (goal >= 1.9 on 2 cores).
+Then the overhead of an evaluation beyond its episodes: warm (one episode on a warm engine, goal <= 0.2 s)
+and cold (the first evaluation of a fresh engine in a fresh process, goal <= 2 s).
+Timings are wall clock: on a machine that others load, run it several times and read the spread.
 
-    python bench/eval_throughput.py [--episodes 24] [--horizon 300] [--policy PATH] [--env Lift]
+    python bench/eval_throughput.py [--episodes 24] [--horizon 300] [--rounds 5] [--policy PATH] [--env Lift]
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ import argparse
 import importlib.util
 import os
 import platform
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -35,27 +39,30 @@ def default_policy() -> Path:
     return reference if reference.is_file() else REPO / "tests" / "policies" / "lift_basic.py"
 
 
-def bare_loop(policy_path: Path, cfg: EnvConfig, seeds: list[int]) -> tuple[int, float, int]:
-    """(steps, seconds, successes) of the policy run in-process, the env made beforehand."""
-    spec = importlib.util.spec_from_file_location("bench_policy", policy_path)
-    policy = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(policy)
-    env = make_env(cfg)
-    reset_with_seed(env, seeds[0])
-    steps = successes = 0
-    started = time.perf_counter()
-    for seed in seeds:
-        obs = reset_with_seed(env, seed)
-        policy.reset()
-        for _ in range(cfg.horizon):
-            obs, _, _, _ = env.step(policy.get_action(obs))
-            steps += 1
-            if env._check_success():
-                successes += 1
-                break
-    elapsed = time.perf_counter() - started
-    env.close()
-    return steps, elapsed, successes
+class BareLoop:
+    """The policy run in-process on one env made beforehand: what the engine is measured against."""
+
+    def __init__(self, policy_path: Path, cfg: EnvConfig) -> None:
+        spec = importlib.util.spec_from_file_location("bench_policy", policy_path)
+        self.policy = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(self.policy)
+        self.cfg = cfg
+        self.env = make_env(cfg)
+
+    def run(self, seeds: list[int]) -> tuple[int, float, int]:
+        """(steps, seconds, successes) over `seeds`."""
+        steps = successes = 0
+        started = time.perf_counter()
+        for seed in seeds:
+            obs = reset_with_seed(self.env, seed)
+            self.policy.reset()
+            for _ in range(self.cfg.horizon):
+                obs, _, _, _ = self.env.step(self.policy.get_action(obs))
+                steps += 1
+                if self.env._check_success():
+                    successes += 1
+                    break
+        return steps, time.perf_counter() - started, successes
 
 
 def engine_run(engine: Engine, source, request: EvalRequest) -> tuple[int, float, int]:
@@ -68,6 +75,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=24)
     parser.add_argument("--horizon", type=int, default=300)
+    parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--env", default="Lift")
     parser.add_argument("--policy", type=Path, default=None)
     args = parser.parse_args()
@@ -76,32 +84,48 @@ def main() -> None:
     seeds = list(range(args.episodes))
     source = load_policy_file(policy_path)
     request = EvalRequest(config=cfg, seeds=seeds, episodes=len(seeds))
-    print(f"machine: {platform.node()} {os.cpu_count()} cores, {platform.processor() or platform.machine()}; "
-          f"policy {policy_path.name}, {args.env}, {len(seeds)} episodes, horizon {args.horizon}")
-
-    a_steps, a_time, a_ok = bare_loop(policy_path, cfg, seeds)
-    a_sps = a_steps / a_time
-    print(f"(a) bare loop      {a_steps:6d} steps {a_time:7.2f} s {a_sps:8.1f} steps/s  {a_ok}/{len(seeds)} ok")
+    one = EvalRequest(config=cfg, seeds=[seeds[0]], episodes=1)
+    print(f"machine: {platform.node()} {os.cpu_count()} cores, {platform.processor() or platform.machine()}, "
+          f"load {os.getloadavg()[0]:.1f}; policy {policy_path.name}, {args.env}, {len(seeds)} episodes, horizon {args.horizon}")
 
     runs = Path(tempfile.mkdtemp(prefix="roboscribe-bench-"))
-    results = {}
-    for workers in (1, 2):
-        with Engine(workers=workers, runs_dir=runs / str(workers)) as engine:
-            cold_steps, cold_time, _ = engine_run(engine, source, request)
-            steps, elapsed, ok = engine_run(engine, source, request)
-            # One short episode, to see what an evaluation costs beyond its simulation when warm.
-            one = EvalRequest(config=cfg, seeds=[seeds[0]], episodes=1)
-            one_steps, one_time, _ = engine_run(engine, source, one)
-        results[workers] = (steps, elapsed, ok, cold_steps, cold_time, one_steps, one_time)
-        print(f"({'b' if workers == 1 else 'c'}) engine {workers} worker{'s' if workers > 1 else ' '} {steps:6d} steps {elapsed:7.2f} s "
-              f"{steps / elapsed:8.1f} steps/s  {ok}/{len(seeds)} ok")
+    # The first evaluation of this process: a fresh engine, its workers and sandboxes started by it.
+    started = time.perf_counter()
+    engine_1 = Engine(workers=1, runs_dir=runs / "1")
+    cold_steps, cold_time, _ = engine_run(engine_1, source, one)
+    cold_wall = time.perf_counter() - started
 
-    b, c = results[1], results[2]
-    print(f"b/a = {(b[0] / b[1]) / a_sps:.3f}   (goal >= 0.95)")
-    print(f"c/a = {(c[0] / c[1]) / a_sps:.3f}   (goal >= 1.8 on 2 cores)")
-    cold_overhead = b[4] - b[3] / a_sps
-    warm_overhead = b[6] - b[5] / a_sps
-    print(f"overhead beyond the episodes, 1 worker: cold {cold_overhead:.2f} s (goal <= 3 s), warm {warm_overhead:.3f} s (goal <= 0.3 s)")
+    bare = BareLoop(policy_path, cfg)
+    bare.run(seeds[:1])
+    engine_2 = Engine(workers=2, runs_dir=runs / "2")
+    engine_run(engine_2, source, one)
+    rates: dict[str, list[float]] = {"a": [], "b": [], "c": []}
+    warm: list[float] = []
+    try:
+        for round_index in range(args.rounds):
+            a_steps, a_time, a_ok = bare.run(seeds)
+            b_steps, b_time, b_ok = engine_run(engine_1, source, request)
+            c_steps, c_time, c_ok = engine_run(engine_2, source, request)
+            one_steps, one_time, _ = engine_run(engine_1, source, one)
+            warm.append(one_time - one_steps * a_time / a_steps)
+            for key, steps, seconds in (("a", a_steps, a_time), ("b", b_steps, b_time), ("c", c_steps, c_time)):
+                rates[key].append(steps / seconds)
+            print(f"round {round_index + 1}: (a) {a_steps / a_time:7.1f} steps/s {a_ok}/{len(seeds)} ok   "
+                  f"(b) {b_steps / b_time:7.1f} {b_ok}/{len(seeds)}   (c) {c_steps / c_time:7.1f} {c_ok}/{len(seeds)}   "
+                  f"b/a {b_steps / b_time / (a_steps / a_time):.3f}  c/a {c_steps / c_time / (a_steps / a_time):.3f}   "
+                  f"load {os.getloadavg()[0]:.1f}")
+    finally:
+        engine_1.close()
+        engine_2.close()
+        bare.env.close()
+
+    b_over_a = statistics.median(b / a for a, b in zip(rates["a"], rates["b"]))
+    c_over_a = statistics.median(c / a for a, c in zip(rates["a"], rates["c"]))
+    a_rate = statistics.median(rates["a"])
+    print(f"b/a = {b_over_a:.3f}   (median of {args.rounds}; goal >= 1.0)")
+    print(f"c/a = {c_over_a:.3f}   (median of {args.rounds}; goal >= 1.9 on 2 cores)")
+    print(f"overhead beyond the episodes, 1 worker: warm {statistics.median(warm):.3f} s (goal <= 0.2 s), "
+          f"cold {cold_wall - cold_steps / a_rate:.2f} s (first evaluation of this process; goal <= 2 s)")
 
 
 if __name__ == "__main__":

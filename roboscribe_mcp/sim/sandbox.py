@@ -30,9 +30,9 @@ _MAX_PAYLOAD = 4096 * 8
 _PICKLED, _FLAT_STEP = b"P", b"S"
 # Observation dtypes a float64 carries exactly, so the sandbox can hand the policy its arrays as they were.
 _FLAT_KINDS = {"f": 8, "b": 1, "i": 4, "u": 4}
-# How long act() polls for the policy's reply before it blocks (see Sandbox._fill); measured in
-# bench/eval_throughput.py.
-SPIN_SECONDS = 0.0
+# How long receive_action polls for the policy's reply before it blocks (see Sandbox._fill): about one
+# reply's time, so most replies skip the sleep and wake-up; it yields, so it never holds the sandbox's core.
+SPIN_SECONDS = 300e-6
 _SANDBOX_MAIN = Path(__file__).with_name("sandbox_main.py")
 # Variables a policy may legitimately want; everything else (API keys, tokens) stays out of its environment.
 _ENV_PASSTHROUGH = ("PATH", "LANG", "LC_ALL", "TZ", "MUJOCO_GL", "PYOPENGL_PLATFORM", "OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE")
@@ -312,6 +312,8 @@ class Sandbox:
                     chunk = os.read(self.rfd, 1 << 16)
                 except BlockingIOError:
                     if time.perf_counter() < until:
+                        # Give the core to the sandbox, should it be waiting for this one.
+                        os.sched_yield()
                         continue
                     break
                 if not chunk:

@@ -437,11 +437,12 @@ def serve(conn_in: Connection, conn_out: Connection, cancel: PipeFlag) -> None:
     """Serve the engine's requests until told to stop or the engine goes away."""
     from roboscribe_mcp.sim.envs import quiet_robosuite
 
+    worker = Worker(cancel)
+    # The first sandbox starts (and imports numpy) on the other core while this process imports robosuite.
+    worker.prepare_spare(SandboxLimits())
     quiet_robosuite()
     import robosuite  # noqa: F401 - pay the import once, at start
 
-    worker = Worker(cancel)
-    worker.prepare_spare(SandboxLimits())
     conn_out.send({"op": "ready", "pid": os.getpid()})
     while True:
         try:
