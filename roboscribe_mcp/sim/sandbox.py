@@ -221,6 +221,28 @@ class Sandbox:
 
     def _step_frame(self, obs: dict) -> bytes:
         """The observation as one float64 buffer (a layout frame first when its keys or shapes changed)."""
+        parts, layout = [], []
+        for key, value in obs.items():
+            dtype = getattr(value, "dtype", None)
+            if type(value) is not np.ndarray or dtype.itemsize > _FLAT_KINDS.get(dtype.kind, 0):
+                return _frame(_PICKLED + pickle.dumps(("step", obs), protocol=pickle.HIGHEST_PROTOCOL))
+            parts.append(value.ravel())
+            layout.append((key, dtype.str, value.shape))
+        prefix = b""
+        if tuple(layout) != self.layout:
+            self.layout = tuple(layout)
+            prefix = _frame(_PICKLED + pickle.dumps(("layout", self.layout), protocol=pickle.HIGHEST_PROTOCOL))
+        flat = np.concatenate(parts, dtype=np.float64) if parts else np.empty(0)
+        return prefix + _frame(_FLAT_STEP + flat.tobytes())
+
+    def _drop_unread_action(self, deadline: float) -> None:
+        """Read and drop the reply to an observation asked for after the episode had in fact ended."""
+        if self.asked_at is not None:
+            self.asked_at = None
+            self._recv(deadline, want_payload=True)
+
+    def _step_frame(self, obs: dict) -> bytes:
+        """The observation as one float64 buffer (a layout frame first when its keys or shapes changed)."""
         values = list(obs.values())
         if not all(isinstance(v, np.ndarray) and v.dtype.itemsize <= _FLAT_KINDS.get(v.dtype.kind, 0) for v in values):
             return _frame(_PICKLED + pickle.dumps(("step", obs), protocol=pickle.HIGHEST_PROTOCOL))
