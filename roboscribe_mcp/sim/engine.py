@@ -119,6 +119,10 @@ class Engine:
             self._closed = True
             self.pool.close()
 
+    def worker_pids(self) -> list[int]:
+        """The process ids of this engine's running workers (their sandboxes are their descendants)."""
+        return self.pool.worker_pids()
+
     def __enter__(self) -> Engine:
         return self
 

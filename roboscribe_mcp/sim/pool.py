@@ -233,6 +233,10 @@ class WorkerPool:
                 thread.start()
                 self._threads.append(thread)
 
+    def worker_pids(self) -> list[int]:
+        """The process ids of the running workers (their sandboxes are their descendants)."""
+        return [h.process.pid for h in self._handles if h.process is not None and h.process.poll() is None]
+
     def close(self) -> None:
         """Stop the workers (their sandboxes die with them); calls still waiting fail."""
         with self._cond:

@@ -13,6 +13,7 @@ from roboscribe_mcp import __version__
 from roboscribe_mcp.models.env import EnvCard
 from roboscribe_mcp.models.eval import EpisodeResult, EvalReport, EvalRequest, PolicySource, SandboxLevel
 from roboscribe_mcp.sim import diagnostics
+from roboscribe_mcp.sim.sandbox import level_note
 from roboscribe_mcp.sim.trace import Trace
 
 
@@ -68,14 +69,9 @@ def build_report(run_id: str, request: EvalRequest, policy: PolicySource, seeds:
     )
     report.diagnosis = diagnostics.diagnosis_text(
         env=request.config.env, run_id=run_id, results=results, succeeded=succeeded, interval=interval,
-        stats=stats, clusters=clusters, sandbox_note=sandbox_note(level),
+        stats=stats, clusters=clusters, sandbox_note=level_note(level),
     )
     return report
-
-
-def sandbox_note(level: SandboxLevel) -> str:
-    return (f"Sandbox: separate process, limits {', '.join(level.rlimits) or 'none'}, network {level.network}, "
-            f"filesystem {level.filesystem}, namespaces {', '.join(level.namespaces) or 'none'}.")
 
 
 def _robosuite_version() -> str:

@@ -23,7 +23,7 @@ import numpy as np
 from roboscribe_mcp.models.common import EnvConfig
 from roboscribe_mcp.models.eval import EpisodeResult, Outcome, SandboxLevel
 from roboscribe_mcp.sim import scene
-from roboscribe_mcp.sim.sandbox import PolicyFailed, Sandbox, SandboxDied, SandboxLimits, SandboxTimeout
+from roboscribe_mcp.sim.sandbox import PolicyFailed, Sandbox, SandboxDied, SandboxLimits, SandboxTimeout, level_from_report
 from roboscribe_mcp.sim.trace import Trace
 
 MAX_WARM_ENVS = 4
@@ -185,17 +185,28 @@ class _Episode:
 
     def run(self) -> Ending:
         self.phase = self.sandbox.reset(self.task.step_timeout_s)
-        for t in range(self.task.config.horizon):
+        horizon = self.task.config.horizon
+        self._ask()
+        for t in range(horizon):
             self._check_budget(t)
             raw = self._act()
             action = self._clip(self._validate(t, raw))
             self.recorder.record(t, self.obs, action, self.phase)
             self.steps = t + 1
             reward = self._step(t, action)
+            # Ask for the next action before checking this step, so the policy's compute and its two process
+            # wake-ups overlap our bookkeeping; if the episode ends here, the sandbox reads and drops that reply.
+            if t + 1 < horizon:
+                self._ask()
             self._record(t, reward)
             if self._succeeded():
                 return Ending("success", steps_to_success=t + 1)
         return Ending("horizon")
+
+    def _ask(self) -> None:
+        if self.facts:
+            self.obs.update(scene.compute_extra_obs(self.env, self.facts))
+        self.sandbox.send_obs(self.obs)
 
     def _check_budget(self, t: int) -> None:
         if self.cancel.is_set():
@@ -208,11 +219,9 @@ class _Episode:
             self.on_progress(t, self.phase)
 
     def _act(self) -> np.ndarray:
-        if self.facts:
-            self.obs.update(scene.compute_extra_obs(self.env, self.facts))
         # The first call may JIT-compile (numba in robosuite.utils.transform_utils): give it the import budget.
         budget = self.task.step_timeout_s if self.sandbox.warmed else max(self.task.step_timeout_s, self.task.import_timeout_s)
-        raw, self.phase = self.sandbox.act(self.obs, budget)
+        raw, self.phase = self.sandbox.receive_action(budget)
         return raw
 
     def _validate(self, t: int, raw: np.ndarray) -> np.ndarray:
@@ -388,7 +397,7 @@ class Worker:
         output = sandbox.take_output()
         trace = episode.recorder.finish(episode.steps)
         return EpisodeRun(episode.result(ending, output), trace, episode.init_state,
-                          _sandbox_level(sandbox.levels), list(sandbox.extra_obs))
+                          level_from_report(sandbox.levels), list(sandbox.extra_obs))
 
     # rendering
     def render(self, cfg: EnvConfig, seed: int, actions: np.ndarray, steps: list[int], camera: str, size: int,
@@ -512,21 +521,13 @@ def _policy_ending(info: dict, stage: str, failure_step: int | None = None) -> E
     outcome = {"memory_limit": "memory_limit", "invalid_action": "invalid_action"}.get(kind, "exception")
     if outcome == "memory_limit":
         message += "; the policy hit the sandbox's address-space limit"
+    elif kind == "process_limit":
+        message += f"; the policy hit the sandbox's cap of {info.get('process_cap')} processes (threads count too)"
     return Ending(outcome, error=message, error_type=info.get("type"), error_line=line, failure_step=failure_step)
 
 
 def _fields(ending: Ending) -> dict:
     return {k: v for k, v in ending.__dict__.items() if v is not None}
-
-
-def _sandbox_level(levels: dict) -> SandboxLevel:
-    namespaces = list(levels.get("namespaces", []))
-    return SandboxLevel(
-        rlimits=list(levels.get("rlimits", [])),
-        namespaces=namespaces,
-        network="none" if "network" in namespaces else "open",
-        filesystem=str(levels.get("filesystem", "none")),
-    )
 
 
 class PipeFlag:
@@ -553,11 +554,12 @@ def serve(conn_in: Connection, conn_out: Connection, cancel: PipeFlag) -> None:
     from roboscribe_mcp.sim.envs import quiet_robosuite
     from roboscribe_mcp.sim.introspect import collect_reply
 
+    worker = Worker(cancel)
+    # The first sandbox starts (and imports numpy) on the other core while this process imports robosuite.
+    worker.prepare_spare(SandboxLimits())
     quiet_robosuite()
     import robosuite  # noqa: F401 - pay the import once, at start
 
-    worker = Worker(cancel)
-    worker.prepare_spare(SandboxLimits())
     conn_out.send({"op": "ready", "pid": os.getpid()})
 
     def progress(steps: int, phase: str | None) -> None:
