@@ -86,6 +86,16 @@ class EnvCardError(ConfigError):
     next_step = NextStep("install")
 
 
+class UnknownRobot(ConfigError):
+    """Raised when a robot name matches none of SUPPORTED_ROBOTS (the message lists them)."""
+
+
+class RobotCardError(ConfigError):
+    """Raised when a shipped robot card is missing or does not parse (a broken install or an ungenerated card)."""
+
+    next_step = NextStep("install")
+
+
 class IntrospectionError(RoboscribeError):
     """Raised when building an env to describe it failed."""
 

@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from roboscribe_mcp.models.common import ARM_CONTROLLERS, SUPPORTED_ROBOTS, EnvConfig
-from roboscribe_mcp.errors import ConfigError
+from roboscribe_mcp.errors import ConfigError, UnknownRobot
 
 # These envs randomize scene geometry in _load_model (Wipe: table height), so only a hard reset
 # gives every seed its own scene and makes a seed's scene independent of the worker's history.
@@ -47,7 +47,7 @@ def controller_config(robot: str, controller: str) -> dict[str, Any]:
     from robosuite.controllers import load_composite_controller_config, load_part_controller_config
 
     if robot not in SUPPORTED_ROBOTS:
-        raise ConfigError(f"unsupported robot {robot!r}; use one of {', '.join(SUPPORTED_ROBOTS)}")
+        raise UnknownRobot(f"unsupported robot {robot!r}; use one of {', '.join(SUPPORTED_ROBOTS)}")
     if controller not in ARM_CONTROLLERS:
         raise ConfigError(f"unsupported controller {controller!r}; use one of {', '.join(ARM_CONTROLLERS)}")
     config = load_composite_controller_config(controller="BASIC", robot=robot)

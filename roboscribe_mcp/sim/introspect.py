@@ -35,7 +35,7 @@ from roboscribe_mcp.models.env import (
 from roboscribe_mcp.paths import cache_dir
 from roboscribe_mcp.sim.envs import ConfigError
 from roboscribe_mcp.sim.registry import get_card, resolve_env
-from roboscribe_mcp.errors import IntrospectionError
+from roboscribe_mcp.errors import IntrospectionError, UnknownRobot
 
 # Bump when the Introspection model or what the child collects changes, so old cache files are ignored.
 CACHE_FORMAT = 1
@@ -57,7 +57,7 @@ def introspect(
     name = resolve_env(env)
     # Same checks as envs.controller_config, done here so a typo costs no child process.
     if robot not in SUPPORTED_ROBOTS:
-        raise ConfigError(f"unsupported robot {robot!r}; use one of {', '.join(SUPPORTED_ROBOTS)}")
+        raise UnknownRobot(f"unsupported robot {robot!r}; use one of {', '.join(SUPPORTED_ROBOTS)}")
     if controller not in ARM_CONTROLLERS:
         raise ConfigError(f"unsupported controller {controller!r}; use one of {', '.join(ARM_CONTROLLERS)}")
     card = get_card(name)

@@ -1,0 +1,673 @@
+"""Robot cards: per supported robot and its default gripper, facts measured from the live robosuite model.
+
+`measure_robot_card(robot)` reads the MjModel (joint limits, armature, the gripper's actuator and joint ranges,
+the pad geoms, the grip site), drives the gripper open and closed in the air, commands full-scale actions under
+OSC_POSE and JOINT_POSITION, and sweeps eef targets over each env family's work surface. Everything starts from
+`reset_with_seed(env, 0)`, so a card is the same on every run and a drift test can regenerate and compare it.
+
+    python -m roboscribe_mcp.sim.robot_cards [--robot R ...] [--check]
+
+writes resources/robots/<robot>.json, or with --check fails listing the fields that drifted. robosuite and
+mujoco are imported only inside the measuring functions, so the server can read cards without them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import difflib
+import functools
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pydantic import ValidationError
+
+from roboscribe_mcp.errors import RobotCardError, UnknownRobot
+from roboscribe_mcp.models.common import SUPPORTED_ROBOTS, EnvConfig
+from roboscribe_mcp.models.robot import (
+    EnvFamilyCard,
+    GripperCard,
+    JointCard,
+    ReachFailure,
+    ReachLevel,
+    RobotCard,
+    SpeedCard,
+)
+from roboscribe_mcp.paths import resources_dir
+from roboscribe_mcp.sim.envs import make_env, reset_with_seed
+
+SEED = 0
+GRIP_HOLD_STEPS = 150  # the slowest gripper (Jaco) needs up to ~100 steps to close
+GAP_TRAVEL = 0.95  # a close or open counts as done when 95% of the way: the last mm creeps for many steps
+REOPEN_TOL_M = 0.005
+JOINT_RANGE_SLACK = 0.05  # fraction of a finger joint's range it may overshoot before it counts as out of range
+SPEED_STEPS = 12  # -z at full speed must stop above the table: ~1.2 cm a step for 12 steps
+SPEED_WINDOW_START = 4  # the first steps accelerate; speeds are averaged from here to SPEED_STEPS
+REACH_STEPS = 80
+REACH_TOL_M = 0.01
+REACH_DONE_M = 0.005
+STALL_STEPS = 20  # OSC overshoots and creeps back over ~20 steps, so a shorter window calls that a stall
+STALL_MOVE_M = 0.003
+KP_POS = 10.0  # action per metre, as the reference policies use
+KP_ORI = 2.0  # action per radian
+GRID_POINTS = 4  # per axis: 4 x 4 targets at 3 heights keeps a card to a few minutes on a loaded machine
+GRID_INSET_M = 0.05
+LEVELS_ABOVE_LOW_M = (0.15, 0.30)
+
+
+@dataclass(frozen=True)
+class Family:
+    """Envs that place the robot alike and share a work area; `env` is the one measured.
+
+    `area` says what the target grid covers: "table" (the table top), "bins" (both bins, above their floor) or
+    "door" (a box on the handle's side of the door, from the handle toward the robot).
+    """
+
+    name: str
+    env: str
+    envs: tuple[str, ...]
+    area: str
+
+
+FAMILIES = (
+    Family("Lift/Stack", "Lift", ("Lift", "Stack"), "table"),
+    Family("PickPlace", "PickPlace", ("PickPlace", "PickPlaceBread", "PickPlaceCan", "PickPlaceCereal", "PickPlaceMilk"), "bins"),
+    Family("Door", "Door", ("Door",), "door"),
+    Family("NutAssembly", "NutAssembly", ("NutAssembly", "NutAssemblyRound", "NutAssemblySquare"), "table"),
+    Family("ToolHang", "ToolHang", ("ToolHang",), "table"),
+)
+DOOR_BOX_M = (0.3, 0.3)  # x width centred on the handle, depth from the handle out in front of the door
+DOOR_LEVELS_M = (-0.1, 0.0, 0.1)  # target heights relative to the handle
+
+
+# --- reading cards ------------------------------------------------------------------------------------------------
+
+def cards_dir() -> Path:
+    return resources_dir() / "robots"
+
+
+def resolve_robot(name: str) -> str:
+    """The supported spelling of `name` (any case), or UnknownRobot naming the valid ones."""
+    by_lower = {r.lower(): r for r in SUPPORTED_ROBOTS}
+    found = by_lower.get(name.strip().lower())
+    if found is not None:
+        return found
+    close = difflib.get_close_matches(name.strip().lower(), list(by_lower), n=1, cutoff=0.6)
+    hint = f"did you mean {by_lower[close[0]]!r}? " if close else ""
+    raise UnknownRobot(f"unknown robot {name!r}; {hint}supported robots: {', '.join(SUPPORTED_ROBOTS)}.")
+
+
+@functools.cache
+def load_robot_card(robot: str) -> RobotCard:
+    """The shipped card of `robot` (any case); cards are read-only package files, so one read per process."""
+    name = resolve_robot(robot)
+    path = cards_dir() / f"{name}.json"
+    try:
+        return RobotCard.model_validate_json(path.read_text(encoding="utf-8"))
+    except FileNotFoundError as exc:
+        raise RobotCardError(f"robot card {path} is missing; regenerate it with python -m roboscribe_mcp.sim.robot_cards") from exc
+    except ValidationError as exc:
+        raise RobotCardError(f"robot card {path} is invalid: {exc}") from exc
+
+
+def _cm(metres: float) -> str:
+    return f"{metres * 100:.1f} cm"
+
+
+def _axis_name(vec: list[float], signed: bool = True) -> str:
+    """'+z' for a vector within ~25 deg of an axis ('z' when the sign does not matter), else the vector."""
+    i = int(np.argmax(np.abs(vec)))
+    if abs(vec[i]) <= 0.9:
+        return "[" + ", ".join(f"{v:g}" for v in vec) + "]"
+    return ("+" if vec[i] > 0 else "-") * signed + "xyz"[i]
+
+
+def summary(card: RobotCard, env: str | None = None) -> str:
+    """A few lines for inspect_env and the prompts: gripper sign and gap, hand geometry, speeds, reach in `env`."""
+    g, s = card.gripper, card.speeds
+    open_, close = f"{g.open_command:+g}", f"{g.close_command:+g}"
+    lines = [
+        f"{card.robot} with {g.model} ({card.arm_dof} arm joints; robot card: roboscribe://robots/{card.robot}).",
+        f"Gripper: {open_} opens (pads {_cm(g.gap_open_m)} apart; {_cm(g.gap_at_reset_m)} at reset), {close} closes "
+        f"(to {_cm(g.gap_closed_m)} on nothing) in {g.steps_to_close} steps"
+        + (f", reopens in {g.steps_to_open}" if g.steps_to_open is not None else "") + "; "
+        f"robot0_gripper_qpos has {g.qpos_dim} values ({'m' if g.joint_kind == 'slide' else 'rad'}).",
+    ]
+    if g.gap_open_m < g.gap_at_reset_m - 0.002:
+        lines.append(f"Note: holding {open_} narrows the pads from {_cm(g.gap_at_reset_m)} (reset) to {_cm(g.gap_open_m)}.")
+    if g.leaves_joint_range_after_steps is not None:
+        lines.append(f"Note: holding {close} on nothing, the finger joints leave their range after "
+                     f"{g.leaves_joint_range_after_steps} steps (gap {_cm(g.gap_after_close_hold_m)} after "
+                     f"{g.close_held_steps})" + ("." if g.reopens_after_close else
+                                                 f", and {open_} does not open the gripper again."))
+    elif not g.reopens_after_close:
+        lines.append(f"Note: after holding {close} for {g.close_held_steps} steps, {open_} does not open the gripper again.")
+    lines.append(
+        f"Hand: fingers close along the eef's local {_axis_name(g.finger_axis_in_hand, False)} axis (world "
+        f"{_axis_name(g.finger_axis_world_at_reset, False)} at reset), it points along local "
+        f"{_axis_name(g.approach_axis_in_hand)} (world {_axis_name(g.approach_axis_world_at_reset)} at reset); pads span {_cm(-g.pad_span_below_grip_site_m[0])} above "
+        f"to {_cm(g.pad_span_below_grip_site_m[1])} below the grip site, fingertips {_cm(g.fingertip_below_grip_site_m)} "
+        f"below, the palm {_cm(g.hand_underside_above_grip_site_m)} above; hand {_cm(g.hand_length_m)} along the finger "
+        f"axis, {_cm(g.hand_width_m)} across.")
+    eef = s.osc_pose_eef_m_per_s
+    ratios = s.joint_position_step_ratio
+    lines.append(
+        f"Speed at a full action: OSC_POSE {min(eef.values()):.2f}-{max(eef.values()):.2f} m/s, yaw "
+        f"{s.osc_pose_yaw_rad_per_s:.2f} rad/s; JOINT_POSITION moves {min(ratios):.2f}-{max(ratios):.2f} of the "
+        f"commanded {s.joint_position_output_max_rad:g} rad per step.")
+    for fam in card.workspace:
+        if env is not None and env not in fam.envs:
+            continue
+        reach = "; ".join(
+            f"z{lv.height_above_surface_m:+.2f} m: {lv.reached}/{lv.tried}"
+            + (f" (x {lv.reached_x_m[0]:.2f}..{lv.reached_x_m[1]:.2f}, y {lv.reached_y_m[0]:.2f}..{lv.reached_y_m[1]:.2f})"
+               if lv.reached_x_m and lv.reached_y_m else "")
+            for lv in fam.levels)
+        lines.append(f"{fam.family}: base at {fam.base_pos_m}; targets reached over the {fam.surface}: {reach}.")
+    return "\n".join(lines)
+
+
+# --- measuring ----------------------------------------------------------------------------------------------------
+
+def _r(x: float, nd: int = 3) -> float:
+    return float(round(float(x), nd)) + 0.0  # + 0.0 turns -0.0 into 0.0, so JSON does not drift on sign
+
+
+def _rv(v, nd: int = 3) -> list[float]:
+    return [_r(x, nd) for x in v]
+
+
+class _Hand:
+    """Ids of the eef body, grip site, pad geoms and the gripper's collision geoms (fingers vs the rest)."""
+
+    def __init__(self, env) -> None:
+        import mujoco
+
+        robot = env.robots[0]
+        self.model = m = env.sim.model._model
+        self.data = env.sim.data._data
+        gripper = robot.gripper["right"]
+        self.gripper = gripper
+        ident = functools.partial(mujoco.mj_name2id, m)
+        self.hand_body = ident(mujoco.mjtObj.mjOBJ_BODY, robot.robot_model.eef_name["right"])
+        self.root_body = ident(mujoco.mjtObj.mjOBJ_BODY, gripper.root_body)
+        self.site = robot.eef_site_id["right"]
+        self.joints = [ident(mujoco.mjtObj.mjOBJ_JOINT, j) for j in gripper.joints]
+        self.actuators = [ident(mujoco.mjtObj.mjOBJ_ACTUATOR, a) for a in gripper.actuators]
+        self.left_pads = [ident(mujoco.mjtObj.mjOBJ_GEOM, n) for n in gripper.important_geoms["left_fingerpad"]]
+        self.right_pads = [ident(mujoco.mjtObj.mjOBJ_GEOM, n) for n in gripper.important_geoms["right_fingerpad"]]
+        jointed = {int(m.jnt_bodyid[j]) for j in self.joints}
+        self.finger_geoms, self.hand_geoms = [], []
+        for gid in range(m.ngeom):
+            if not (m.geom_contype[gid] or m.geom_conaffinity[gid]):
+                continue
+            chain = self._ancestors(int(m.geom_bodyid[gid]))
+            if self.root_body not in chain:
+                continue
+            (self.finger_geoms if jointed & set(chain) else self.hand_geoms).append(gid)
+
+    def _ancestors(self, body: int) -> list[int]:
+        chain = [body]
+        while body > 0:
+            body = int(self.model.body_parentid[body])
+            chain.append(body)
+        return chain
+
+    def points(self, gid: int) -> np.ndarray:
+        """World points bounding a geom: a mesh's vertices, otherwise the corners of its box in its own frame."""
+        import mujoco
+
+        m = self.model
+        rot = self.data.geom_xmat[gid].reshape(3, 3)
+        if m.geom_type[gid] == mujoco.mjtGeom.mjGEOM_MESH:
+            mesh = m.geom_dataid[gid]
+            start, count = m.mesh_vertadr[mesh], m.mesh_vertnum[mesh]
+            local = m.mesh_vert[start:start + count]
+        else:
+            centre, half = m.geom_aabb[gid][:3], m.geom_aabb[gid][3:]
+            signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
+            local = centre + signs * half
+        return self.data.geom_xpos[gid] + local @ rot.T
+
+    def extent(self, geoms: list[int], axis: np.ndarray, origin: np.ndarray) -> tuple[float, float]:
+        """[low, high] of some geoms along a unit axis, measured from `origin`."""
+        along = np.concatenate([(self.points(g) - origin) @ axis for g in geoms])
+        return float(along.min()), float(along.max())
+
+    def centre(self, geoms: list[int]) -> np.ndarray:
+        return np.mean([self.points(g).mean(axis=0) for g in geoms], axis=0)
+
+    def pad_axis(self) -> np.ndarray:
+        between = self.centre(self.right_pads) - self.centre(self.left_pads)
+        return between / np.linalg.norm(between)
+
+    def gap(self) -> float:
+        """Distance between the pad surfaces along the line between the pads."""
+        axis = self.pad_axis()
+        origin = self.data.site_xpos[self.site]
+        return self.extent(self.right_pads, axis, origin)[0] - self.extent(self.left_pads, axis, origin)[1]
+
+    def hand_rot(self) -> np.ndarray:
+        return self.data.xmat[self.hand_body].reshape(3, 3).copy()
+
+    def eef_pos(self) -> np.ndarray:
+        return self.data.site_xpos[self.site].copy()
+
+    def out_of_range(self) -> bool:
+        m = self.model
+        for j in self.joints:
+            low, high = m.jnt_range[j]
+            slack = JOINT_RANGE_SLACK * (high - low)
+            q = self.data.qpos[m.jnt_qposadr[j]]
+            if q < low - slack or q > high + slack:
+                return True
+        return False
+
+
+def _hold(env, hand: _Hand, grip: float, steps: int) -> tuple[list[float], list[bool]]:
+    action = np.zeros(env.action_dim)
+    action[-1] = grip
+    gaps, broken = [], []
+    for _ in range(steps):
+        env.step(action)
+        gaps.append(hand.gap())
+        broken.append(hand.out_of_range())
+    return gaps, broken
+
+
+def _steps_to_cover(trace: list[float], start: float) -> int:
+    """Steps until the gap has gone GAP_TRAVEL of its way from `start` to where it ended, and stays there.
+
+    A closing gap ends at zero at the least: some fingers (the Jaco's) pass through each other on nothing.
+    """
+    final = max(trace[-1], 0.0)
+    direction = 1.0 if final >= start else -1.0
+    band = (1 - GAP_TRAVEL) * abs(final - start)
+    for k in range(len(trace)):
+        if all(direction * (v - final) >= -band for v in trace[k:]):
+            return k + 1
+    return len(trace)
+
+
+def _gripper_card(env) -> GripperCard:
+    m = env.sim.model._model
+    reset_with_seed(env, SEED)
+    hand = _Hand(env)
+    gap_reset = hand.gap()
+    # Four holds of GRIP_HOLD_STEPS: -1, +1, -1, +1. Whichever sign opens, one hold closes from open and the
+    # next reopens from closed.
+    phases = [_hold(env, hand, sign, GRIP_HOLD_STEPS) for sign in (-1.0, 1.0, -1.0, 1.0)]
+    opens = -1.0 if phases[0][0][-1] > phases[1][0][-1] else 1.0
+    first_open, close, reopen = (0, 1, 2) if opens < 0 else (1, 2, 3)
+    gap_open = phases[first_open][0][-1]
+    close_gaps, close_broken = phases[close]
+    # Open fingers may rest outside their joint range (the Robotiq85's do), so what counts is a joint leaving
+    # its range after every joint was inside it during the close.
+    inside = [not b for b in close_broken]
+    first_inside = inside.index(True) if any(inside) else None
+    broken_at = None
+    if first_inside is not None:
+        broken_at = next((k + 1 for k in range(first_inside, len(inside)) if not inside[k]), None)
+    closed = close_gaps[: broken_at - 1] if broken_at else close_gaps
+    reopen_gaps = phases[reopen][0]
+    reopens = abs(reopen_gaps[-1] - gap_open) <= REOPEN_TOL_M
+
+    # Geometry with the gripper open (the end of an open hold), from a fresh reset.
+    reset_with_seed(env, SEED)
+    _hold(env, hand, opens, GRIP_HOLD_STEPS)
+    site = hand.eef_pos()
+    rot = hand.hand_rot()
+    finger = hand.pad_axis()
+    toward_site = site - hand.data.xpos[hand.root_body]
+    approach = toward_site - (toward_site @ finger) * finger
+    approach /= np.linalg.norm(approach)
+    across = np.cross(approach, finger)
+
+    pads = hand.left_pads + hand.right_pads
+    pad_n = hand.extent(pads, approach, site)
+    pad_centre = hand.centre(pads)
+    one_pad = hand.left_pads[:1]
+    pad_size = [high - low for low, high in (hand.extent(one_pad, axis, site) for axis in (finger, across, approach))]
+    every = hand.hand_geoms + hand.finger_geoms
+    along, wide = hand.extent(every, finger, site), hand.extent(every, across, site)
+
+    joint_ranges = [_rv(m.jnt_range[j], 4) for j in hand.joints]
+    reversed_range = False
+    for a in hand.actuators:
+        joint = int(m.actuator_trnid[a][0])
+        ctrl, rng = m.actuator_ctrlrange[a], m.jnt_range[joint]
+        reversed_range |= bool(np.allclose(ctrl, -rng[::-1]) and not np.allclose(ctrl, rng))
+    kinds = {int(m.jnt_type[j]) for j in hand.joints}
+    import mujoco
+
+    return GripperCard(
+        model=type(hand.gripper).__name__,
+        joint_kind="slide" if kinds == {int(mujoco.mjtJoint.mjJNT_SLIDE)} else "hinge",
+        qpos_dim=len(env.robots[0]._ref_gripper_joint_pos_indexes["right"]),
+        joint_ranges=joint_ranges,
+        actuator_range_reversed=reversed_range,
+        open_command=opens,
+        close_command=-opens,
+        gap_at_reset_m=_r(gap_reset),
+        gap_open_m=_r(gap_open),
+        gap_closed_m=_r(closed[-1]),
+        steps_to_close=_steps_to_cover(closed, gap_open),
+        steps_to_open=_steps_to_cover(reopen_gaps, close_gaps[-1]) if reopens else None,
+        close_held_steps=GRIP_HOLD_STEPS,
+        leaves_joint_range_after_steps=broken_at,
+        gap_after_close_hold_m=_r(close_gaps[-1]),
+        reopens_after_close=reopens,
+        finger_axis_in_hand=_rv(rot.T @ finger, 2),
+        approach_axis_in_hand=_rv(rot.T @ approach, 2),
+        finger_axis_world_at_reset=_rv(finger, 2),
+        approach_axis_world_at_reset=_rv(approach, 2),
+        pad_size_m=_rv(pad_size),
+        pad_centre_below_grip_site_m=_r((pad_centre - site) @ approach),
+        pad_span_below_grip_site_m=_rv(pad_n),
+        fingertip_below_grip_site_m=_r(hand.extent(hand.finger_geoms, approach, site)[1]),
+        hand_underside_above_grip_site_m=_r(-hand.extent(hand.hand_geoms, approach, site)[1]),
+        hand_length_m=_r(along[1] - along[0]),
+        hand_width_m=_r(wide[1] - wide[0]),
+    )
+
+
+def _rotvec(rot: np.ndarray) -> np.ndarray:
+    """Axis times angle of a rotation matrix."""
+    angle = math.acos(max(-1.0, min(1.0, (np.trace(rot) - 1) / 2)))
+    if angle < 1e-9:
+        return np.zeros(3)
+    axis = np.array([rot[2, 1] - rot[1, 2], rot[0, 2] - rot[2, 0], rot[1, 0] - rot[0, 1]]) / (2 * math.sin(angle))
+    return axis * angle
+
+
+def _osc_speeds(env, control_freq: int) -> tuple[dict[str, float], float]:
+    hand = _Hand(env)
+    window = SPEED_STEPS - SPEED_WINDOW_START
+    speeds: dict[str, float] = {}
+    for index, axis in enumerate("xyz"):
+        for sign in (1.0, -1.0):
+            reset_with_seed(env, SEED)
+            action = np.zeros(env.action_dim)
+            action[index] = sign
+            track = []
+            for _ in range(SPEED_STEPS):
+                env.step(action)
+                track.append(hand.eef_pos())
+            moved = (track[-1] - track[SPEED_WINDOW_START - 1])[index] * sign
+            speeds[f"{'+' if sign > 0 else '-'}{axis}"] = _r(moved / window * control_freq, 2)
+    reset_with_seed(env, SEED)
+    action = np.zeros(env.action_dim)
+    action[5] = 1.0
+    rots = []
+    for _ in range(SPEED_STEPS):
+        env.step(action)
+        rots.append(hand.hand_rot())
+    turned = _rotvec(rots[-1] @ rots[SPEED_WINDOW_START - 1].T)[2]
+    return speeds, _r(turned / window * control_freq, 2)
+
+
+def _joint_speeds(robot: str, control_freq: int) -> tuple[list[float], list[float], float]:
+    env = make_env(EnvConfig(env="Lift", robot=robot, controller="JOINT_POSITION", control_freq=control_freq))
+    try:
+        arm = env.robots[0]
+        controller = arm.part_controllers["right"]
+        output_max = float(np.max(controller.output_max))
+        m = env.sim.model._model
+        qpos_index = arm._ref_joint_pos_indexes
+        window = SPEED_STEPS - SPEED_WINDOW_START
+        speeds, ratios = [], []
+        for k, joint in enumerate(arm.robot_joints):
+            reset_with_seed(env, SEED)
+            jid = m.joint(joint).id
+            q0 = float(env.sim.data.qpos[qpos_index[k]])
+            low, high = m.jnt_range[jid]
+            # Move away from the nearer limit (unlimited joints have range [0, 0]: either way is fine).
+            sign = -1.0 if m.jnt_limited[jid] and high - q0 < q0 - low else 1.0
+            action = np.zeros(env.action_dim)
+            action[k] = sign
+            track = []
+            for _ in range(SPEED_STEPS):
+                env.step(action)
+                track.append(float(env.sim.data.qpos[qpos_index[k]]))
+            per_step = (track[-1] - track[SPEED_WINDOW_START - 1]) * sign / window
+            speeds.append(_r(per_step * control_freq, 2))
+            ratios.append(_r(per_step / output_max, 3))
+        return speeds, ratios, output_max
+    finally:
+        env.close()
+
+
+def _floor_z(env, x: float, y: float) -> float:
+    """Height of the first geom straight below (x, y) that things collide with (visual markers are skipped)."""
+    import mujoco
+
+    m, d = env.sim.model._model, env.sim.data._data
+    hit = np.array([-1], dtype=np.int32)
+    z = 3.0
+    while True:
+        dist = mujoco.mj_ray(m, d, np.array([x, y, z]), np.array([0.0, 0.0, -1.0]), None, 1, -1, hit)
+        if dist < 0:
+            raise RuntimeError(f"nothing below ({x}, {y}) in {type(env).__name__}")
+        z -= dist
+        if m.geom_contype[hit[0]] or m.geom_conaffinity[hit[0]]:
+            return float(z)
+        z -= 1e-6
+
+
+def _area(env, family: Family, low_height: float):
+    """What to sweep: a description, the reference z, the x and y grids, and the target heights above z."""
+    inset = GRID_INSET_M
+    levels = (low_height, *(low_height + d for d in LEVELS_ABOVE_LOW_M))
+    if family.area == "bins":
+        half = np.asarray(env.bin_size[:2]) / 2
+        b1, b2 = np.asarray(env.bin1_pos), np.asarray(env.bin2_pos)
+        low, high = np.minimum(b1[:2], b2[:2]) - half + inset, np.maximum(b1[:2], b2[:2]) + half - inset
+        # The bin floor, measured where nothing lies on it at reset: the objects start in bin1, and bin2's
+        # dividers cross at its centre, so in the middle of one of bin2's quarters.
+        z = _floor_z(env, b2[0] + half[0] / 2, b2[1] + half[1] / 2)
+        return "two bins (z = bin floor)", z, np.linspace(low[0], high[0], GRID_POINTS), np.linspace(low[1], high[1], GRID_POINTS), levels
+    if family.area == "door":
+        obs = env._get_observations(force_update=True)
+        handle, door = obs["handle_pos"], obs["door_pos"]
+        side = 1.0 if handle[1] >= door[1] else -1.0
+        xs = np.linspace(handle[0] - DOOR_BOX_M[0] / 2, handle[0] + DOOR_BOX_M[0] / 2, GRID_POINTS)
+        ys = np.linspace(handle[1], handle[1] + side * DOOR_BOX_M[1], GRID_POINTS)
+        return "front of the door (z = handle height)", float(handle[2]), xs, ys, DOOR_LEVELS_M
+    offset = np.asarray(env.table_offset, dtype=float)
+    half = np.asarray(env.table_full_size[:2]) / 2 - inset
+    xs = np.linspace(offset[0] - half[0], offset[0] + half[0], GRID_POINTS)
+    ys = np.linspace(offset[1] - half[1], offset[1] + half[1], GRID_POINTS)
+    return "table top (z = table top)", float(offset[2]), xs, ys, levels
+
+
+def _reach(env, hand: _Hand, target: np.ndarray, goal_rot: np.ndarray) -> np.ndarray:
+    """Drive the eef toward `target` holding the orientation `goal_rot`, as a policy would; the remaining error."""
+    action = np.zeros(env.action_dim)
+    history = [hand.eef_pos()]
+    for step in range(REACH_STEPS):
+        err = target - history[-1]
+        if np.linalg.norm(err) < REACH_DONE_M:
+            break
+        if step >= STALL_STEPS and np.linalg.norm(history[-1] - history[-1 - STALL_STEPS]) < STALL_MOVE_M:
+            break
+        rot = hand.hand_rot()
+        ori_err = 0.5 * sum(np.cross(rot[:, i], goal_rot[:, i]) for i in range(3))
+        action[:3] = np.clip(KP_POS * err, -1, 1)
+        action[3:6] = np.clip(KP_ORI * ori_err, -1, 1)
+        env.step(action)
+        history.append(hand.eef_pos())
+    return target - history[-1]
+
+
+def _column(env, hand: _Hand, x: float, y: float, zs: list[float]) -> list[np.ndarray]:
+    """From the reset pose, reach (x, y) at each height of `zs` in turn, highest first; the errors in zs order.
+
+    Approaching from above is what a policy does, so a low target counts as reachable when the arm can get
+    down to it, not when a straight path from the reset pose happens to clear the bin walls.
+    """
+    reset_with_seed(env, SEED)
+    goal_rot = hand.hand_rot()
+    errors = {}
+    for z in sorted(zs, reverse=True):
+        errors[z] = _reach(env, hand, np.array([x, y, z]), goal_rot)
+    return [errors[z] for z in zs]
+
+
+def _family_card(robot: str, family: Family, low_height: float, control_freq: int) -> EnvFamilyCard:
+    env = make_env(EnvConfig(env=family.env, robot=robot, control_freq=control_freq))
+    try:
+        reset_with_seed(env, SEED)
+        hand = _Hand(env)
+        arm = env.robots[0]
+        base = env.sim.model._model.body(arm.robot_model.root_body).id
+        base_rot = env.sim.data.xmat[base].reshape(3, 3)
+        surface, z, grid_x, grid_y, heights = _area(env, family, low_height)
+        reset_eef = hand.eef_pos()
+        zs = [z + h for h in heights]
+        errors = {(x, y): _column(env, hand, x, y, zs) for x in grid_x for y in grid_y}
+        levels = []
+        for i, height in enumerate(heights):
+            reached, failures = [], []
+            for (x, y), errs in errors.items():
+                target = np.array([x, y, zs[i]])
+                if np.linalg.norm(errs[i]) < REACH_TOL_M:
+                    reached.append(target)
+                else:
+                    failures.append(ReachFailure(target_m=_rv(target), error_m=_rv(errs[i])))
+            pts = np.array(reached)
+            levels.append(ReachLevel(
+                height_above_surface_m=_r(height),
+                reached=len(reached),
+                tried=len(grid_x) * len(grid_y),
+                reached_x_m=_rv([pts[:, 0].min(), pts[:, 0].max()]) if reached else None,
+                reached_y_m=_rv([pts[:, 1].min(), pts[:, 1].max()]) if reached else None,
+                failures=failures,
+            ))
+        return EnvFamilyCard(
+            family=family.name,
+            env=family.env,
+            envs=list(family.envs),
+            base_pos_m=_rv(env.sim.data.xpos[base]),
+            base_yaw_rad=_r(math.atan2(base_rot[1, 0], base_rot[0, 0]), 2),
+            reset_eef_pos_m=_rv(reset_eef),
+            surface=surface,
+            surface_z_m=_r(z),
+            grid_x_m=_rv(grid_x),
+            grid_y_m=_rv(grid_y),
+            levels=levels,
+        )
+    finally:
+        env.close()
+
+
+def measure_robot_card(robot: str, control_freq: int = 20) -> RobotCard:
+    """Measure the card of `robot` from the live model (about a minute or two of simulation per robot)."""
+    import mujoco
+    import robosuite
+
+    robot = resolve_robot(robot)
+    env = make_env(EnvConfig(env="Lift", robot=robot, control_freq=control_freq))
+    try:
+        reset_with_seed(env, SEED)
+        arm = env.robots[0]
+        m = env.sim.model._model
+        joints = []
+        for name, q in zip(arm.robot_joints, arm.init_qpos, strict=True):
+            j = m.joint(name).id
+            joints.append(JointCard(
+                name=name,
+                range_rad=_rv(m.jnt_range[j], 2) if m.jnt_limited[j] else None,
+                armature=_r(m.dof_armature[m.jnt_dofadr[j]], 3),
+                reset_rad=_r(q, 2),
+            ))
+        gripper = _gripper_card(env)
+        eef_speeds, yaw_speed = _osc_speeds(env, control_freq)
+        noise = float(arm.initialization_noise["magnitude"])
+    finally:
+        env.close()
+    joint_speeds, ratios, output_max = _joint_speeds(robot, control_freq)
+    # The lowest target height puts the open fingertips 1 cm above the surface (2 cm at least).
+    low = max(0.02, math.ceil((gripper.fingertip_below_grip_site_m + 0.01) * 100) / 100)
+    workspace = [_family_card(robot, family, low, control_freq) for family in FAMILIES]
+    return RobotCard(
+        robot=robot,
+        robosuite_version=robosuite.__version__,
+        mujoco_version=mujoco.__version__,
+        arm_dof=len(joints),
+        joints=joints,
+        reset_noise_rad=_r(noise, 3),
+        gripper=gripper,
+        speeds=SpeedCard(
+            osc_pose_eef_m_per_s=eef_speeds,
+            osc_pose_yaw_rad_per_s=yaw_speed,
+            joint_position_rad_per_s=joint_speeds,
+            joint_position_step_ratio=ratios,
+            joint_position_output_max_rad=_r(output_max, 3),
+        ),
+        reach_tolerance_m=REACH_TOL_M,
+        reach_steps=REACH_STEPS,
+        workspace=workspace,
+    )
+
+
+# --- writing and checking -----------------------------------------------------------------------------------------
+
+def card_json(card: RobotCard) -> str:
+    return card.model_dump_json(indent=1) + "\n"
+
+
+def drifted_fields(old: Any, new: Any, path: str = "") -> list[str]:
+    """Dotted paths where two JSON values differ, e.g. 'gripper.gap_open_m: 0.078 -> 0.079'."""
+    if isinstance(old, dict) and isinstance(new, dict):
+        out = []
+        for key in sorted(set(old) | set(new), key=str):
+            out += drifted_fields(old.get(key), new.get(key), f"{path}.{key}" if path else str(key))
+        return out
+    if isinstance(old, list) and isinstance(new, list) and len(old) == len(new):
+        out = []
+        for i, (a, b) in enumerate(zip(old, new)):
+            out += drifted_fields(a, b, f"{path}[{i}]")
+        return out
+    return [] if old == new else [f"{path}: {json.dumps(old)} -> {json.dumps(new)}"]
+
+
+def check_card(robot: str) -> list[str]:
+    """Regenerate `robot`'s card and list how it differs from the shipped file (empty when it does not)."""
+    path = cards_dir() / f"{resolve_robot(robot)}.json"
+    shipped = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
+    fresh = json.loads(card_json(measure_robot_card(robot)))
+    return drifted_fields(shipped, fresh)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m roboscribe_mcp.sim.robot_cards", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--robot", action="append", help="robot to measure (repeatable); default: every supported robot")
+    parser.add_argument("--check", action="store_true", help="compare with the shipped cards instead of writing them")
+    args = parser.parse_args(argv)
+    robots = [resolve_robot(r) for r in args.robot] if args.robot else list(SUPPORTED_ROBOTS)
+    drift = []
+    for robot in robots:
+        start = time.perf_counter()
+        if args.check:
+            fields = check_card(robot)
+            drift += [f"{robot}: {f}" for f in fields]
+            status = f"{len(fields)} drifted fields" if fields else "up to date"
+        else:
+            path = cards_dir() / f"{robot}.json"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(card_json(measure_robot_card(robot)), encoding="utf-8")
+            status = f"wrote {path}"
+        print(f"{robot}: {status} ({time.perf_counter() - start:.0f} s)", flush=True)
+    if drift:
+        print("\n".join(drift), file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
