@@ -126,6 +126,9 @@ class RobotCard(_Strict):
     mujoco_version: str
     arm_dof: int = Field(description="number of arm joints (the JOINT_POSITION action has this many arm entries)")
     joints: list[JointCard]
+    self_contacts_at_reset: list[str] = Field(description=(
+        "pairs of the robot's own geoms ('a / b') in contact after reset in Lift; such a contact can jam a joint "
+        "(see speeds.joint_position_step_ratio)"))
     reset_noise_rad: float = Field(description="std of the Gaussian noise the envs add to every arm joint at reset, rad")
     gripper: GripperCard
     speeds: SpeedCard

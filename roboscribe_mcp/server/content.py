@@ -1,4 +1,4 @@
-"""The MCP resources (env cards, constraints, reference policies, templates, submissions, runs) and prompts."""
+"""The MCP resources (env cards, robot cards, constraints, reference policies, templates, submissions, runs) and prompts."""
 
 from __future__ import annotations
 
@@ -14,14 +14,15 @@ from mcp.types import INVALID_PARAMS
 from mcp.types import Resource as MCPResource
 from pydantic import Field
 
+from roboscribe_mcp.models.common import SUPPORTED_ROBOTS
 from roboscribe_mcp.models.env import EnvCard
-from roboscribe_mcp.errors import EngineError, PolicyFileError, UnknownEnv
+from roboscribe_mcp.errors import ConfigError, EngineError, PolicyFileError, UnknownEnv
 from roboscribe_mcp.models.server import EnvList
 from roboscribe_mcp.server import prompting
 from roboscribe_mcp.server.files import list_submissions, read_submission
 from roboscribe_mcp.server.settings import ServerSettings
 from roboscribe_mcp.server.state import state
-from roboscribe_mcp.sim import registry
+from roboscribe_mcp.sim import registry, robot_cards
 
 PYTHON = "text/x-python"
 _RUN_ID_RE = re.compile(r"^\d{8}-\d{6}-[0-9a-f]{6}$")
@@ -38,6 +39,14 @@ def env_card(env: str) -> str:
         return registry.get_card(env).model_dump_json(indent=1)
     except UnknownEnv as exc:
         raise ResourceNotFoundError(f"{exc} Read roboscribe://envs for the list.") from exc
+
+
+def robot_card(robot: str) -> str:
+    """The robot card: joints, gripper sign, gap and timing, hand geometry, achieved speeds, reachable workspace (JSON)."""
+    try:
+        return robot_cards.load_robot_card(robot).model_dump_json(indent=1)
+    except ConfigError as exc:
+        raise ResourceNotFoundError(str(exc)) from exc
 
 
 def constraints() -> str:
@@ -102,6 +111,7 @@ async def episode_video(run_id: str, episode: str, ctx: Context) -> bytes:
 _RESOURCES = (
     ("roboscribe://envs", envs, "application/json"),
     ("roboscribe://envs/{env}", env_card, "application/json"),
+    ("roboscribe://robots/{robot}", robot_card, "application/json"),
     ("roboscribe://constraints", constraints, "text/markdown"),
     ("roboscribe://reference/{name}", reference_policy, PYTHON),
     ("roboscribe://templates/{name}", policy_template, PYTHON),
@@ -123,6 +133,10 @@ def concrete_resources(settings: ServerSettings) -> list[MCPResource]:
                     mime_type="application/json")
         for e in registry.list_envs()
     ]
+    for robot in SUPPORTED_ROBOTS:
+        out.append(MCPResource(uri=f"roboscribe://robots/{robot}", name=f"robot card {robot}",
+                               description=f"{robot}: measured joints, gripper, hand geometry, speeds and reach",
+                               mime_type="application/json"))
     for stem, path in prompting.py_files("policies").items():
         out.append(MCPResource(uri=f"roboscribe://reference/{stem}", name=f"reference policy {stem}",
                                description=_first_line(path), mime_type=PYTHON))
@@ -175,7 +189,10 @@ def write_policy(
     """Write a policy file for a task and env, following a phase plan, with the env card and constraints attached."""
     card = _card(env)
     assert card is not None
-    return prompting.write_policy(task, card, robot, controller, plan)
+    try:
+        return prompting.write_policy(task, card, robot, controller, plan)
+    except ConfigError as exc:  # an unknown robot, or its card missing
+        raise MCPError(code=INVALID_PARAMS, message=str(exc)) from exc
 
 
 async def revise_policy(

@@ -13,6 +13,7 @@ from string import Template
 
 from roboscribe_mcp.models.env import EnvCard
 from roboscribe_mcp.paths import resources_dir
+from roboscribe_mcp.sim import robot_cards
 from roboscribe_mcp.sim.policy_files import policy_constants
 
 PROMPTS_DIR = Path(__file__).resolve().parent / "prompts"
@@ -82,6 +83,12 @@ def env_section(card: EnvCard | None) -> str:
     return f"Env card (roboscribe://envs/{card.name}):\n{card_text(card)}"
 
 
+def robot_section(robot: str, env: str | None) -> str:
+    """The robot card in brief, so a policy for any robot is written from that robot's own figures."""
+    card = robot_cards.load_robot_card(robot)
+    return f"Robot card (roboscribe://robots/{card.robot}, measured in the simulator):\n{robot_cards.summary(card, env)}"
+
+
 def constraints_section() -> str:
     text = constraints_text()
     if text is None:
@@ -145,7 +152,7 @@ def write_policy(task: str, card: EnvCard, robot: str, controller: str, plan: st
         robot=robot,
         controller=controller,
         plan_section=plan_section,
-        env_section=env_section(card),
+        env_section=env_section(card) + "\n\n" + robot_section(robot, card.name),
         constraints_section=constraints_section(),
         reference_section=reference_section(card.name),
     )

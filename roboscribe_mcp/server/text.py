@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+from roboscribe_mcp.errors import RobotCardError
 from roboscribe_mcp.models.env import Introspection
 from roboscribe_mcp.models.server import EnvDetection, EnvList, JobStatus
 from roboscribe_mcp.models.source import SourceChunk, SourceSearch
+from roboscribe_mcp.sim import robot_cards
 
 MAX_SOURCE_LINES_IN_TEXT = 12
 
@@ -44,10 +46,19 @@ def introspection(info: Introspection) -> str:
         lines.append("Fixed geometry: " + "; ".join(f"{g.name} = {g.value} {g.unit}" for g in info.geometry))
     if info.scene_facts:
         lines.append("Scene facts a policy may request via EXTRA_OBS: " + ", ".join(f.name for f in info.scene_facts))
+    lines.append(robot_summary(info.robot, info.env))
     if info.source:
         lines.append("Success and reward source (in the structured result): " + ", ".join(s.name for s in info.source))
     lines.append("Next: write the policy (the write_policy prompt helps), then test_policy(code=..., env=...).")
     return "\n".join(lines)
+
+
+def robot_summary(robot: str, env: str | None = None) -> str:
+    """The robot card in a few lines (gripper sign and gap, hand geometry, speeds, reach in `env`)."""
+    try:
+        return "Robot: " + robot_cards.summary(robot_cards.load_robot_card(robot), env)
+    except RobotCardError as exc:
+        return f"Robot: no card for {robot} ({exc.message})"
 
 
 def source_chunk(chunk: SourceChunk) -> str:

@@ -58,6 +58,7 @@ KP_ORI = 2.0  # action per radian
 GRID_POINTS = 4  # per axis: 4 x 4 targets at 3 heights keeps a card to a few minutes on a loaded machine
 GRID_INSET_M = 0.05
 LEVELS_ABOVE_LOW_M = (0.15, 0.30)
+JAMMED_RATIO = 0.05  # a joint that moves less than this share of its commanded delta is held by something
 
 
 @dataclass(frozen=True)
@@ -154,6 +155,11 @@ def summary(card: RobotCard, env: str | None = None) -> str:
         f"to {_cm(g.pad_span_below_grip_site_m[1])} below the grip site, fingertips {_cm(g.fingertip_below_grip_site_m)} "
         f"below, the palm {_cm(g.hand_underside_above_grip_site_m)} above; hand {_cm(g.hand_length_m)} along the finger "
         f"axis, {_cm(g.hand_width_m)} across.")
+    jammed = [card.joints[i].name for i, ratio in enumerate(s.joint_position_step_ratio) if ratio < JAMMED_RATIO]
+    if jammed:
+        cause = f" (in contact at reset: {'; '.join(card.self_contacts_at_reset)})" if card.self_contacts_at_reset else ""
+        lines.append(f"Note: {', '.join(jammed)} barely moves when commanded{cause}, so the arm reaches much less "
+                     "than its joint limits suggest.")
     eef = s.osc_pose_eef_m_per_s
     ratios = s.joint_position_step_ratio
     lines.append(
@@ -295,6 +301,8 @@ def _steps_to_cover(trace: list[float], start: float) -> int:
 
 
 def _gripper_card(env) -> GripperCard:
+    import mujoco
+
     m = env.sim.model._model
     reset_with_seed(env, SEED)
     hand = _Hand(env)
@@ -343,8 +351,6 @@ def _gripper_card(env) -> GripperCard:
         ctrl, rng = m.actuator_ctrlrange[a], m.jnt_range[joint]
         reversed_range |= bool(np.allclose(ctrl, -rng[::-1]) and not np.allclose(ctrl, rng))
     kinds = {int(m.jnt_type[j]) for j in hand.joints}
-    import mujoco
-
     return GripperCard(
         model=type(hand.gripper).__name__,
         joint_kind="slide" if kinds == {int(mujoco.mjtJoint.mjJNT_SLIDE)} else "hinge",
@@ -565,6 +571,24 @@ def _family_card(robot: str, family: Family, low_height: float, control_freq: in
         env.close()
 
 
+def _self_contacts(env) -> list[str]:
+    """Contacts between two geoms of the robot (arm, mount or gripper) right after reset."""
+    m, d = env.sim.model._model, env.sim.data._data
+    root = m.body(env.robots[0].robot_model.root_body).id
+
+    def on_robot(geom: int) -> bool:
+        body = int(m.geom_bodyid[geom])
+        while body > 0 and body != root:
+            body = int(m.body_parentid[body])
+        return body == root
+
+    pairs = set()
+    for contact in d.contact[: d.ncon]:
+        if on_robot(contact.geom1) and on_robot(contact.geom2):
+            pairs.add(" / ".join(sorted((m.geom(contact.geom1).name, m.geom(contact.geom2).name))))
+    return sorted(pairs)
+
+
 def measure_robot_card(robot: str, control_freq: int = 20) -> RobotCard:
     """Measure the card of `robot` from the live model (about a minute or two of simulation per robot)."""
     import mujoco
@@ -585,6 +609,7 @@ def measure_robot_card(robot: str, control_freq: int = 20) -> RobotCard:
                 armature=_r(m.dof_armature[m.jnt_dofadr[j]], 3),
                 reset_rad=_r(q, 2),
             ))
+        contacts = _self_contacts(env)
         gripper = _gripper_card(env)
         eef_speeds, yaw_speed = _osc_speeds(env, control_freq)
         noise = float(arm.initialization_noise["magnitude"])
@@ -600,6 +625,7 @@ def measure_robot_card(robot: str, control_freq: int = 20) -> RobotCard:
         mujoco_version=mujoco.__version__,
         arm_dof=len(joints),
         joints=joints,
+        self_contacts_at_reset=contacts,
         reset_noise_rad=_r(noise, 3),
         gripper=gripper,
         speeds=SpeedCard(
