@@ -120,6 +120,10 @@ def _cm(metres: float) -> str:
     return f"{metres * 100:.1f} cm"
 
 
+def _below(metres: float) -> str:
+    return f"{_cm(metres)} below" if metres >= 0 else f"{_cm(-metres)} above"
+
+
 def _axis_name(vec: list[float], signed: bool = True) -> str:
     """'+z' for a vector within ~25 deg of an axis ('z' when the sign does not matter), else the vector."""
     i = int(np.argmax(np.abs(vec)))
@@ -151,9 +155,9 @@ def summary(card: RobotCard, env: str | None = None) -> str:
     lines.append(
         f"Hand: fingers close along the eef's local {_axis_name(g.finger_axis_in_hand, False)} axis (world "
         f"{_axis_name(g.finger_axis_world_at_reset, False)} at reset), it points along local "
-        f"{_axis_name(g.approach_axis_in_hand)} (world {_axis_name(g.approach_axis_world_at_reset)} at reset); pads span {_cm(-g.pad_span_below_grip_site_m[0])} above "
-        f"to {_cm(g.pad_span_below_grip_site_m[1])} below the grip site, fingertips {_cm(g.fingertip_below_grip_site_m)} "
-        f"below, the palm {_cm(g.hand_underside_above_grip_site_m)} above; hand {_cm(g.hand_length_m)} along the finger "
+        f"{_axis_name(g.approach_axis_in_hand)} (world {_axis_name(g.approach_axis_world_at_reset)} at reset); pads span from {_below(g.pad_span_below_grip_site_m[0])} "
+        f"to {_below(g.pad_span_below_grip_site_m[1])} the grip site, fingertips {_below(g.fingertip_below_grip_site_m)}, "
+        f"the palm {_below(-g.hand_underside_above_grip_site_m)}; hand {_cm(g.hand_length_m)} along the finger "
         f"axis, {_cm(g.hand_width_m)} across.")
     jammed = [card.joints[i].name for i, ratio in enumerate(s.joint_position_step_ratio) if ratio < JAMMED_RATIO]
     if jammed:
