@@ -133,5 +133,5 @@ async def test_write_policy_prompt_carries_the_chosen_robots_card(tmp_path: Path
 @pytest.mark.slow
 @pytest.mark.parametrize("robot", ["Panda", "Sawyer"])
 def test_regenerated_card_matches_the_shipped_one(robot: str) -> None:
-    """About 2 minutes per robot on a loaded 2-core machine (5 env families, 16 reach columns each)."""
+    """About 2.5 minutes per robot on a loaded 2-core machine (measured 140 s Panda, 148 s Sawyer)."""
     assert check_card(robot) == [], f"{robot}'s card drifted; rerun python -m {robot_cards.__name__} --robot {robot}"
