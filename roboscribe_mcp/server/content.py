@@ -1,4 +1,4 @@
-"""The MCP resources (env cards, constraints, reference policies, templates, submissions, runs) and prompts."""
+"""The MCP resources (env cards, robot cards, constraints, reference policies, templates, submissions, runs) and prompts."""
 
 from __future__ import annotations
 
@@ -18,21 +18,21 @@ from mcp.types import INVALID_PARAMS
 from mcp.types import Resource as MCPResource
 from pydantic import Field, ValidationError
 
-from roboscribe_mcp.errors import PolicyFileError, RoboscribeError, UnknownEnv, UnknownEpisode, UnknownRun
-from roboscribe_mcp.models.common import DEFAULT_CONTROLLER, DEFAULT_ROBOT, ControllerName, RobotName
+from roboscribe_mcp.errors import PolicyFileError, RoboscribeError, UnknownEnv, UnknownEpisode, UnknownRobot, UnknownRun
+from roboscribe_mcp.models.common import DEFAULT_CONTROLLER, DEFAULT_ROBOT, SUPPORTED_ROBOTS, ControllerName, RobotName
 from roboscribe_mcp.models.env import EnvCard
 from roboscribe_mcp.models.server import EnvList
 from roboscribe_mcp.server import prompting
 from roboscribe_mcp.server.files import list_submissions, read_submission
 from roboscribe_mcp.server.settings import ServerSettings
 from roboscribe_mcp.server.state import state
-from roboscribe_mcp.sim import registry
+from roboscribe_mcp.sim import registry, robot_cards
 from roboscribe_mcp.sim.requests import explain
 
 PYTHON = "text/x-python"
 _RUN_ID_RE = re.compile(r"^\d{8}-\d{6}-[0-9a-f]{6}$")
 # Errors that mean "no such resource" (-32602); any other deliberate error is a resource error (-32603).
-_NOT_FOUND = (UnknownEnv, UnknownRun, UnknownEpisode, PolicyFileError)
+_NOT_FOUND = (UnknownEnv, UnknownRobot, UnknownRun, UnknownEpisode, PolicyFileError)
 
 
 def _resource(fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -59,6 +59,11 @@ def envs() -> str:
 def env_card(env: str) -> str:
     """The env card: goal, success criterion, observation keys with units, fixed geometry and pitfalls (JSON)."""
     return registry.get_card(env).model_dump_json(indent=1)
+
+
+def robot_card(robot: str) -> str:
+    """The robot card: joints, gripper sign, gap and timing, hand geometry, achieved speeds, reachable workspace (JSON)."""
+    return robot_cards.load_robot_card(robot).model_dump_json(indent=1)
 
 
 def constraints() -> str:
@@ -118,6 +123,7 @@ async def episode_video(run_id: str, episode: str, ctx: Context) -> bytes:
 _RESOURCES = (
     ("roboscribe://envs", envs, "application/json"),
     ("roboscribe://envs/{env}", env_card, "application/json"),
+    ("roboscribe://robots/{robot}", robot_card, "application/json"),
     ("roboscribe://constraints", constraints, "text/markdown"),
     ("roboscribe://reference/{name}", reference_policy, PYTHON),
     ("roboscribe://templates/{name}", policy_template, PYTHON),
@@ -140,6 +146,10 @@ def concrete_resources(settings: ServerSettings) -> list[MCPResource]:
                     mime_type="application/json")
         for e in registry.list_envs()
     ]
+    for robot in SUPPORTED_ROBOTS:
+        out.append(MCPResource(uri=f"roboscribe://robots/{robot}", name=f"robot card {robot}",
+                               description=f"{robot}: measured joints, gripper, hand geometry, speeds and reach",
+                               mime_type="application/json"))
     for stem, path in prompting.py_files("policies").items():
         out.append(MCPResource(uri=f"roboscribe://reference/{stem}", name=f"reference policy {stem}",
                                description=_first_line(path), mime_type=PYTHON))
