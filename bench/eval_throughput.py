@@ -28,7 +28,7 @@ from roboscribe_mcp.models import EnvConfig  # noqa: E402
 from roboscribe_mcp.models.eval import EvalRequest  # noqa: E402
 from roboscribe_mcp.paths import resources_dir  # noqa: E402
 from roboscribe_mcp.sim.engine import Engine  # noqa: E402
-from roboscribe_mcp.sim.envs import make_env, reset_with_seed  # noqa: E402
+from roboscribe_mcp.sim.worker.envs import make_env, reset_with_seed  # noqa: E402
 from roboscribe_mcp.sim.policy_files import load_policy_file  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent

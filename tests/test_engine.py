@@ -106,8 +106,8 @@ def test_same_seeds_give_the_same_initial_states_and_outcomes_with_one_and_two_w
 def test_a_simulation_that_blows_up_is_unstable_and_never_a_success(monkeypatch, tmp_path):
     import os
 
-    from roboscribe_mcp.sim import envs
-    from roboscribe_mcp.sim.worker import EpisodeTask, PipeFlag, Worker
+    from roboscribe_mcp.sim.worker import envs
+    from roboscribe_mcp.sim.worker.process import EpisodeTask, PipeFlag, Worker
 
     real_reset = envs.reset_with_seed
 

@@ -12,7 +12,7 @@ import pytest
 from roboscribe_mcp.models import EnvConfig
 from roboscribe_mcp.models.eval import EvalRequest, PolicySource
 from roboscribe_mcp.sim.engine import Engine
-from roboscribe_mcp.sim.sandbox import SandboxLimits, level_from_report, level_note
+from roboscribe_mcp.sim.sandbox.handle import SandboxLimits, level_from_report, level_note
 from tests.conftest import policy_code
 
 SECRET = "sk-test-do-not-leak-4242"
@@ -180,8 +180,8 @@ def test_closing_the_engine_leaves_no_sandbox_behind(tmp_path):
 
 
 def _sandboxes_of(engine: Engine) -> list[int]:
-    return [pid for pid in _descendants(engine.worker_pids()) if "sandbox_main.py" in _cmdline(pid)]
+    return [pid for pid in _descendants(engine.worker_pids()) if "sandbox/child.py" in _cmdline(pid)]
 
 
 def _alive(pids: list[int]) -> list[int]:
-    return [pid for pid in pids if "sandbox_main.py" in _cmdline(pid)]
+    return [pid for pid in pids if "sandbox/child.py" in _cmdline(pid)]

@@ -18,7 +18,7 @@ from roboscribe_mcp.errors import ConfigError, IntrospectionError, UnknownEnv
 from roboscribe_mcp.sim.introspect import cache_key, introspect
 from roboscribe_mcp.sim.pool import WorkerPool
 from roboscribe_mcp.sim.registry import get_card
-from roboscribe_mcp.sim.sandbox import SandboxLimits
+from roboscribe_mcp.sim.sandbox.handle import SandboxLimits
 
 REPO = Path(roboscribe_mcp.__file__).resolve().parent.parent
 # A fresh interpreter, so "mujoco was never imported" means something (pytest may have imported it).

@@ -10,7 +10,7 @@ import pytest
 from roboscribe_mcp.errors import BadFrameRequest
 from roboscribe_mcp.models.eval import EpisodeResult
 from roboscribe_mcp.sim.media import MAX_FRAMES, check_frames, contact_sheet, step_caption
-from roboscribe_mcp.sim.worker import FOCUS_DISTANCE_M, Trace, _aim
+from roboscribe_mcp.sim.worker.process import FOCUS_DISTANCE_M, Trace, _aim
 
 
 def test_chosen_steps_are_sorted_without_repeats() -> None:

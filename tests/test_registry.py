@@ -123,7 +123,7 @@ def test_detect_env_returns_nothing_for_an_unrelated_request():
 @pytest.fixture(scope="module")
 def live():
     """Envs made on demand and kept for the module, since each make costs about a second."""
-    from roboscribe_mcp.sim.envs import make_env, reset_with_seed
+    from roboscribe_mcp.sim.worker.envs import make_env, reset_with_seed
 
     made = {}
 

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from roboscribe_mcp.models.common import EnvConfig
-from roboscribe_mcp.sim import envs
-from roboscribe_mcp.sim.worker import MAX_WARM_ENVS, Worker
+from roboscribe_mcp.sim.worker import envs
+from roboscribe_mcp.sim.worker.process import MAX_WARM_ENVS, Worker
 
 pytestmark = pytest.mark.slow
 
@@ -32,7 +32,7 @@ _FRESH = """
 import sys
 import numpy as np
 from roboscribe_mcp.models.common import EnvConfig
-from roboscribe_mcp.sim.worker import Worker
+from roboscribe_mcp.sim.worker.process import Worker
 from tests.test_render import actions_for
 cfg = EnvConfig.model_validate_json(sys.argv[1])
 worker = Worker(None)

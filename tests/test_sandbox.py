@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from roboscribe_mcp.sim.sandbox import Sandbox, SandboxLimits
+from roboscribe_mcp.sim.sandbox.handle import Sandbox, SandboxLimits
 
 POLICY = """import numpy as np
 def get_action(obs):

@@ -27,9 +27,9 @@ from roboscribe_mcp.sim.media import check_frames, contact_sheet, step_caption
 from roboscribe_mcp.sim.pool import WorkerHandle, WorkerPool
 from roboscribe_mcp.sim.registry import get_card
 from roboscribe_mcp.sim.runs import DEFAULT_MAX_AGE_S, DEFAULT_MAX_BYTES, RunStore, atomic_target, new_run_id, write_atomic
-from roboscribe_mcp.sim.sandbox import SandboxLimits
+from roboscribe_mcp.sim.sandbox.handle import SandboxLimits
 from roboscribe_mcp.sim.trace import Trace
-from roboscribe_mcp.sim.worker import EpisodeRun, EpisodeTask
+from roboscribe_mcp.sim.worker.process import EpisodeRun, EpisodeTask
 
 _OPEN_ENGINES: "weakref.WeakSet[Engine]" = weakref.WeakSet()
 

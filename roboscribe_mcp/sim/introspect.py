@@ -36,7 +36,7 @@ from roboscribe_mcp.sim.pool import WorkerPool
 from roboscribe_mcp.sim.registry import get_card
 from roboscribe_mcp.sim.requests import env_config
 from roboscribe_mcp.sim.runs import write_atomic
-from roboscribe_mcp.sim.sandbox import SandboxLimits
+from roboscribe_mcp.sim.sandbox.handle import SandboxLimits
 
 # Bump when the Introspection model or what the child collects changes, so old cache files are ignored.
 CACHE_FORMAT = 1
@@ -147,7 +147,7 @@ def collect_reply(cfg: dict[str, Any], two_arm: bool) -> tuple[str, Any]:
 
 
 def _collect(cfg: EnvConfig, two_arm: bool) -> dict[str, Any]:
-    from roboscribe_mcp.sim.envs import env_kwargs, make_env, quiet_robosuite, reset_with_seed
+    from roboscribe_mcp.sim.worker.envs import env_kwargs, make_env, quiet_robosuite, reset_with_seed
 
     quiet_robosuite()
     import mujoco

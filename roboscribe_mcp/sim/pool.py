@@ -25,7 +25,7 @@ from typing import Any
 
 from roboscribe_mcp.errors import EngineError, WorkerFailed
 from roboscribe_mcp.paths import cache_dir
-from roboscribe_mcp.sim.sandbox import SandboxLimits
+from roboscribe_mcp.sim.sandbox.handle import SandboxLimits
 
 WORKER_START_TIMEOUT_S = 120.0
 # A newcomer may go this many rounds of the pool (rounds x workers episodes) ahead of the jobs in flight.

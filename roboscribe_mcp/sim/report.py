@@ -13,7 +13,7 @@ from roboscribe_mcp import __version__
 from roboscribe_mcp.models.env import EnvCard
 from roboscribe_mcp.models.eval import EpisodeResult, EvalReport, EvalRequest, PolicySource, SandboxLevel
 from roboscribe_mcp.sim import diagnostics
-from roboscribe_mcp.sim.sandbox import level_note
+from roboscribe_mcp.sim.sandbox.handle import level_note
 from roboscribe_mcp.sim.trace import Trace
 
 

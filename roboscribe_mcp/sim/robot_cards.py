@@ -39,7 +39,7 @@ from roboscribe_mcp.models.robot import (
     SpeedCard,
 )
 from roboscribe_mcp.paths import resources_dir
-from roboscribe_mcp.sim.envs import make_env, reset_with_seed
+from roboscribe_mcp.sim.worker.envs import make_env, reset_with_seed
 
 SEED = 0
 GRIP_HOLD_STEPS = 150  # the slowest gripper (Jaco) needs up to ~100 steps to close

@@ -33,7 +33,7 @@ _FLAT_KINDS = {"f": 8, "b": 1, "i": 4, "u": 4}
 # How long receive_action polls for the policy's reply before it blocks (see Sandbox._fill): about one
 # reply's time, so most replies skip the sleep and wake-up; it yields, so it never holds the sandbox's core.
 SPIN_SECONDS = 300e-6
-_SANDBOX_MAIN = Path(__file__).with_name("sandbox_main.py")
+_SANDBOX_MAIN = Path(__file__).with_name("child.py")
 # Variables a policy may legitimately want; everything else (API keys, tokens) stays out of its environment.
 _ENV_PASSTHROUGH = ("PATH", "LANG", "LC_ALL", "TZ", "MUJOCO_GL", "PYOPENGL_PLATFORM", "OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE")
 
@@ -395,7 +395,7 @@ def _frame(body: bytes) -> bytes:
 
 
 def level_from_report(levels: dict) -> SandboxLevel:
-    """The sandbox level as the policy process measured it (see sandbox_main.check_own_state); unknown is off."""
+    """The sandbox level as the policy process measured it (see sandbox.child.check_own_state); unknown is off."""
     processes = levels.get("processes") if isinstance(levels.get("processes"), dict) else {}
     cap = processes.get("cap")
     network = levels.get("network")

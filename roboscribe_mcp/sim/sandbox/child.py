@@ -1,6 +1,6 @@
 """The policy sandbox: an untrusted child that loads one policy file and answers observations with actions.
 
-Run as a script (`python -I sandbox_main.py CONFIG_JSON`), never imported by the trusted side, so it needs
+Run as a script (`python -I child.py CONFIG_JSON`), never imported by the trusted side, so it needs
 nothing but the standard library and numpy. It confines itself before it loads the policy: it joins the
 pids cgroup the trusted side made for it (a cap on its processes), sets resource limits, leaves root for
 an unprivileged uid, enters new user/network/PID namespaces where the kernel allows (the policy becomes

@@ -23,7 +23,7 @@ import numpy as np
 from roboscribe_mcp.models.common import EnvConfig
 from roboscribe_mcp.models.eval import EpisodeResult, Outcome, SandboxLevel
 from roboscribe_mcp.sim import scene
-from roboscribe_mcp.sim.sandbox import PolicyFailed, Sandbox, SandboxDied, SandboxLimits, SandboxTimeout, level_from_report
+from roboscribe_mcp.sim.sandbox.handle import PolicyFailed, Sandbox, SandboxDied, SandboxLimits, SandboxTimeout, level_from_report
 from roboscribe_mcp.sim.trace import Trace
 
 MAX_WARM_ENVS = 4
@@ -167,7 +167,7 @@ class _Episode:
     """One episode in progress: each step is act, validate, clip, step, record; an ending stops it."""
 
     def __init__(self, task: EpisodeTask, env, sandbox: Sandbox, facts, cancel, on_progress: ProgressFn | None) -> None:
-        from roboscribe_mcp.sim.envs import reset_with_seed
+        from roboscribe_mcp.sim.worker.envs import reset_with_seed
 
         self.task, self.env, self.sandbox, self.facts, self.cancel = task, env, sandbox, facts, cancel
         self.on_progress = on_progress
@@ -300,7 +300,7 @@ class Worker:
     # environments
     def env_for(self, cfg: EnvConfig, offscreen: bool = False):
         """The warm env for `cfg` (with an offscreen renderer when asked), made on first use; LRU beyond MAX_WARM_ENVS."""
-        from roboscribe_mcp.sim.envs import make_env
+        from roboscribe_mcp.sim.worker.envs import make_env
 
         key = (cfg, offscreen)
         env = self.envs.get(key)
@@ -407,7 +407,7 @@ class Worker:
         The reply has "frames" and "success", or only "refused" with a message naming the valid choices when the
         camera or focus is not in this scene.
         """
-        from roboscribe_mcp.sim.envs import HARD_RESET_ENVS, reset_with_seed
+        from roboscribe_mcp.sim.worker.envs import HARD_RESET_ENVS, reset_with_seed
 
         env = self.env_for(cfg, offscreen=True)
         cameras = list(env.sim.model.camera_names)
@@ -551,7 +551,7 @@ class PipeFlag:
 
 def serve(conn_in: Connection, conn_out: Connection, cancel: PipeFlag) -> None:
     """Serve the pool's requests until told to stop or the pool goes away."""
-    from roboscribe_mcp.sim.envs import quiet_robosuite
+    from roboscribe_mcp.sim.worker.envs import quiet_robosuite
     from roboscribe_mcp.sim.introspect import collect_reply
 
     worker = Worker(cancel)
@@ -597,12 +597,3 @@ def main(argv: list[str]) -> None:
     in_fd, out_fd, cancel_fd = (int(x) for x in argv[:3])
     serve(Connection(in_fd, writable=False), Connection(out_fd, readable=False), PipeFlag(cancel_fd))
 
-
-if __name__ == "__main__":
-    # Nothing a worker (robosuite, MuJoCo, a renderer) prints may reach the MCP stdio stream.
-    os.dup2(2, 1)
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    # Run the module under its real name, so what it pickles (EpisodeRun) unpickles in the engine.
-    from roboscribe_mcp.sim.worker import main as _main
-
-    _main(sys.argv[1:])
