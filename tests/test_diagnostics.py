@@ -277,3 +277,80 @@ def test_output_limit_is_bounded_and_reported_with_the_other_settings():
     request = EvalRequest(config=EnvConfig(env="Lift"), success_hold=5, output_limit=20000)
     assert request.settings().model_dump() == {"success_hold": 5, "step_timeout_s": 2.0, "import_timeout_s": 30.0,
                                                "episode_timeout_s": 300.0, "output_limit": 20000}
+
+
+def _robot_trace(n: int = 200) -> Trace:
+    """A reach that never gets there, with the robot-side series the worker records."""
+    trace = _trace(np.tile([0, 0, 1.0], (n, 1)), np.tile([0.3, 0, 0.8], (n, 1)), ["reach"] * n)
+    trace.joint_names = ["robot0_joint1", "robot0_joint4"]
+    trace.joint_range = np.array([[-2.9, 2.9], [-3.07, -0.07]])
+    trace.joint_pos = np.zeros((n, 2))
+    trace.joint_pos[:, 0] = np.linspace(0.0, 0.5, n)
+    trace.joint_pos[:, 1] = -1.5
+    trace.eef_cmd = np.zeros((n, 3))
+    trace.eef_achieved = np.tile([0.002, 0.0, 0.0], (n, 1))
+    trace.gripper_cmd = np.full(n, -1.0)
+    return trace
+
+
+def test_a_joint_held_at_its_limit_is_named_with_how_long_and_from_when():
+    trace = _robot_trace()
+    trace.joint_pos[80:, 1] = -0.075
+    cls, evidence, _ = diagnostics.classify(_failed(trace), trace, horizon=200)
+    assert cls == "never_reached"
+    assert "robot: robot0_joint4 at its upper limit (-0.070 rad) for 120 steps from step 80 to the end" in evidence
+
+
+def test_a_joint_that_never_moved_while_others_did_is_named():
+    trace = _robot_trace()
+    trace.joint_pos[:, 1] = -1.5 + 1e-4 * np.sin(np.arange(200))
+    text = [t for _, t in diagnostics.robot_findings(trace)]
+    assert text == ["robot0_joint4 never moved (within 0.0002 rad over 200 steps) while other joints did"]
+
+
+def test_an_eef_that_stalls_while_commanded_gives_the_motion_and_the_command():
+    trace = _robot_trace()
+    trace.eef_cmd[100:180] = [0.05, 0.0, 0.0]
+    trace.eef_achieved[100:180] = [0.000005, 0.0, 0.0]
+    findings = diagnostics.eef_stall_findings(trace)
+    assert findings == [(100, "from step 100 the eef moved 0.4 mm in 80 steps while commanded 5.0 cm per step (mean "
+                              "of the action's dx, dy, dz times the controller's output_max)")]
+
+
+def test_a_close_command_the_fingers_do_not_follow_is_reported_in_metres():
+    trace = _robot_trace()
+    trace.gripper_cmd[50:] = 1.0
+    trace.gripper[:] = 0.08
+    trace.gripper[50:] = np.linspace(0.08, 0.079, 150)
+    findings = diagnostics.gripper_close_findings(trace)
+    assert findings and findings[0][0] == 50
+    assert "commanded closed from step 50 for 150 steps but the finger gap went from 0.080 m to 0.080 m" in findings[0][1]
+
+
+def test_a_close_command_on_an_object_already_held_is_not_a_finding():
+    trace = _robot_trace()
+    trace.gripper_cmd[50:] = 1.0
+    trace.gripper[:50] = 0.08
+    trace.gripper[50:60] = np.linspace(0.08, 0.04, 10)
+    trace.gripper[60:] = 0.04  # closed on the cube, and kept closed while carrying it
+    assert diagnostics.gripper_close_findings(trace) == []
+
+
+def test_evidence_gives_the_finger_gap_with_its_unit():
+    n = 60
+    obj = np.tile([0.0, 0, 0.8], (n, 1))
+    trace = _trace(np.linspace([0, 0, 1.0], [0, 0, 0.8], n), obj, ["reach"] * 20 + ["grasp"] * 10 + ["lift"] * 30,
+                   gripper=np.full(n, 0.041))
+    _, evidence, _ = diagnostics.classify(_failed(trace), trace, horizon=400)
+    assert "(finger gap 0.041 m)" in evidence and "opening" not in evidence
+    trace.gripper_unit = "fraction open"
+    _, evidence, _ = diagnostics.classify(_failed(trace), trace, horizon=400)
+    assert "(finger gap 0.041 (fraction open))" in evidence
+
+
+def test_a_diagnosis_with_failures_points_to_the_episode_trace():
+    results = [EpisodeResult(index=0, seed=0, success=False, outcome="horizon", steps=5, failure_class="timed_out",
+                             evidence="e")]
+    text = diagnostics.diagnosis_text(env="Lift", run_id="r1", results=results, succeeded=0, interval=(0, 0.8),
+                                      stats=[], clusters=diagnostics.failure_clusters(results), sandbox_note="s")
+    assert "call get_episode_trace(run_id='r1', episode=0)" in text

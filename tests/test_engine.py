@@ -113,7 +113,7 @@ def test_a_simulation_that_blows_up_is_unstable_and_never_a_success(monkeypatch,
 
     def exploding_reset(env, seed):
         obs = real_reset(env, seed)
-        env.sim.data.qvel[:] = 1e12  # what a diverging contact does to the state, a step early
+        env.sim.data.qvel[3] = 1e12  # what a diverging joint does to the state, a step early: the Panda's elbow
         return obs
 
     monkeypatch.setattr(envs, "reset_with_seed", exploding_reset)
@@ -132,6 +132,7 @@ def test_a_simulation_that_blows_up_is_unstable_and_never_a_success(monkeypatch,
         os.close(write_fd)
     assert result.outcome == "unstable" and not result.success
     assert "unstable" in result.error and result.failure_step == 0
+    assert "joint 'robot0_joint4' (body 'robot0_link4') was running away" in result.error, result.error
 
 
 @pytest.mark.slow

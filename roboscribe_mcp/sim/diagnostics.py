@@ -13,7 +13,7 @@ import numpy as np
 
 from roboscribe_mcp.models.env import EnvCard, TraceObject
 from roboscribe_mcp.models.eval import OUTPUT_LIMIT_MAX, EpisodeResult, FailureCluster, PhaseSpan, PhaseStat
-from roboscribe_mcp.sim.trace import Trace
+from roboscribe_mcp.sim.trace import LEGACY_GRIPPER_UNIT, Trace
 
 REACH_M = 0.05
 MOVED_M = 0.01
@@ -27,6 +27,18 @@ STALL_FRACTION = 0.02
 STALL_MIN_STEPS = 20
 COMMANDED_MOTION = 0.05
 JOINT_LIMIT_FRACTION = 0.02
+# Robot-side findings: a joint at a limit (or a stall) this long is a cause worth naming.
+ROBOT_MIN_STEPS = 20
+# A joint whose whole-episode range stays below this never moved (encoder noise is far smaller).
+NEVER_MOVED_RAD = 0.002
+# The eef "stalls while commanded" when it achieves under this share of a commanded step at least this long.
+EEF_CMD_MIN_M = 0.005
+EEF_STALL_SHARE = 0.1
+# After a close command starts, the finger gap should shrink this much within this many steps.
+GRIP_WINDOW = 10
+GRIP_SHRINK_M = 0.002
+GRIP_SHRINK_FRACTION = 0.05
+MAX_ROBOT_FINDINGS = 3
 MAX_DIAGNOSIS_CHARS = 6000
 OUTPUT_EXCERPT_CHARS = 300
 CLUSTER_EVIDENCE_CHARS = 800
@@ -224,10 +236,10 @@ def _eef_stall_note(trace: Trace, start: int) -> str:
 
 def _robot_note(trace: Trace, t: int) -> str:
     """Joints at their limits at step t, once the trace records joint positions and ranges (optional columns)."""
-    joints, ranges = getattr(trace, "joint_pos", None), getattr(trace, "joint_range", None)
+    joints, ranges = trace.joint_pos, trace.joint_range
     if joints is None or ranges is None or joints.shape[0] <= t:
         return ""
-    names = getattr(trace, "joint_names", None) or [f"joint {i}" for i in range(joints.shape[1])]
+    names = _joint_names(trace)
     low, high = np.asarray(ranges)[:, 0], np.asarray(ranges)[:, 1]
     margin = JOINT_LIMIT_FRACTION * (high - low)
     at_limit = [i for i in range(joints.shape[1]) if joints[t, i] <= low[i] + margin[i] or joints[t, i] >= high[i] - margin[i]]
@@ -276,7 +288,7 @@ def _stuck_evidence(trace: Trace, last: PhaseSpan, focus: _Focus) -> str:
     if focus.held is not None:
         notes.append(f"{spec.grasped_probe} {focus.held[last.start]:.0f} at step {last.start}, {focus.held[-1]:.0f} at the end")
     notes.append(f"the gripper was {focus.gaps[last.start]:.3f} m from {_where(spec)} at step {last.start} and "
-                 f"{focus.gaps[-1]:.3f} m at the end, gripper opening {trace.gripper[-1]:.3f}")
+                 f"{focus.gaps[-1]:.3f} m at the end, {gap_text(trace, -1)}")
     return "; ".join(notes)
 
 
@@ -286,7 +298,8 @@ def classify(result: EpisodeResult, trace: Trace | None, horizon: int,
 
     The evidence is about the object the failing phase works on (see target_object), measured to where it can
     be held (the card's grasp_z and grasp_radius), with its progress probes at the failure point. Without a
-    card every traced object counts as graspable and is measured to its obs position.
+    card every traced object counts as graspable and is measured to its obs position. The robot-side causes
+    the trace shows (see robot_findings) follow, after "robot:".
     """
     if result.success:
         return None, None, None
@@ -297,6 +310,14 @@ def classify(result: EpisodeResult, trace: Trace | None, horizon: int,
         return _OUTCOME_CLASS[result.outcome], evidence, result.failure_step
     if trace is None or trace.actions.shape[0] == 0:
         return "timed_out", "the episode ran no steps", 0
+    cls, evidence, step = _classify_trace(trace, horizon, card)
+    findings = robot_findings(trace)
+    if findings:
+        evidence += "; robot: " + "; ".join(text for _, text in findings)
+    return cls, evidence, step
+
+
+def _classify_trace(trace: Trace, horizon: int, card: EnvCard | None) -> tuple[str, str, int]:
     spans = phase_spans(trace)
     phased = _declares_phases(spans)
     last = spans[-1]
@@ -334,14 +355,14 @@ def classify(result: EpisodeResult, trace: Trace | None, horizon: int,
     if rise[peak] > LIFTED_M and rise[-1] < rise[peak] - LIFTED_M and gaps[-1] > REACH_M:
         fall = peak + int(np.argmax(rise[peak:] < rise[peak] - LIFTED_M))
         return ("dropped",
-                f"{name} rose {rise[peak]:.3f} m by step {peak}, then fell from step {fall} (gripper opening "
-                f"{trace.gripper[fall]:.3f}, phase {trace.phase_names[trace.phase_ids[fall]]!r}); "
+                f"{name} rose {rise[peak]:.3f} m by step {peak}, then fell from step {fall} ("
+                f"{gap_text(trace, fall)}, phase {trace.phase_names[trace.phase_ids[fall]]!r}); "
                 f"{_where_it_ended(spec, positions, gaps)}{phase_note}", fall)
     if moved.max() < MOVED_M:
         never_held = f"; {spec.grasped_probe} never read 1" if held is not None and held.max(initial=0.0) < 0.5 else ""
         return ("grasp_missed",
-                f"the gripper reached {gaps[closest]:.3f} m from {_where(spec)} at step {closest} (opening "
-                f"{trace.gripper[closest]:.3f}) but {name} never moved more than {moved.max():.3f} m{never_held}; "
+                f"the gripper reached {gaps[closest]:.3f} m from {_where(spec)} at step {closest} ("
+                f"{gap_text(trace, closest)}) but {name} never moved more than {moved.max():.3f} m{never_held}; "
                 f"working on {focus.about}{phase_note}", closest)
     progress = _progress_note(trace, spec, last.start if phased else 0)
     if moved[-1] > LIFTED_M:
@@ -350,6 +371,115 @@ def classify(result: EpisodeResult, trace: Trace | None, horizon: int,
                 f"criterion{'; ' + progress if progress else _probe_note(trace, len(positions) - 1)}{phase_note}", len(positions) - 1)
     return ("timed_out", f"reached the horizon ({horizon} steps) without success, working on {focus.about}"
             f"{'; ' + progress if progress else _probe_note(trace, horizon - 1)}{phase_note}", horizon - 1)
+
+
+def gap_text(trace: Trace, t: int) -> str:
+    """'finger gap 0.041 m' (or its open fraction for a gripper without finger pads) at step t."""
+    value = float(trace.gripper[t])
+    if trace.gripper_unit == "m":
+        return f"finger gap {value:.3f} m"
+    return f"finger gap {value:.3f} ({trace.gripper_unit})"
+
+
+def _joint_names(trace: Trace) -> list[str]:
+    n = trace.joint_pos.shape[1] if trace.joint_pos is not None else 0
+    return list(trace.joint_names or [f"joint {i}" for i in range(n)])
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(start, length) of each run of True in a boolean series."""
+    if not mask.size:
+        return []
+    edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    return [(int(a), int(b - a)) for a, b in zip(starts, ends)]
+
+
+def _longest(mask: np.ndarray) -> tuple[int, int] | None:
+    runs = _runs(mask)
+    return max(runs, key=lambda r: r[1]) if runs else None
+
+
+def joint_limit_findings(trace: Trace) -> list[tuple[int, str]]:
+    """'robot0_joint4 at its upper limit (-0.070 rad) for 612 steps from step 880', one per joint, longest first."""
+    joints, ranges = trace.joint_pos, trace.joint_range
+    if joints is None or ranges is None:
+        return []
+    names = _joint_names(trace)
+    out = []
+    for i in range(joints.shape[1]):
+        low, high = float(ranges[i, 0]), float(ranges[i, 1])
+        if not (np.isfinite(low) and np.isfinite(high)):
+            continue
+        margin = JOINT_LIMIT_FRACTION * (high - low)
+        for side, limit, mask in (("lower", low, joints[:, i] <= low + margin), ("upper", high, joints[:, i] >= high - margin)):
+            run = _longest(mask)
+            if run and run[1] >= ROBOT_MIN_STEPS:
+                start, length = run
+                end = "to the end" if start + length == joints.shape[0] else f"to step {start + length}"
+                out.append((length, start, f"{names[i]} at its {side} limit ({limit:.3f} rad) for {length} steps from "
+                                           f"step {start} {end}"))
+    return [(start, text) for _, start, text in sorted(out, key=lambda o: -o[0])]
+
+
+def never_moved_findings(trace: Trace) -> list[tuple[int, str]]:
+    """'robot0_right_j0 never moved (within 0.0004 rad over 500 steps)' for joints still while others moved."""
+    joints = trace.joint_pos
+    if joints is None or joints.shape[0] < ROBOT_MIN_STEPS:
+        return []
+    spread = np.ptp(joints, axis=0)
+    if spread.max(initial=0.0) < NEVER_MOVED_RAD:
+        return []  # nothing moved at all: an idle policy, said elsewhere
+    names = _joint_names(trace)
+    return [(0, f"{names[i]} never moved (within {spread[i]:.4f} rad over {joints.shape[0]} steps) while other joints did")
+            for i in np.flatnonzero(spread < NEVER_MOVED_RAD)]
+
+
+def eef_stall_findings(trace: Trace) -> list[tuple[int, str]]:
+    """'from step 120 the eef moved 0.4 mm in 80 steps while commanded 5.0 cm per step'."""
+    if trace.eef_cmd is None or trace.eef_achieved is None:
+        return []
+    commanded = np.linalg.norm(trace.eef_cmd, axis=1)
+    achieved = np.linalg.norm(trace.eef_achieved, axis=1)
+    run = _longest((commanded > EEF_CMD_MIN_M) & (achieved < EEF_STALL_SHARE * commanded))
+    if not run or run[1] < ROBOT_MIN_STEPS:
+        return []
+    start, length = run
+    moved = float(np.linalg.norm(trace.eef_achieved[start:start + length].sum(axis=0)))
+    mean_cmd = float(commanded[start:start + length].mean())
+    return [(start, f"from step {start} the eef moved {moved * 1000:.1f} mm in {length} steps while commanded "
+                    f"{mean_cmd * 100:.1f} cm per step (mean of the action's dx, dy, dz times the controller's output_max)")]
+
+
+def gripper_close_findings(trace: Trace) -> list[tuple[int, str]]:
+    """'the gripper was commanded closed at step 40 but the finger gap went from 0.080 m to 0.079 m in 10 steps'."""
+    if trace.gripper_cmd is None or trace.gripper_unit == LEGACY_GRIPPER_UNIT:
+        return []
+    closing = trace.gripper_cmd > 0
+    metres = trace.gripper_unit == "m"
+    shrink = GRIP_SHRINK_M if metres else GRIP_SHRINK_FRACTION
+    unit = " m" if metres else f" ({trace.gripper_unit})"
+    for start, length in _runs(closing):
+        end = start + min(length, GRIP_WINDOW)
+        if length < GRIP_WINDOW or end >= trace.gripper.size:
+            continue
+        before, after = float(trace.gripper[start]), float(trace.gripper[end])
+        if before > shrink and after > before - shrink:
+            return [(start, f"the gripper was commanded closed from step {start} for {length} steps but the finger gap "
+                            f"went from {before:.3f}{unit} to {after:.3f}{unit} in {end - start} steps: the fingers did "
+                            "not close")]
+    return []
+
+
+def robot_findings(trace: Trace) -> list[tuple[int, str]]:
+    """(step, text) of the robot-side causes a trace shows, at most MAX_ROBOT_FINDINGS, in order of step.
+
+    Joints at a limit, joints that never moved, the eef stalled while commanded to move, and a close command
+    the fingers did not follow. Traces without the robot-side series give none.
+    """
+    found = (joint_limit_findings(trace)[:2] + never_moved_findings(trace)[:1] + eef_stall_findings(trace)
+             + gripper_close_findings(trace))
+    return sorted(found[:MAX_ROBOT_FINDINGS], key=lambda f: f[0])
 
 
 def _fmt(vec: np.ndarray) -> str:
@@ -468,7 +598,9 @@ def diagnosis_text(
                 transition = f"; never made the transition {c.phase!r} -> {sequence[sequence.index(c.phase) + 1]!r}"
             lines.append(f"- {c.failure_class} x{c.count} (phase {c.phase!r}, seeds {seeds}){transition}: {c.evidence[:CLUSTER_EVIDENCE_CHARS]}")
         first = next(ep for ep in results if not ep.success)
-        lines.append(f"Frames of a failure: call show_episode(run_id={run_id!r}, episode={first.index}).")
+        lines.append(f"Frames of a failure: call show_episode(run_id={run_id!r}, episode={first.index}). Its per-step "
+                     f"series (joints against their limits, finger gap, commanded vs achieved eef motion, contacts): "
+                     f"call get_episode_trace(run_id={run_id!r}, episode={first.index}).")
     clipped = sum(ep.clipped_actions for ep in results)
     if clipped:
         lines.append(f"{clipped} actions were outside the action limits and were clipped to [-1, 1]; scale the command down.")

@@ -22,7 +22,7 @@ import numpy as np
 
 from roboscribe_mcp.models.common import EnvConfig
 from roboscribe_mcp.models.eval import EpisodeResult, Outcome, SandboxLevel
-from roboscribe_mcp.sim import scene
+from roboscribe_mcp.sim import robot_signals, scene
 from roboscribe_mcp.sim.sandbox import PolicyFailed, Sandbox, SandboxDied, SandboxLimits, SandboxTimeout
 from roboscribe_mcp.sim.trace import Trace
 
@@ -30,9 +30,6 @@ MAX_WARM_ENVS = 4
 # Sandboxes kept loaded per worker, one per evaluation: the fair scheduler interleaves evaluations.
 MAX_WARM_SANDBOXES = 3
 PROGRESS_EVERY_S = 0.5
-# MuJoCo resets the state itself on these (mjWARN_BADQACC etc.); any increase during an episode means the
-# simulation went unstable, so the rest of the episode is not physics any more.
-_UNSTABLE_WARNINGS = ("mjWARN_BADQACC", "mjWARN_BADQVEL", "mjWARN_BADQPOS")
 
 ProgressFn = Callable[[int, "str | None"], None]
 
@@ -101,8 +98,14 @@ def trace_object_keys(env_name: str, obs: dict) -> list[tuple[str, str]]:
     return [(k[: -len("_pos")], k) for k in keys]
 
 
+# Robot-scene contact pairs kept per change, and changes kept per episode: enough to see what touched what.
+CONTACT_PAIRS_KEPT = 4
+CONTACT_CHANGES_KEPT = 400
+
+
 class _Recorder:
-    def __init__(self, horizon: int, adim: int, objects: list[tuple[str, str]], probes) -> None:
+    def __init__(self, horizon: int, adim: int, objects: list[tuple[str, str]], probes,
+                 tables: robot_signals.RobotTables) -> None:
         self.actions = np.zeros((horizon, adim))
         self.eef_pos = np.zeros((horizon, 3))
         self.eef_quat = np.zeros((horizon, 4))
@@ -115,6 +118,17 @@ class _Recorder:
         self.objects = {name: np.zeros((horizon, 3)) for name, _ in objects}
         self.probe_fns = probes
         self.probes = {p.name: np.zeros(horizon) for p in probes}
+        self.tables = tables
+        n = len(tables.joint_names)
+        self.joint_pos = np.zeros((horizon, n))
+        self.joint_vel = np.zeros((horizon, n))
+        self.eef_cmd = np.zeros((horizon, 3)) if tables.cmd_scale is not None else None
+        self.eef_achieved = np.zeros((horizon, 3))
+        self.gripper_cmd = np.zeros(horizon)
+        self.contact_count = np.zeros(horizon, dtype=np.int16)
+        self.contact_steps: list[int] = []
+        self.contact_pairs: list[np.ndarray] = []
+        self._last_pairs: bytes | None = None
 
     def phase_id(self, phase: str | None) -> int:
         name = phase if phase is not None else "-"
@@ -128,21 +142,48 @@ class _Recorder:
                 self.phase_names.append(name)
         return index
 
-    def record(self, t: int, obs: dict, action: np.ndarray, phase: str | None) -> None:
+    def record(self, t: int, obs: dict, action: np.ndarray, phase: str | None, env) -> None:
+        tables = self.tables
         self.actions[t] = action
         self.eef_pos[t] = obs["robot0_eef_pos"]
         self.eef_quat[t] = obs["robot0_eef_quat"]
-        self.gripper[t] = float(np.abs(obs["robot0_gripper_qpos"]).sum())
         self.phase_ids[t] = self.phase_id(phase)
         for name, key in self.object_keys:
             self.objects[name][t] = obs[key]
+        data = env.sim.data._data
+        self.joint_pos[t] = data.qpos[tables.qpos_idx]
+        self.joint_vel[t] = data.qvel[tables.qvel_idx]
+        self.gripper[t] = robot_signals.finger_gap(tables, env)
+        if tables.gripper_action_idx.size:
+            self.gripper_cmd[t] = action[tables.gripper_action_idx].mean()
+        if self.eef_cmd is not None:
+            self.eef_cmd[t] = action[:3] * tables.cmd_scale
+        pairs = robot_signals.robot_contacts(tables, env)
+        self.contact_count[t] = len(pairs)
+        key = pairs[:CONTACT_PAIRS_KEPT].tobytes()
+        if key != self._last_pairs and len(self.contact_steps) < CONTACT_CHANGES_KEPT:
+            self._last_pairs = key
+            self.contact_steps.append(t)
+            self.contact_pairs.append(pairs[:CONTACT_PAIRS_KEPT])
 
-    def record_after(self, t: int, env, reward: float) -> None:
+    def record_after(self, t: int, env, obs: dict, reward: float) -> None:
         self.reward[t] = reward
+        self.eef_achieved[t] = obs["robot0_eef_pos"] - self.eef_pos[t]
         for probe in self.probe_fns:
             self.probes[probe.name][t] = probe.compute(env)
 
+    def _contacts(self, steps: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
+        kept = [(s, p) for s, p in zip(self.contact_steps, self.contact_pairs) if s < steps]
+        used = sorted({int(g) for _, p in kept for g in p.ravel()})
+        local = {g: i for i, g in enumerate(used)}
+        table = np.full((len(kept), CONTACT_PAIRS_KEPT, 2), -1, dtype=np.int16)
+        for row, (_, pairs) in enumerate(kept):
+            for i, (a, b) in enumerate(pairs):
+                table[row, i] = (local[int(a)], local[int(b)])
+        return np.array([s for s, _ in kept], dtype=np.int32), table, [self.tables.geom_names[g] for g in used]
+
     def finish(self, steps: int) -> Trace:
+        contact_steps, contact_pairs, contact_geoms = self._contacts(steps)
         return Trace(
             actions=self.actions[:steps].copy(),
             eef_pos=self.eef_pos[:steps].copy(),
@@ -153,14 +194,19 @@ class _Recorder:
             phase_names=list(self.phase_names),
             objects={k: v[:steps].copy() for k, v in self.objects.items()},
             probes={k: v[:steps].copy() for k, v in self.probes.items()},
+            gripper_unit=self.tables.gap_unit,
+            joint_names=list(self.tables.joint_names),
+            joint_range=self.tables.joint_range.copy(),
+            joint_pos=self.joint_pos[:steps].copy(),
+            joint_vel=self.joint_vel[:steps].copy(),
+            eef_cmd=self.eef_cmd[:steps].copy() if self.eef_cmd is not None else None,
+            eef_achieved=self.eef_achieved[:steps].copy(),
+            gripper_cmd=self.gripper_cmd[:steps].copy(),
+            contact_count=self.contact_count[:steps].copy(),
+            contact_steps=contact_steps,
+            contact_pairs=contact_pairs,
+            contact_geoms=contact_geoms,
         )
-
-
-def _warning_counts(env) -> int:
-    import mujoco
-
-    data = env.sim.data._data
-    return sum(int(data.warning[getattr(mujoco.mjtWarning, name)].number) for name in _UNSTABLE_WARNINGS)
 
 
 class _Episode:
@@ -175,9 +221,12 @@ class _Episode:
         self.obs = reset_with_seed(env, task.seed)
         self.init_state = env.sim.get_state().flatten()
         self.low, self.high = env.action_spec
+        self.tables = robot_signals.build_tables(env)
         self.recorder = _Recorder(task.config.horizon, self.low.size, trace_object_keys(task.config.env, self.obs),
-                                  scene.probes(task.config.env))
-        self.warnings_at_start = _warning_counts(env)
+                                  scene.probes(task.config.env), self.tables)
+        # MuJoCo resets the state itself on a bad qacc/qvel/qpos; any rise in these counts means the simulation
+        # went unstable, so the rest of the episode is not physics any more.
+        self.warnings_at_start = robot_signals.warning_counts(self.tables, env)
         self.steps = self.clipped = self.hold = 0
         self.total_reward, self.max_reward = 0.0, float("-inf")
         self.phase: str | None = None
@@ -189,7 +238,7 @@ class _Episode:
             self._check_budget(t)
             raw = self._act()
             action = self._clip(self._validate(t, raw))
-            self.recorder.record(t, self.obs, action, self.phase)
+            self.recorder.record(t, self.obs, action, self.phase, self.env)
             self.steps = t + 1
             reward = self._step(t, action)
             self._record(t, reward)
@@ -218,7 +267,7 @@ class _Episode:
     def _validate(self, t: int, raw: np.ndarray) -> np.ndarray:
         problem = _action_problem(raw, self.low.size)
         if problem:
-            self.recorder.record(t, self.obs, np.zeros(self.low.size), self.phase)
+            self.recorder.record(t, self.obs, np.zeros(self.low.size), self.phase, self.env)
             self.steps = t + 1
             raise _EpisodeOver(Ending("invalid_action", error=f"step {t}: {problem}", failure_step=t))
         return raw
@@ -230,17 +279,21 @@ class _Episode:
         return action
 
     def _step(self, t: int, action: np.ndarray) -> float:
+        qvel_before = np.array(self.env.sim.data._data.qvel)
         try:
             self.obs, reward, _, _ = self.env.step(action)
         except Exception as exc:  # noqa: BLE001 - MuJoCo/robosuite failing mid-step is an unstable sim
-            raise _EpisodeOver(Ending("unstable", error=f"step {t}: the simulator raised {type(exc).__name__}: {exc}", failure_step=t)) from None
-        if _warning_counts(self.env) > self.warnings_at_start or not np.isfinite(self.env.sim.data.qpos).all():
-            raise _EpisodeOver(Ending("unstable", failure_step=t, error=f"step {t}: MuJoCo reported an unstable simulation "
-                                      "(bad qacc/qvel/qpos); check for huge or oscillating actions"))
+            where = robot_signals.unstable_description(self.tables, self.env, t, self.warnings_at_start, qvel_before)
+            raise _EpisodeOver(Ending("unstable", failure_step=t, error=f"{where}; the simulator raised "
+                                      f"{type(exc).__name__}: {exc}")) from None
+        counts = robot_signals.warning_counts(self.tables, self.env)
+        if any(counts[k] > self.warnings_at_start[k] for k in counts) or not np.isfinite(self.env.sim.data.qpos).all():
+            raise _EpisodeOver(Ending("unstable", failure_step=t, error=robot_signals.unstable_description(
+                self.tables, self.env, t, self.warnings_at_start, qvel_before)))
         return float(reward)
 
     def _record(self, t: int, reward: float) -> None:
-        self.recorder.record_after(t, self.env, reward)
+        self.recorder.record_after(t, self.env, self.obs, reward)
         self.total_reward += reward
         self.max_reward = max(self.max_reward, reward)
 
