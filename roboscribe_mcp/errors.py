@@ -197,6 +197,14 @@ class BadFrameRequest(EngineError):
     """Raised when the steps, camera, size or focus asked of show_episode are not among the valid choices."""
 
 
+class BadTraceRequest(EngineError):
+    """Raised when the fields, steps or page asked of get_episode_trace are not among the valid choices."""
+
+
+class BadProbeRequest(EngineError):
+    """Raised when a probe_env request cannot run as given (unknown observation key, wrong action shape, over a bound)."""
+
+
 class WorkerFailed(EngineError):
     """Raised when a simulation worker could not start or failed a request."""
 

@@ -26,10 +26,10 @@ IDLE = (POLICIES / "idle.py").read_text(encoding="utf-8")
 
 DATA_TOOLS = {"list_envs", "detect_env", "inspect_env", "read_robosuite_source", "search_robosuite_source",
               "list_robosuite_source",
-              "test_policy", "get_test_result", "cancel_test", "submit_policy"}
+              "test_policy", "get_test_result", "cancel_test", "submit_policy", "get_episode_trace", "probe_env"}
 READ_ONLY_TOOLS = {"list_envs", "detect_env", "inspect_env", "read_robosuite_source", "search_robosuite_source",
                    "list_robosuite_source",
-                   "show_episode", "get_test_result"}
+                   "show_episode", "get_test_result", "get_episode_trace"}
 
 
 @pytest.fixture(scope="session")

@@ -5,6 +5,7 @@ from __future__ import annotations
 from roboscribe_mcp.models.env import Introspection
 from roboscribe_mcp.models.server import EnvDetection, EnvList, JobStatus
 from roboscribe_mcp.models.source import SourceChunk, SourceListing, SourceSearch
+from roboscribe_mcp.models.trace import EpisodeTrace, ProbeResult
 from roboscribe_mcp.sim.source import hit_block
 
 # A search's text shows whole hits with the context asked for, up to this many lines.
@@ -103,4 +104,51 @@ def job_status(status: JobStatus) -> str:
         )
     if status.expires_in_s is not None:
         lines.append(f"This job handle expires in {status.expires_in_s:.0f} s; the run stays on disk.")
+    return "\n".join(lines)
+
+
+# Each column's line in the text beside a trace page is cut to this length; the structured result has it all.
+TRACE_LINE_CHARS = 400
+
+
+def _number(x) -> str:
+    if x is None:
+        return "nan"
+    return x if isinstance(x, str) else f"{x:.4g}"
+
+
+def _cut(line: str, limit: int) -> str:
+    return line if len(line) <= limit else line[: limit - 4] + " ..."
+
+
+def episode_trace(page: EpisodeTrace) -> str:
+    shown = page.steps_shown
+    lines = [f"Run {page.run_id} episode {page.episode}: {page.steps} steps; {len(shown)} shown "
+             f"(steps {shown[0]}-{shown[-1]}{f', every {shown[1] - shown[0]}' if len(shown) > 1 and shown[1] - shown[0] > 1 else ''}), "
+             f"fields {', '.join(page.fields)}. Every value is in the structured result; the start of each column:"]
+    for column in page.columns:
+        unit = f" ({column.unit})" if column.unit else ""
+        parts = [(" ".join(_number(x) for x in v) if isinstance(v, list) else _number(v)) for v in column.values]
+        lines.append(_cut(f"- {column.name}{unit}{' [' + ', '.join(column.components) + ']' if column.components else ''}: "
+                          + " | ".join(parts), TRACE_LINE_CHARS))
+    if page.contacts is not None:
+        changes = "; ".join(f"step {c.step}: {', '.join(f'{a}-{b}' for a, b in c.pairs) or 'none'}" for c in page.contacts)
+        lines.append(_cut(f"- contacts (robot geom-scene geom, from each step on): {changes}", TRACE_LINE_CHARS))
+    if page.joints:
+        lines.append("Joint limits (rad): " + ", ".join(f"{j.name} [{j.low}, {j.high}]" for j in page.joints))
+    if page.note:
+        lines.append(page.note[0].upper() + page.note[1:] + ".")
+    return "\n".join(lines)
+
+
+def probe(result: ProbeResult) -> str:
+    lines = [f"Probe of {result.env} ({result.robot} / {result.controller}) from seed {result.seed}: {len(result.steps)} "
+             f"states, ended {result.ended}; success check {'held' if result.success else 'not met'} at the end. "
+             f"finger_gap in {result.gripper_unit}. Every value is in the structured result; per step:"]
+    for step in result.steps[:: max(1, len(result.steps) // 20)]:
+        obs = "; ".join(f"{k} {' '.join(_number(x) for x in v)}" for k, v in step.obs.items())
+        touching = ", ".join(f"{a}-{b}" for a, b in step.contacts) or "none"
+        lines.append(_cut(f"- step {step.step}: {obs}; finger_gap {step.finger_gap:.4f}; contacts {touching}", TRACE_LINE_CHARS))
+    if result.joints:
+        lines.append("Joint limits (rad): " + ", ".join(f"{j.name} [{j.low}, {j.high}]" for j in result.joints))
     return "\n".join(lines)

@@ -20,16 +20,18 @@ from roboscribe_mcp.models.env import Introspection
 from roboscribe_mcp.models.eval import OUTPUT_LIMIT_DEFAULT, OUTPUT_LIMIT_MAX, EvalReport, PolicySource
 from roboscribe_mcp.models.server import EnvDetection, EnvList, JobStatus
 from roboscribe_mcp.models.source import SourceChunk, SourceListing, SourceSearch
+from roboscribe_mcp.models.trace import EpisodeTrace, ProbeResult
 from roboscribe_mcp.server import text
 from roboscribe_mcp.server.files import check_free, check_submission_name, write_submission
 from roboscribe_mcp.server.jobs import JobRecord, progress_text, wait_for
 from roboscribe_mcp.server.settings import ServerSettings
 from roboscribe_mcp.server.state import ServerState, state
 from roboscribe_mcp.sim import registry, source
-from roboscribe_mcp.sim.engine import JobProgress
+from roboscribe_mcp.sim.engine import MAX_PROBE_STEPS, JobProgress
 from roboscribe_mcp.sim.introspect import introspect
 from roboscribe_mcp.sim.media import MAX_FRAMES, MAX_SHEET_PIXELS, MAX_SIZE, MIN_SIZE
 from roboscribe_mcp.sim.policy_files import load_policy_file
+from roboscribe_mcp.sim.trace import MAX_TRACE_VALUES
 from roboscribe_mcp.sim.requests import build_request
 
 CANCEL_WAIT_S = 15.0
@@ -314,6 +316,70 @@ async def show_episode(
     return [image, TextContent(type="text", text=caption)]
 
 
+async def get_episode_trace(
+    ctx: Context,
+    run_id: RunId,
+    episode: Annotated[int, Field(ge=0, description="episode index within the run, as in the report's episodes list")],
+    fields: Annotated[list[str] | None, Field(max_length=64, description=(
+        "series to return, default all: eef_pos, eef_quat, finger_gap, gripper_cmd, eef_cmd, eef_achieved, joint_pos, "
+        "joint_vel, contact_count, contacts, action, reward, phase, object.<name>, probe.<name>; an unknown name "
+        "gets the list this episode has"))] = None,
+    start: Annotated[int, Field(ge=0, description="first step; pass next_start to page on")] = 0,
+    end: Annotated[int | None, Field(ge=1, description="one past the last step; default the episode's end")] = None,
+    every: Annotated[int, Field(ge=1, le=1000, description="take every n-th step, to see a long episode at a glance")] = 1,
+) -> Annotated[CallToolResult, EpisodeTrace]:
+    """Return the per-step series a finished episode recorded, as columns: row i is step steps_shown[i].
+
+    Robot side: joint_pos against the joint limits listed in joints, joint_vel, eef_cmd (the position change the
+    action commanded, in m) against eef_achieved (how far the eef really moved that step), gripper_cmd against
+    finger_gap (m between the finger pads), contact_count and contacts (robot geom, scene geom). Task side:
+    eef_pos, object.<name>, probe.<name>, reward, phase, action. Use it when a test_policy diagnosis names an
+    episode and you want the numbers: where a joint hit its limit, whether the fingers closed, when the eef stopped.
+    A page holds at most {trace_values} numbers; when next_start is set, call again with start=next_start, or ask
+    for fewer fields or a larger every.
+    """
+    st = state(ctx)
+    with _tool_errors():
+        page = await anyio.to_thread.run_sync(lambda: st.engine.episode_trace(run_id, episode, fields, start, end, every))
+    return _result(page, text.episode_trace(page))
+
+
+async def probe_env(
+    ctx: Context,
+    env: EnvName,
+    seed: Annotated[int, Field(ge=0, le=2**31 - 1, description="scene seed, as in test_policy: the same seed, the same start")] = 0,
+    actions: Annotated[list[list[float]] | None, Field(max_length=MAX_PROBE_STEPS, description=(
+        f"action vectors to apply in order, at most {MAX_PROBE_STEPS}, each as long as inspect_env's action layout "
+        "(Panda with OSC_POSE: dx, dy, dz, dax, day, daz, gripper); give actions or code"))] = None,
+    code: PolicyCode = None,
+    steps: Annotated[int | None, Field(ge=1, le=MAX_PROBE_STEPS, description=(
+        f"steps to run the policy given as code (default {MAX_PROBE_STEPS}); with actions, their count"))] = None,
+    fields: Annotated[list[str] | None, Field(max_length=32, description=(
+        "observation keys to return at each step (default robot0_eef_pos and robot0_gripper_qpos); an unknown key "
+        "gets the list of valid ones"))] = None,
+    jacobian: Annotated[bool, Field(description="also return the 6×n eef Jacobian over the arm joints at each step")] = False,
+    joint_limits: Annotated[bool, Field(description="also return the arm joints' names and limits")] = False,
+    robot: Robot = DEFAULT_ROBOT,
+    controller: Controller = DEFAULT_CONTROLLER,
+) -> Annotated[CallToolResult, ProbeResult]:
+    """Run a few steps from a seed, an action list or a policy, and return what each step showed.
+
+    Each step gives the chosen observations, the finger gap (m between the finger pads), the arm's joint positions
+    and the robot-scene contacts, and on request the eef Jacobian and the joint limits. Use it to answer a question
+    about the robot in one call instead of a test: how far does the gripper close in the air (14 steps of
+    gripper +1), which way does +dx move the eef, where does the elbow meet its limit. A policy given as code runs in
+    the same sandbox as test_policy. Step 0 is the state after reset; step t the state after t actions.
+    """
+    st = state(ctx)
+    with _tool_errors():
+        if code is not None:
+            code = _policy(st, code, None).code
+        result = await anyio.to_thread.run_sync(lambda: st.engine.probe(
+            env, seed, robot=robot, controller=controller, actions=actions, code=code, steps=steps, fields=fields,
+            jacobian=jacobian, joint_limits=joint_limits))
+    return _result(result, text.probe(result))
+
+
 async def submit_policy(
     ctx: Context,
     env: EnvName,
@@ -372,6 +438,8 @@ _TOOLS = (
     (get_test_result, "Get a test result", READ_ONLY),
     (cancel_test, "Cancel a test", CONTROL),
     (show_episode, "Show an episode's key frames", READ_ONLY),
+    (get_episode_trace, "Get an episode's per-step trace", READ_ONLY),
+    (probe_env, "Probe an env with a few steps", SEEDED_RUN),
     (submit_policy, "Verify and save a policy", WRITES_FILE),
 )
 
@@ -384,6 +452,7 @@ def _describe(doc: str, settings: ServerSettings) -> str:
         "submit_seed": str(settings.submit_seed_start),
         "output_default": str(OUTPUT_LIMIT_DEFAULT),
         "output_max": str(OUTPUT_LIMIT_MAX),
+        "trace_values": str(MAX_TRACE_VALUES),
     }
     # Docstrings are wrapped for the source; the description unwraps each paragraph into one line.
     paragraphs = [" ".join(p.split()) for p in inspect.cleandoc(doc).split("\n\n")]

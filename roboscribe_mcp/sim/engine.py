@@ -19,19 +19,24 @@ from typing import Literal
 
 import numpy as np
 
-from roboscribe_mcp.errors import BadFrameRequest, EngineError, RunStillRunning, UnknownEpisode, WorkerFailed
+from roboscribe_mcp.errors import BadFrameRequest, BadProbeRequest, EngineError, RunStillRunning, UnknownEpisode, WorkerFailed
 from roboscribe_mcp.models.eval import EpisodeProgress, EpisodeResult, EvalReport, EvalRequest, PolicySource, SandboxLevel
+from roboscribe_mcp.models.common import DEFAULT_CONTROLLER, DEFAULT_ROBOT
+from roboscribe_mcp.models.trace import EpisodeTrace, ProbeResult
 from roboscribe_mcp.paths import cache_dir
 from roboscribe_mcp.sim import diagnostics, report as reports
 from roboscribe_mcp.sim.media import check_frames, contact_sheet, step_caption
 from roboscribe_mcp.sim.pool import WorkerHandle, WorkerPool
 from roboscribe_mcp.sim.registry import get_card
+from roboscribe_mcp.sim.requests import env_config
 from roboscribe_mcp.sim.runs import DEFAULT_MAX_AGE_S, DEFAULT_MAX_BYTES, RunStore, atomic_target, new_run_id, write_atomic
 from roboscribe_mcp.sim.sandbox import SandboxLimits
-from roboscribe_mcp.sim.trace import Trace
+from roboscribe_mcp.sim.trace import Trace, trace_page
 from roboscribe_mcp.sim.worker import EpisodeRun, EpisodeTask
 
 _OPEN_ENGINES: "weakref.WeakSet[Engine]" = weakref.WeakSet()
+# A probe is a look, not an episode: longer runs belong to test_policy.
+MAX_PROBE_STEPS = 200
 
 
 @atexit.register
@@ -188,6 +193,48 @@ class Engine:
         """The stored report of a run; RunStillRunning while its evaluation goes on."""
         self._refuse_running(run_id)
         return self.store.load_report(run_id)
+
+    def episode_trace(self, run_id: str, episode: int, fields: list[str] | None = None, start: int = 0,
+                      end: int | None = None, every: int = 1) -> EpisodeTrace:
+        """A page of a stored episode's per-step series (see trace.trace_page); RunStillRunning while it runs."""
+        self._refuse_running(run_id)
+        _, trace = self.store.load_episode(run_id, episode)
+        return trace_page(trace, run_id, episode, fields, start, end, every)
+
+    def probe(self, env: str, seed: int, *, robot: str = DEFAULT_ROBOT, controller: str = DEFAULT_CONTROLLER,
+              actions: list[list[float]] | None = None, code: str | None = None, steps: int | None = None,
+              fields: list[str] | None = None, jacobian: bool = False, joint_limits: bool = False,
+              step_timeout_s: float = 2.0, import_timeout_s: float = 30.0) -> ProbeResult:
+        """Run a short action list, or a sandboxed policy for `steps` steps, from `seed`, and return what each step showed.
+
+        It runs on a worker's warm env ahead of queued episodes, so a probe does not wait behind an evaluation.
+        """
+        if (actions is None) == (code is None):
+            raise BadProbeRequest("give exactly one of actions (a list of action vectors) or code (a policy to run)")
+        if actions is not None:
+            if not actions:
+                raise BadProbeRequest("actions is empty; give at least one action vector")
+            if steps is not None and steps != len(actions):
+                raise BadProbeRequest(f"steps={steps} but {len(actions)} actions were given; leave steps out with actions")
+            steps = len(actions)
+        steps = MAX_PROBE_STEPS if steps is None else steps
+        if not 1 <= steps <= MAX_PROBE_STEPS:
+            raise BadProbeRequest(f"a probe runs 1-{MAX_PROBE_STEPS} steps (got {steps}); use test_policy for whole episodes")
+        env_cfg = env_config(env, robot, controller)
+        cfg = env_cfg.model_copy(update={"horizon": steps})
+        array = None
+        if actions is not None:
+            try:
+                array = np.array(actions, dtype=float)
+            except ValueError:
+                raise BadProbeRequest("actions must be a list of equally long lists of numbers") from None
+        args = dict(cfg=cfg, env_cfg=env_cfg, seed=seed, actions=array, code=code, fields=fields, jacobian=jacobian,
+                    joint_limits=joint_limits, limits=self.limits, step_timeout_s=step_timeout_s,
+                    import_timeout_s=import_timeout_s)
+        reply = self.pool.call({"op": "probe", "args": args})
+        if "refused" in reply:
+            raise BadProbeRequest(reply["refused"])
+        return reply["result"]
 
     def render_contact_sheet(self, run_id: str, episode: int, steps: list[int] | None = None, camera: str = "frontview",
                              size: int = 192, focus: str | None = None) -> tuple[bytes, str, Path]:

@@ -163,7 +163,7 @@ class RunStore:
         if f"{prefix}actions" not in found:
             result = report.episodes[episode]
             raise UnknownEpisode(f"episode {episode} of run {run_id} ran no simulation steps ({result.outcome}: {result.error}); "
-                                 "there are no frames to show: fix that error first")
+                                 "nothing was recorded (no frames, no trace): fix that error first")
         return report, Trace.from_arrays(found, prefix)
 
     # bounding

@@ -107,3 +107,97 @@ class Trace:
             contact_geoms=[str(g) for g in geoms] if geoms is not None else [],
             **{name: optional(name) for name in (*ROBOT_SERIES, "joint_range", "contact_steps", "contact_pairs")},
         )
+
+
+# A page of get_episode_trace holds at most this many numbers; longer requests are cut and say where to go on.
+MAX_TRACE_VALUES = 20_000
+_ROUND = 5
+
+
+def _series(trace: Trace) -> dict[str, tuple[np.ndarray, str, list[str]]]:
+    """Every stored per-step series as (array, unit, component names), under the names get_episode_trace takes."""
+    xyz = ["x", "y", "z"]
+    joints = list(trace.joint_names or [])
+    out: dict[str, tuple[np.ndarray, str, list[str]]] = {
+        "eef_pos": (trace.eef_pos, "m", xyz),
+        "eef_quat": (trace.eef_quat, "", ["x", "y", "z", "w"]),
+        "finger_gap": (trace.gripper, trace.gripper_unit, []),
+        "action": (trace.actions, "action units", [f"a{i}" for i in range(trace.actions.shape[1])]),
+        "reward": (trace.reward, "", []),
+    }
+    optional = {
+        "gripper_cmd": (trace.gripper_cmd, "-1 open .. +1 close", []),
+        "eef_cmd": (trace.eef_cmd, "m (base frame)", xyz),
+        "eef_achieved": (trace.eef_achieved, "m", xyz),
+        "joint_pos": (trace.joint_pos, "rad", joints),
+        "joint_vel": (trace.joint_vel, "rad/s", joints),
+        "contact_count": (trace.contact_count, "robot-scene geom pairs", []),
+    }
+    out.update({k: v for k, v in optional.items() if v[0] is not None})
+    out.update({f"object.{k}": (v, "m", xyz) for k, v in trace.objects.items()})
+    out.update({f"probe.{k}": (v, "", []) for k, v in trace.probes.items()})
+    return out
+
+
+def trace_fields(trace: Trace) -> list[str]:
+    """The field names get_episode_trace accepts for this trace."""
+    extra = ["phase"] + (["contacts"] if trace.contact_steps is not None else [])
+    return list(_series(trace)) + extra
+
+
+def _plain(values: np.ndarray) -> list:
+    """Rounded values as lists, None where not finite (JSON has no NaN or Inf)."""
+    rounded = np.round(np.asarray(values, dtype=float), _ROUND)
+    out = np.where(np.isfinite(rounded), rounded, np.nan).astype(object)
+    out[~np.isfinite(rounded)] = None
+    return out.tolist()
+
+
+def trace_page(trace: Trace, run_id: str, episode: int, fields: list[str] | None = None, start: int = 0,
+               end: int | None = None, every: int = 1):
+    """A page of the trace's series as an EpisodeTrace, bounded to MAX_TRACE_VALUES numbers."""
+    from roboscribe_mcp.errors import BadTraceRequest
+    from roboscribe_mcp.models.trace import ContactChange, EpisodeTrace, JointLimit, TraceColumn
+
+    steps = trace.steps
+    available = trace_fields(trace)
+    chosen = list(dict.fromkeys(fields)) if fields else available
+    unknown = [f for f in chosen if f not in available]
+    if unknown:
+        raise BadTraceRequest(f"episode {episode} of run {run_id} has no field {unknown[0]!r}; choose from "
+                              f"{', '.join(available)}")
+    end = steps if end is None else end
+    if not 0 <= start < steps or not start < end <= steps:
+        raise BadTraceRequest(f"episode {episode} of run {run_id} ran {steps} steps: start must be in 0-{steps - 1} and "
+                              f"end in start+1-{steps} (got start={start}, end={end})")
+    if every < 1:
+        raise BadTraceRequest(f"every must be 1 or more (got {every})")
+    series = _series(trace)
+    # Contact changes are bounded by the recorder (CONTACT_CHANGES_KEPT) and do not count here.
+    width = sum(int(np.prod(series[f][0].shape[1:])) if f in series else int(f == "phase") for f in chosen)
+    rows = list(range(start, end, every))
+    fit = max(1, MAX_TRACE_VALUES // max(width, 1))
+    next_start = rows[fit] if len(rows) > fit else None
+    rows = rows[:fit]
+    columns = []
+    for name in chosen:
+        if name == "phase":
+            columns.append(TraceColumn(name=name, unit="", values=[trace.phase_names[trace.phase_ids[t]] for t in rows]))
+        elif name in series:
+            values, unit, components = series[name]
+            columns.append(TraceColumn(name=name, unit=unit, components=components, values=_plain(values[rows])))
+    contacts = None
+    if "contacts" in chosen and trace.contact_steps is not None:
+        last = rows[-1]
+        # The change in force at the page's first step, then every change inside the page.
+        inside = [int(s) for s in trace.contact_steps if start < s <= last]
+        contacts = [ContactChange(step=s, pairs=trace.contacts_at(s)) for s in [start, *inside]]
+    joints = []
+    if trace.joint_names is not None and trace.joint_range is not None:
+        joints = [JointLimit(name=n, low=lo, high=hi) for n, (lo, hi) in zip(trace.joint_names, _plain(trace.joint_range))]
+    note = ""
+    if next_start is not None:
+        note = (f"cut at {len(rows)} steps ({MAX_TRACE_VALUES} numbers a page): call again with start={next_start}, or "
+                "ask for fewer fields or a larger every")
+    return EpisodeTrace(run_id=run_id, episode=episode, steps=steps, fields=chosen, available=available,
+                        steps_shown=rows, columns=columns, joints=joints, contacts=contacts, next_start=next_start, note=note)

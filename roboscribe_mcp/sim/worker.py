@@ -22,6 +22,7 @@ import numpy as np
 
 from roboscribe_mcp.models.common import EnvConfig
 from roboscribe_mcp.models.eval import EpisodeResult, Outcome, SandboxLevel
+from roboscribe_mcp.models.trace import JointLimit, ProbeResult, ProbeStep
 from roboscribe_mcp.sim import robot_signals, scene
 from roboscribe_mcp.sim.sandbox import PolicyFailed, Sandbox, SandboxDied, SandboxLimits, SandboxTimeout
 from roboscribe_mcp.sim.trace import Trace
@@ -231,11 +232,15 @@ class _Episode:
         self.total_reward, self.max_reward = 0.0, float("-inf")
         self.phase: str | None = None
         self._last_progress = self.started
+        # Called with (step, obs) before each action: a probe reads the observations it was asked for.
+        self.observer: Callable[[int, dict], None] | None = None
 
     def run(self) -> Ending:
         self.phase = self.sandbox.reset(self.task.step_timeout_s)
         for t in range(self.task.config.horizon):
             self._check_budget(t)
+            if self.observer is not None:
+                self.observer(t, self.obs)
             raw = self._act()
             action = self._clip(self._validate(t, raw))
             self.recorder.record(t, self.obs, action, self.phase, self.env)
@@ -443,6 +448,58 @@ class Worker:
         return EpisodeRun(episode.result(ending, output), trace, episode.init_state,
                           _sandbox_level(sandbox.levels), list(sandbox.extra_obs))
 
+    # probing
+    def probe(self, cfg: EnvConfig, env_cfg: EnvConfig, seed: int, actions: np.ndarray | None, code: str | None,
+              fields: list[str] | None, jacobian: bool, joint_limits: bool, limits: SandboxLimits,
+              step_timeout_s: float, import_timeout_s: float) -> dict:
+        """Run `cfg.horizon` steps from `seed` in the warm env of `env_cfg`: the given actions, or a sandboxed policy.
+
+        The reply has "result" (a ProbeResult), or only "refused" with a message naming the valid choices.
+        """
+        task = EpisodeTask(eval_id=f"probe-{os.getpid()}-{time.monotonic_ns()}", index=0, seed=seed, config=cfg,
+                           code=code or "", filename="policy.py", success_hold=cfg.horizon + 1,
+                           step_timeout_s=step_timeout_s, import_timeout_s=import_timeout_s,
+                           episode_timeout_s=import_timeout_s + cfg.horizon * max(step_timeout_s, 1.0), limits=limits)
+        env = self.env_for(env_cfg)
+        try:
+            if code is not None:
+                try:
+                    sandbox, facts = self._load(task)
+                except _EpisodeOver as over:
+                    return {"result": _probe_result(cfg, seed, None, [], _ended(over.ending), False, None)}
+            else:
+                sandbox, facts = _ScriptedActions(actions), []
+            self.cancel.clear()
+            episode = _Episode(task, env, sandbox, facts, self.cancel, None)
+            refused = _probe_refusal(episode, actions, fields, jacobian, cfg)
+            if refused:
+                return {"refused": refused}
+            keys = fields or [k for k in PROBE_DEFAULT_FIELDS if k in episode.obs]
+            steps: list[ProbeStep] = []
+
+            def observe(t: int, obs: dict) -> None:
+                steps.append(_probe_step(t, obs, keys, episode, jacobian))
+
+            episode.observer = observe
+            try:
+                ending = episode.run()
+            except _EpisodeOver as over:
+                ending = over.ending
+            except (PolicyFailed, SandboxTimeout, SandboxDied) as exc:
+                ending = episode.ending_for(exc)
+            if not steps or steps[-1].step != episode.steps:
+                observe(episode.steps, episode.obs)
+            trace = episode.recorder.finish(episode.steps)
+            for step in steps[:-1]:
+                step.action = [round(float(x), 5) for x in trace.actions[step.step]] if step.step < trace.steps else None
+            result = _probe_result(cfg, seed, episode.tables if joint_limits else None, steps,
+                                   "done" if ending.outcome in ("horizon", "success") else _ended(ending),
+                                   bool(env._check_success()), episode.tables.gap_unit)
+            return {"result": result}
+        finally:
+            if code is not None:
+                self.end_eval(task.eval_id)
+
     # rendering
     def render(self, cfg: EnvConfig, seed: int, actions: np.ndarray, steps: list[int], camera: str, size: int,
                video_path: str | None, fps: int, focus: str | None = None) -> dict:
@@ -547,6 +604,82 @@ def _close_env(env) -> None:
         pass
 
 
+# A probe returns these observations unless asked for others.
+PROBE_DEFAULT_FIELDS = ("robot0_eef_pos", "robot0_gripper_qpos")
+PROBE_CONTACTS_KEPT = 8
+# A probe's reply holds at most this many numbers.
+MAX_PROBE_VALUES = 50_000
+
+
+class _ScriptedActions:
+    """Stands in for the sandbox in a probe with an action list: hands out the actions in order."""
+
+    warmed = True
+
+    def __init__(self, actions: np.ndarray) -> None:
+        self.actions = actions
+        self.given = 0
+
+    def reset(self, timeout: float) -> None:
+        self.given = 0
+
+    def act(self, obs: dict, timeout: float) -> tuple[np.ndarray, None]:
+        self.given += 1
+        return self.actions[self.given - 1], None
+
+
+def _probe_refusal(episode: _Episode, actions: np.ndarray | None, fields: list[str] | None, jacobian: bool,
+                   cfg: EnvConfig) -> str | None:
+    """Why a probe cannot run as asked, naming the valid choices; None when it can."""
+    obs = episode.obs
+    unknown = [f for f in fields or [] if f not in obs]
+    if unknown:
+        return f"observation {unknown[0]!r} is not in {cfg.env} with {cfg.robot}; choose from {', '.join(obs)}"
+    adim = episode.low.size
+    if actions is not None and (actions.ndim != 2 or actions.shape[1] != adim):
+        shape = "x".join(str(d) for d in actions.shape)
+        return (f"actions must be a list of steps, each {adim} values for {cfg.robot} with {cfg.controller} (see "
+                f"inspect_env's action layout); got an array of shape {shape}")
+    keys = fields or [k for k in PROBE_DEFAULT_FIELDS if k in obs]
+    n = len(episode.tables.joint_names)
+    per_step = sum(int(np.size(obs[k])) for k in keys) + 1 + n + adim + 2 * PROBE_CONTACTS_KEPT + (6 * n if jacobian else 0)
+    total = per_step * (cfg.horizon + 1)
+    if total > MAX_PROBE_VALUES:
+        return (f"this probe would return {total} numbers, over the bound of {MAX_PROBE_VALUES}; ask for at most "
+                f"{MAX_PROBE_VALUES // per_step - 1} steps, fewer fields, or no jacobian")
+    return None
+
+
+def _probe_step(t: int, obs: dict, keys: list[str], episode: _Episode, jacobian: bool) -> ProbeStep:
+    tables, env = episode.tables, episode.env
+    data = env.sim.data._data
+    pairs = robot_signals.robot_contacts(tables, env)[:PROBE_CONTACTS_KEPT]
+    return ProbeStep(
+        step=t,
+        obs={k: np.round(np.atleast_1d(np.asarray(obs[k], dtype=float)), 5).tolist() for k in keys},
+        finger_gap=round(robot_signals.finger_gap(tables, env), 5),
+        joint_pos=np.round(data.qpos[tables.qpos_idx], 5).tolist(),
+        contacts=[(tables.geom_names[a], tables.geom_names[b]) for a, b in pairs],
+        jacobian=np.round(robot_signals.eef_jacobian(tables, env), 5).tolist() if jacobian else None,
+        phase=episode.phase,
+    )
+
+
+def _ended(ending: Ending) -> str:
+    return f"{ending.outcome}: {ending.error}" if ending.error else ending.outcome
+
+
+def _probe_result(cfg: EnvConfig, seed: int, tables: robot_signals.RobotTables | None, steps: list[ProbeStep],
+                  ended: str, success: bool, gap_unit: str | None) -> ProbeResult:
+    joints = []
+    if tables is not None:
+        joints = [JointLimit(name=n, low=None if np.isnan(lo) else float(lo), high=None if np.isnan(hi) else float(hi))
+                  for n, (lo, hi) in zip(tables.joint_names, tables.joint_range)]
+    return ProbeResult(env=cfg.env, robot=cfg.robot, controller=cfg.controller, seed=seed,
+                       gripper_unit=gap_unit or robot_signals.GAP_UNIT_M, joints=joints, steps=steps, ended=ended,
+                       success=success)
+
+
 def _action_problem(raw: np.ndarray, expected: int) -> str | None:
     if raw.size != expected:
         return f"get_action returned {raw.size} values; this controller expects {expected}"
@@ -633,6 +766,8 @@ def serve(conn_in: Connection, conn_out: Connection, cancel: PipeFlag) -> None:
                 worker.prepare_spare(message.get("limits") or SandboxLimits())
             elif op == "render":
                 conn_out.send({"op": "render", **worker.render(**message["args"])})
+            elif op == "probe":
+                conn_out.send({"op": "probe", **worker.probe(**message["args"])})
             elif op == "introspect":
                 conn_out.send({"op": "introspect", "reply": collect_reply(message["config"], message["two_arm"])})
             else:
