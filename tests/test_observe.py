@@ -95,6 +95,15 @@ def test_a_page_shows_contact_changes_and_every_nth_step() -> None:
     assert [(c.step, c.pairs) for c in page.contacts] == [(5, []), (7, [("gripper0_right_finger1_collision", "table_collision")])]
 
 
+def test_a_page_of_flickering_contacts_is_cut_at_the_contact_bound() -> None:
+    trace = _long_trace(1000)
+    trace.contact_steps = np.arange(1000, dtype=np.int32)
+    trace.contact_pairs = np.tile(np.array([[[0, 1]], [[-1, -1]]], dtype=np.int16), (500, 1, 1))
+    page = traces.trace_page(trace, "r", 0, fields=["contacts"], start=10)
+    assert len(page.contacts) == traces.MAX_CONTACT_CHANGES + 1 and page.next_start == 10 + traces.MAX_CONTACT_CHANGES + 1
+    assert page.contacts[-1].step < page.next_start
+
+
 def test_an_unknown_field_or_step_names_the_valid_choices() -> None:
     trace = _long_trace(100)
     with pytest.raises(BadTraceRequest, match=r"no field 'joint_angles'; choose from eef_pos, .*joint_pos"):

@@ -29,8 +29,10 @@ COMMANDED_MOTION = 0.05
 JOINT_LIMIT_FRACTION = 0.02
 # Robot-side findings: a joint at a limit (or a stall) this long is a cause worth naming.
 ROBOT_MIN_STEPS = 20
-# A joint whose whole-episode range stays below this never moved (encoder noise is far smaller).
+# A joint whose whole-episode range stays below this never moved (encoder noise is far smaller), said only when
+# another joint moved more than OTHERS_MOVED_RAD.
 NEVER_MOVED_RAD = 0.002
+OTHERS_MOVED_RAD = 0.05
 # The eef "stalls while commanded" when it achieves under this share of a commanded step at least this long.
 EEF_CMD_MIN_M = 0.005
 EEF_STALL_SHARE = 0.1
@@ -428,8 +430,8 @@ def never_moved_findings(trace: Trace) -> list[tuple[int, str]]:
     if joints is None or joints.shape[0] < ROBOT_MIN_STEPS:
         return []
     spread = np.ptp(joints, axis=0)
-    if spread.max(initial=0.0) < NEVER_MOVED_RAD:
-        return []  # nothing moved at all: an idle policy, said elsewhere
+    if spread.max(initial=0.0) < OTHERS_MOVED_RAD:
+        return []  # the arm barely moved at all: an idle policy, said elsewhere
     names = _joint_names(trace)
     return [(0, f"{names[i]} never moved (within {spread[i]:.4f} rad over {joints.shape[0]} steps) while other joints did")
             for i in np.flatnonzero(spread < NEVER_MOVED_RAD)]

@@ -109,8 +109,10 @@ class Trace:
         )
 
 
-# A page of get_episode_trace holds at most this many numbers; longer requests are cut and say where to go on.
+# A page of get_episode_trace holds at most this many numbers and contact changes; longer requests are cut and
+# say where to go on.
 MAX_TRACE_VALUES = 20_000
+MAX_CONTACT_CHANGES = 200
 _ROUND = 5
 
 
@@ -173,10 +175,14 @@ def trace_page(trace: Trace, run_id: str, episode: int, fields: list[str] | None
     if every < 1:
         raise BadTraceRequest(f"every must be 1 or more (got {every})")
     series = _series(trace)
-    # Contact changes are bounded by the recorder (CONTACT_CHANGES_KEPT) and do not count here.
     width = sum(int(np.prod(series[f][0].shape[1:])) if f in series else int(f == "phase") for f in chosen)
     rows = list(range(start, end, every))
     fit = max(1, MAX_TRACE_VALUES // max(width, 1))
+    if "contacts" in chosen and trace.contact_steps is not None:
+        changes = trace.contact_steps[(trace.contact_steps > start) & (trace.contact_steps < end)]
+        if changes.size > MAX_CONTACT_CHANGES:
+            # Cut the page where the contact list would outgrow its bound.
+            fit = min(fit, sum(r < int(changes[MAX_CONTACT_CHANGES]) for r in rows))
     next_start = rows[fit] if len(rows) > fit else None
     rows = rows[:fit]
     columns = []
@@ -197,7 +203,7 @@ def trace_page(trace: Trace, run_id: str, episode: int, fields: list[str] | None
         joints = [JointLimit(name=n, low=lo, high=hi) for n, (lo, hi) in zip(trace.joint_names, _plain(trace.joint_range))]
     note = ""
     if next_start is not None:
-        note = (f"cut at {len(rows)} steps ({MAX_TRACE_VALUES} numbers a page): call again with start={next_start}, or "
-                "ask for fewer fields or a larger every")
+        note = (f"cut at {len(rows)} steps ({MAX_TRACE_VALUES} numbers and {MAX_CONTACT_CHANGES} contact changes a "
+                f"page): call again with start={next_start}, or ask for fewer fields or a larger every")
     return EpisodeTrace(run_id=run_id, episode=episode, steps=steps, fields=chosen, available=available,
                         steps_shown=rows, columns=columns, joints=joints, contacts=contacts, next_start=next_start, note=note)

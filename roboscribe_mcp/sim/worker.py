@@ -99,9 +99,8 @@ def trace_object_keys(env_name: str, obs: dict) -> list[tuple[str, str]]:
     return [(k[: -len("_pos")], k) for k in keys]
 
 
-# Robot-scene contact pairs kept per change, and changes kept per episode: enough to see what touched what.
+# Robot-scene contact pairs kept per change (every change is kept: at most one row of 4 pairs per step).
 CONTACT_PAIRS_KEPT = 4
-CONTACT_CHANGES_KEPT = 400
 
 
 class _Recorder:
@@ -162,7 +161,7 @@ class _Recorder:
         pairs = robot_signals.robot_contacts(tables, env)
         self.contact_count[t] = len(pairs)
         key = pairs[:CONTACT_PAIRS_KEPT].tobytes()
-        if key != self._last_pairs and len(self.contact_steps) < CONTACT_CHANGES_KEPT:
+        if key != self._last_pairs:
             self._last_pairs = key
             self.contact_steps.append(t)
             self.contact_pairs.append(pairs[:CONTACT_PAIRS_KEPT])
