@@ -354,3 +354,14 @@ def test_a_diagnosis_with_failures_points_to_the_episode_trace():
     text = diagnostics.diagnosis_text(env="Lift", run_id="r1", results=results, succeeded=0, interval=(0, 0.8),
                                       stats=[], clusters=diagnostics.failure_clusters(results), sandbox_note="s")
     assert "call get_episode_trace(run_id='r1', episode=0)" in text
+
+
+def test_long_evidence_cut_for_the_diagnosis_keeps_the_robot_side_cause():
+    evidence = "x" * 2000 + "; robot: robot0_joint4 at its lower limit (-3.072 rad) for 138 steps from step 12 to the end"
+    results = [EpisodeResult(index=0, seed=0, success=False, outcome="horizon", steps=5, failure_class="cycled",
+                             evidence=evidence)]
+    text = diagnostics.diagnosis_text(env="Lift", run_id="r1", results=results, succeeded=0, interval=(0, 0.8),
+                                      stats=[], clusters=diagnostics.failure_clusters(results), sandbox_note="s")
+    line = next(line for line in text.splitlines() if line.startswith("- cycled"))
+    assert line.endswith("xx ...; robot: robot0_joint4 at its lower limit (-3.072 rad) for 138 steps from step 12 to the end")
+    assert len(line) < 900

@@ -189,3 +189,16 @@ async def test_a_hostile_policy_in_a_probe_is_contained_and_the_server_keeps_ser
     assert result.structured_content["ended"].startswith("step_timeout: step 0: get_action did not return")
     again = await client.call_tool("probe_env", {"env": "Lift", "actions": [[0.0] * 7]})
     assert not again.is_error and again.structured_content["ended"] == "done"
+
+
+@pytest.mark.slow
+async def test_the_trace_of_a_run_still_going_says_so_and_how_to_wait(client: Client) -> None:
+    started = await client.call_tool("test_policy", {"code": PULL_BACK, "env": "Lift", "episodes": 2, "horizon": 400,
+                                                     "wait_s": 0})
+    job_id = started.structured_content["job_id"]
+    try:
+        result = await client.call_tool("get_episode_trace", {"run_id": job_id, "episode": 0})
+        assert result.is_error and f"run {job_id} has no report yet" in _text(result)
+        assert "Call get_test_result to wait for it." in _text(result)
+    finally:
+        await client.call_tool("cancel_test", {"job_id": job_id})

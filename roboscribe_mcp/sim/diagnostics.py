@@ -41,6 +41,7 @@ GRIP_WINDOW = 10
 GRIP_SHRINK_M = 0.002
 GRIP_SHRINK_FRACTION = 0.05
 MAX_ROBOT_FINDINGS = 3
+ROBOT_SEPARATOR = "; robot: "
 MAX_DIAGNOSIS_CHARS = 6000
 OUTPUT_EXCERPT_CHARS = 300
 CLUSTER_EVIDENCE_CHARS = 800
@@ -315,7 +316,7 @@ def classify(result: EpisodeResult, trace: Trace | None, horizon: int,
     cls, evidence, step = _classify_trace(trace, horizon, card)
     findings = robot_findings(trace)
     if findings:
-        evidence += "; robot: " + "; ".join(text for _, text in findings)
+        evidence += ROBOT_SEPARATOR + "; ".join(text for _, text in findings)
     return cls, evidence, step
 
 
@@ -598,7 +599,7 @@ def diagnosis_text(
             transition = ""
             if sequence and c.phase in sequence and sequence.index(c.phase) + 1 < len(sequence):
                 transition = f"; never made the transition {c.phase!r} -> {sequence[sequence.index(c.phase) + 1]!r}"
-            lines.append(f"- {c.failure_class} x{c.count} (phase {c.phase!r}, seeds {seeds}){transition}: {c.evidence[:CLUSTER_EVIDENCE_CHARS]}")
+            lines.append(f"- {c.failure_class} x{c.count} (phase {c.phase!r}, seeds {seeds}){transition}: {_clip_evidence(c.evidence)}")
         first = next(ep for ep in results if not ep.success)
         lines.append(f"Frames of a failure: call show_episode(run_id={run_id!r}, episode={first.index}). Its per-step "
                      f"series (joints against their limits, finger gap, commanded vs achieved eef motion, contacts): "
@@ -615,6 +616,17 @@ def diagnosis_text(
         tail = f"\n[diagnosis cut; every episode's evidence is in roboscribe://runs/{run_id}/report]"
         text = text[: MAX_DIAGNOSIS_CHARS - len(tail)] + tail
     return text
+
+
+def _clip_evidence(evidence: str) -> str:
+    """Evidence cut to CLUSTER_EVIDENCE_CHARS, keeping its robot-side part (after '; robot: ') whole."""
+    if len(evidence) <= CLUSTER_EVIDENCE_CHARS:
+        return evidence
+    head, sep, robot = evidence.partition(ROBOT_SEPARATOR)
+    tail = sep + robot
+    if not sep or len(tail) > CLUSTER_EVIDENCE_CHARS // 2:
+        return evidence[:CLUSTER_EVIDENCE_CHARS]
+    return head[: CLUSTER_EVIDENCE_CHARS - len(tail) - 4] + " ..." + tail
 
 
 def printed_output_note(ep: EpisodeResult, run_id: str) -> str:
