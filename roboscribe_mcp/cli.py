@@ -231,6 +231,42 @@ def test(
     raise typer.Exit(0 if report.succeeded == report.requested else 1)
 
 
+@app.command()
+def probe(
+    env: Annotated[str, typer.Argument(help="Environment name, e.g. Lift.")],
+    actions: Annotated[Optional[str], typer.Option(help="JSON list of action vectors, e.g. '[[0,0,0,0,0,0,1]]'.")] = None,
+    repeat: Annotated[int, typer.Option(min=1, help="Apply the --actions list this many times over.")] = 1,
+    policy: Annotated[Optional[Path], typer.Option(help="Run this policy file (in the sandbox) instead of --actions.")] = None,
+    steps: Annotated[Optional[int], typer.Option(min=1, help="Steps to run the --policy (default 200).")] = None,
+    seed: Annotated[int, typer.Option(min=0, help="Scene seed.")] = 0,
+    fields: Annotated[Optional[list[str]], typer.Option("--field", help="Observation key to show (repeat for more).")] = None,
+    jacobian: Annotated[bool, typer.Option(help="Also give the eef Jacobian at each step.")] = False,
+    joint_limits: Annotated[bool, typer.Option(help="Also give the arm joints' limits.")] = False,
+    robot: Robot = DEFAULT_ROBOT,
+    controller: Controller = DEFAULT_CONTROLLER,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the ProbeResult as JSON on stdout.")] = False,
+) -> None:
+    """Run a few steps from a seed (an action list or a policy) and show the observations, finger gap and contacts."""
+    from roboscribe_mcp.server.text import probe as probe_text
+    from roboscribe_mcp.sim.engine import Engine
+    from roboscribe_mcp.sim.policy_files import load_policy_file
+
+    listed = None
+    if actions is not None:
+        try:
+            listed = json.loads(actions) * repeat
+        except (json.JSONDecodeError, TypeError):
+            raise BadRequest(f"--actions must be a JSON list of action vectors, e.g. '[[0,0,0,0,0,0,1]]'; got {actions!r}") from None
+    code = load_policy_file(policy).code if policy is not None else None
+    with Engine(workers=1) as engine, err.status(f"probing {env} ..."):
+        result = engine.probe(env, seed, robot=robot, controller=controller, actions=listed, code=code, steps=steps,
+                              fields=fields, jacobian=jacobian, joint_limits=joint_limits)
+    if as_json:
+        print(result.model_dump_json(indent=1))
+    else:
+        out.print(probe_text(result), highlight=False, markup=False, soft_wrap=True)
+
+
 def _run_with_progress(engine, source, request: EvalRequest) -> EvalReport:
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[ok]} ok"), TimeElapsedColumn())
     with Progress(*columns, console=err, transient=True) as bar:

@@ -8,7 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcp import Client
+from typer.testing import CliRunner
 
+from roboscribe_mcp.cli import app
 from roboscribe_mcp.errors import BadTraceRequest
 from roboscribe_mcp.server import ServerSettings, create_server
 from roboscribe_mcp.sim import trace as traces
@@ -112,6 +114,12 @@ def test_an_unknown_field_or_step_names_the_valid_choices() -> None:
         traces.trace_page(trace, "r", 0, start=100)
 
 
+def test_the_probe_command_refuses_actions_that_are_not_json() -> None:
+    result = CliRunner().invoke(app, ["probe", "Lift", "--actions", "up"])
+    assert result.exit_code == 2 and "Traceback" not in result.output
+    assert "--actions must be a JSON list of action vectors, e.g. '[[0,0,0,0,0,0,1]]'; got 'up'" in " ".join(result.stderr.split())
+
+
 # --- through the client ---
 
 @pytest.mark.slow
@@ -166,7 +174,8 @@ async def test_probe_says_how_far_the_gripper_closes_in_the_air(client: Client) 
 @pytest.mark.slow
 async def test_bad_probes_get_errors_naming_the_choices(client: Client) -> None:
     cases = [
-        ({"env": "Lift", "actions": [[0.0] * 6]}, "each 7 values for Panda with OSC_POSE"),
+        ({"env": "Lift", "actions": [[0.0] * 6]}, "each 7 values for Panda with OSC_POSE; got an array of shape 1x6. "
+                                                  "Call inspect_env for the env's observation keys and action layout."),
         ({"env": "Lift", "actions": [[0.0] * 7], "fields": ["elbow"]}, "observation 'elbow' is not in Lift with Panda; "
                                                                         "choose from robot0_joint_pos"),
         ({"env": "Lift"}, "give exactly one of actions"),

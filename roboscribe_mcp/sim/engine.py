@@ -19,7 +19,7 @@ from typing import Literal
 
 import numpy as np
 
-from roboscribe_mcp.errors import BadFrameRequest, BadProbeRequest, EngineError, RunStillRunning, UnknownEpisode, WorkerFailed
+from roboscribe_mcp.errors import BadFrameRequest, BadProbeRequest, EngineError, NextStep, RunStillRunning, UnknownEpisode, WorkerFailed
 from roboscribe_mcp.models.eval import EpisodeProgress, EpisodeResult, EvalReport, EvalRequest, PolicySource, SandboxLevel
 from roboscribe_mcp.models.common import DEFAULT_CONTROLLER, DEFAULT_ROBOT
 from roboscribe_mcp.models.trace import EpisodeTrace, ProbeResult
@@ -233,7 +233,7 @@ class Engine:
                     import_timeout_s=import_timeout_s)
         reply = self.pool.call({"op": "probe", "args": args})
         if "refused" in reply:
-            raise BadProbeRequest(reply["refused"])
+            raise BadProbeRequest(reply["refused"], NextStep("inspect_env", "for the env's observation keys and action layout"))
         return reply["result"]
 
     def render_contact_sheet(self, run_id: str, episode: int, steps: list[int] | None = None, camera: str = "frontview",
