@@ -196,6 +196,11 @@ async def test_a_hostile_policy_in_a_probe_is_contained_and_the_server_keeps_ser
     hang = "def reset():\n    pass\n\ndef get_action(obs):\n    while True:\n        pass\n"
     result = await client.call_tool("probe_env", {"env": "Lift", "code": hang, "steps": 5})
     assert result.structured_content["ended"].startswith("step_timeout: step 0: get_action did not return")
+    nan = "import numpy as np\n\ndef reset():\n    pass\n\ndef get_action(obs):\n    return np.full(7, np.nan)\n"
+    result = await client.call_tool("probe_env", {"env": "Lift", "code": nan, "steps": 5})
+    probe = result.structured_content
+    assert probe["ended"].startswith("invalid_action: step 0: get_action returned a non-finite value (nan) at index 0")
+    assert [s["step"] for s in probe["steps"]] == [0]
     again = await client.call_tool("probe_env", {"env": "Lift", "actions": [[0.0] * 7]})
     assert not again.is_error and again.structured_content["ended"] == "done"
 

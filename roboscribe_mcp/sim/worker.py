@@ -486,7 +486,8 @@ class Worker:
                 ending = over.ending
             except (PolicyFailed, SandboxTimeout, SandboxDied) as exc:
                 ending = episode.ending_for(exc)
-            if not steps or steps[-1].step != episode.steps:
+            # An invalid action was never applied: the state after it is the one already observed.
+            if ending.outcome != "invalid_action" and (not steps or steps[-1].step != episode.steps):
                 observe(episode.steps, episode.obs)
             trace = episode.recorder.finish(episode.steps)
             for step in steps[:-1]:
