@@ -6,6 +6,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from roboscribe_mcp.errors import BadTraceRequest
+from roboscribe_mcp.models.trace import ContactChange, EpisodeTrace, JointLimit, TraceColumn
+
 # Robot-side series (absent from traces stored before they were recorded): name -> what one row holds.
 # Traces stored before the finger gap was recorded hold this in `gripper` instead.
 LEGACY_GRIPPER_UNIT = "sum of |finger joint positions|"
@@ -150,17 +153,14 @@ def trace_fields(trace: Trace) -> list[str]:
 def _plain(values: np.ndarray) -> list:
     """Rounded values as lists, None where not finite (JSON has no NaN or Inf)."""
     rounded = np.round(np.asarray(values, dtype=float), _ROUND)
-    out = np.where(np.isfinite(rounded), rounded, np.nan).astype(object)
+    out = rounded.astype(object)
     out[~np.isfinite(rounded)] = None
     return out.tolist()
 
 
 def trace_page(trace: Trace, run_id: str, episode: int, fields: list[str] | None = None, start: int = 0,
-               end: int | None = None, every: int = 1):
-    """A page of the trace's series as an EpisodeTrace, bounded to MAX_TRACE_VALUES numbers."""
-    from roboscribe_mcp.errors import BadTraceRequest
-    from roboscribe_mcp.models.trace import ContactChange, EpisodeTrace, JointLimit, TraceColumn
-
+               end: int | None = None, every: int = 1) -> EpisodeTrace:
+    """A page of the trace's series, bounded to MAX_TRACE_VALUES numbers and MAX_CONTACT_CHANGES contact changes."""
     steps = trace.steps
     available = trace_fields(trace)
     chosen = list(dict.fromkeys(fields)) if fields else available
@@ -195,7 +195,7 @@ def trace_page(trace: Trace, run_id: str, episode: int, fields: list[str] | None
     contacts = None
     if "contacts" in chosen and trace.contact_steps is not None:
         last = rows[-1]
-        # The change in force at the page's first step, then every change inside the page.
+        # The contacts in force at the page's first step, then every change inside the page.
         inside = [int(s) for s in trace.contact_steps if start < s <= last]
         contacts = [ContactChange(step=s, pairs=trace.contacts_at(s)) for s in [start, *inside]]
     joints = []
