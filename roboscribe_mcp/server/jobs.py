@@ -168,7 +168,8 @@ class JobTable:
         if record is None:
             raise UnknownJob(
                 f"no job {job_id!r}: it never existed or its handle expired ({self.ttl_s:g} s after it finished). "
-                "A finished run's frames are still available through show_episode(run_id=...); "
+                "A finished run's frames and traces are still available through show_episode(run_id=...) and "
+                "get_episode_trace(run_id=...); "
                 "otherwise start a new test_policy"
             )
         return record
