@@ -315,6 +315,9 @@ def test_an_eef_that_stalls_while_commanded_gives_the_motion_and_the_command():
     findings = diagnostics.eef_stall_findings(trace)
     assert findings == [(100, "from step 100 the eef moved 0.4 mm in 80 steps while commanded 5.0 cm per step (mean "
                               "of the action's dx, dy, dz times the controller's output_max)")]
+    trace.contact_steps, trace.contact_geoms = np.array([0, 150]), ["gripper0_finger1_collision", "table_collision"]
+    trace.contact_pairs = np.array([[[-1, -1]], [[0, 1]]], dtype=np.int16)
+    assert diagnostics.eef_stall_findings(trace)[0][1].endswith(", touching gripper0_finger1_collision-table_collision")
 
 
 def test_a_close_command_the_fingers_do_not_follow_is_reported_in_metres():

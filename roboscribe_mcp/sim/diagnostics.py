@@ -450,8 +450,12 @@ def eef_stall_findings(trace: Trace) -> list[tuple[int, str]]:
     start, length = run
     moved = float(np.linalg.norm(trace.eef_achieved[start:start + length].sum(axis=0)))
     mean_cmd = float(commanded[start:start + length].mean())
-    return [(start, f"from step {start} the eef moved {moved * 1000:.1f} mm in {length} steps while commanded "
-                    f"{mean_cmd * 100:.1f} cm per step (mean of the action's dx, dy, dz times the controller's output_max)")]
+    text = (f"from step {start} the eef moved {moved * 1000:.1f} mm in {length} steps while commanded "
+            f"{mean_cmd * 100:.1f} cm per step (mean of the action's dx, dy, dz times the controller's output_max)")
+    touching = trace.contacts_at(start + length - 1)
+    if touching:
+        text += ", touching " + ", ".join(f"{robot}-{other}" for robot, other in touching)
+    return [(start, text)]
 
 
 def gripper_close_findings(trace: Trace) -> list[tuple[int, str]]:
