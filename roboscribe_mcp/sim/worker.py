@@ -120,11 +120,12 @@ class _Recorder:
         self.probes = {p.name: np.zeros(horizon) for p in probes}
         self.tables = tables
         n = len(tables.joint_names)
-        self.joint_pos = np.zeros((horizon, n))
-        self.joint_vel = np.zeros((horizon, n))
-        self.eef_cmd = np.zeros((horizon, 3)) if tables.cmd_scale is not None else None
-        self.eef_achieved = np.zeros((horizon, 3))
-        self.gripper_cmd = np.zeros(horizon)
+        # float32 halves what the robot-side series add to traces.npz and keeps 1e-7 rad / 0.1 µm of precision.
+        self.joint_pos = np.zeros((horizon, n), dtype=np.float32)
+        self.joint_vel = np.zeros((horizon, n), dtype=np.float32)
+        self.eef_cmd = np.zeros((horizon, 3), dtype=np.float32) if tables.cmd_scale is not None else None
+        self.eef_achieved = np.zeros((horizon, 3), dtype=np.float32)
+        self.gripper_cmd = np.zeros(horizon, dtype=np.float32)
         self.contact_count = np.zeros(horizon, dtype=np.int16)
         self.contact_steps: list[int] = []
         self.contact_pairs: list[np.ndarray] = []
