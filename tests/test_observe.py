@@ -216,3 +216,32 @@ async def test_the_trace_of_a_run_still_going_says_so_and_how_to_wait(client: Cl
         assert "Call get_test_result to wait for it." in _text(result)
     finally:
         await client.call_tool("cancel_test", {"job_id": job_id})
+
+
+@pytest.mark.slow
+def test_every_robot_and_controller_records_its_robot_side_series(tmp_path: Path) -> None:
+    from roboscribe_mcp.models.common import ARM_CONTROLLERS, SUPPORTED_ROBOTS, EnvConfig
+    from roboscribe_mcp.sim import robot_signals
+    from roboscribe_mcp.sim.envs import make_env, reset_with_seed
+
+    configs = [EnvConfig(env="Lift", robot=r, horizon=20) for r in SUPPORTED_ROBOTS]
+    configs += [EnvConfig(env="Lift", controller=c, horizon=20) for c in ARM_CONTROLLERS if c != "OSC_POSE"]
+    for cfg in configs:
+        env = make_env(cfg)
+        try:
+            reset_with_seed(env, 0)
+            tables = robot_signals.build_tables(env)
+            command = np.zeros(env.action_dim)
+            gaps = []
+            # Some grippers start half closed (Jaco): open them first, then close in the air.
+            for grip in (-1.0, 1.0):
+                command[tables.gripper_action_idx] = grip
+                for _ in range(25):
+                    env.step(command)
+                gaps.append(robot_signals.finger_gap(tables, env))
+            opened, closed = gaps
+        finally:
+            env.close()
+        assert tables.gap_unit == "m" and len(tables.joint_names) >= 6, cfg
+        assert 0.0 <= closed < opened - 0.002, (cfg, opened, closed)  # every gripper closes in the air
+        assert (tables.cmd_scale is not None) == cfg.controller.startswith("OSC"), cfg

@@ -77,8 +77,7 @@ def build_tables(env) -> RobotTables:
     cmd_scale = None
     if config.get("type") in ("OSC_POSE", "OSC_POSITION") and config.get("input_type", "delta") == "delta":
         # The OSC maps [input_min, input_max] linearly onto [output_min, output_max]: symmetric in every default.
-        out = np.broadcast_to(np.asarray(config.get("output_max", 1.0), dtype=float), (6,))[:3]
-        cmd_scale = out / np.broadcast_to(np.asarray(config.get("input_max", 1.0), dtype=float), (6,))[:3]
+        cmd_scale = _position_part(config.get("output_max", 1.0)) / _position_part(config.get("input_max", 1.0))
     warning_kinds = {w: int(getattr(mujoco.mjtWarning, w)) for w in UNSTABLE_WARNINGS}
     return RobotTables(
         joint_names=list(robot.robot_joints),
@@ -100,6 +99,12 @@ def build_tables(env) -> RobotTables:
         dof_jntid=model.dof_jntid.copy(),
         warning_kinds=warning_kinds,
     )
+
+
+def _position_part(value) -> np.ndarray:
+    """The x, y, z entries of a controller limit given as a scalar or as a 3- or 6-vector."""
+    array = np.atleast_1d(np.asarray(value, dtype=float))
+    return np.full(3, array[0]) if array.size == 1 else array[:3]
 
 
 def _pad_centre(xpos: np.ndarray, pads: np.ndarray) -> np.ndarray:
