@@ -22,7 +22,9 @@ import numpy as np
 
 from roboscribe_mcp.models.common import EnvConfig
 from roboscribe_mcp.models.eval import EpisodeResult, Outcome, SandboxLevel
+from roboscribe_mcp.models.trace import JointLimit, ProbeResult, ProbeStep
 from roboscribe_mcp.sim import scene
+from roboscribe_mcp.sim.worker import robot_signals
 from roboscribe_mcp.sim.sandbox.handle import PolicyFailed, Sandbox, SandboxDied, SandboxLimits, SandboxTimeout, level_from_report
 from roboscribe_mcp.sim.trace import Trace
 
@@ -30,9 +32,6 @@ MAX_WARM_ENVS = 4
 # Sandboxes kept loaded per worker, one per evaluation: the fair scheduler interleaves evaluations.
 MAX_WARM_SANDBOXES = 3
 PROGRESS_EVERY_S = 0.5
-# MuJoCo resets the state itself on these (mjWARN_BADQACC etc.); any increase during an episode means the
-# simulation went unstable, so the rest of the episode is not physics any more.
-_UNSTABLE_WARNINGS = ("mjWARN_BADQACC", "mjWARN_BADQVEL", "mjWARN_BADQPOS")
 
 ProgressFn = Callable[[int, "str | None"], None]
 
@@ -101,8 +100,13 @@ def trace_object_keys(env_name: str, obs: dict) -> list[tuple[str, str]]:
     return [(k[: -len("_pos")], k) for k in keys]
 
 
+# Robot-scene contact pairs kept per change (every change is kept: at most one row of 4 pairs per step).
+CONTACT_PAIRS_KEPT = 4
+
+
 class _Recorder:
-    def __init__(self, horizon: int, adim: int, objects: list[tuple[str, str]], probes) -> None:
+    def __init__(self, horizon: int, adim: int, objects: list[tuple[str, str]], probes,
+                 tables: robot_signals.RobotTables) -> None:
         self.actions = np.zeros((horizon, adim))
         self.eef_pos = np.zeros((horizon, 3))
         self.eef_quat = np.zeros((horizon, 4))
@@ -115,6 +119,18 @@ class _Recorder:
         self.objects = {name: np.zeros((horizon, 3)) for name, _ in objects}
         self.probe_fns = probes
         self.probes = {p.name: np.zeros(horizon) for p in probes}
+        self.tables = tables
+        n = len(tables.joint_names)
+        # float32 halves what the robot-side series add to traces.npz and keeps 1e-7 rad / 0.1 µm of precision.
+        self.joint_pos = np.zeros((horizon, n), dtype=np.float32)
+        self.joint_vel = np.zeros((horizon, n), dtype=np.float32)
+        self.eef_cmd = np.zeros((horizon, 3), dtype=np.float32) if tables.cmd_scale is not None else None
+        self.eef_achieved = np.zeros((horizon, 3), dtype=np.float32)
+        self.gripper_cmd = np.zeros(horizon, dtype=np.float32)
+        self.contact_count = np.zeros(horizon, dtype=np.int16)
+        self.contact_steps: list[int] = []
+        self.contact_pairs: list[np.ndarray] = []
+        self._last_pairs: bytes | None = None
 
     def phase_id(self, phase: str | None) -> int:
         name = phase if phase is not None else "-"
@@ -128,21 +144,48 @@ class _Recorder:
                 self.phase_names.append(name)
         return index
 
-    def record(self, t: int, obs: dict, action: np.ndarray, phase: str | None) -> None:
+    def record(self, t: int, obs: dict, action: np.ndarray, phase: str | None, env) -> None:
+        tables = self.tables
         self.actions[t] = action
         self.eef_pos[t] = obs["robot0_eef_pos"]
         self.eef_quat[t] = obs["robot0_eef_quat"]
-        self.gripper[t] = float(np.abs(obs["robot0_gripper_qpos"]).sum())
         self.phase_ids[t] = self.phase_id(phase)
         for name, key in self.object_keys:
             self.objects[name][t] = obs[key]
+        data = env.sim.data._data
+        self.joint_pos[t] = data.qpos[tables.qpos_idx]
+        self.joint_vel[t] = data.qvel[tables.qvel_idx]
+        self.gripper[t] = robot_signals.finger_gap(tables, env)
+        if tables.gripper_action_idx.size:
+            self.gripper_cmd[t] = action[tables.gripper_action_idx].mean()
+        if self.eef_cmd is not None:
+            self.eef_cmd[t] = action[:3] * tables.cmd_scale
+        pairs = robot_signals.robot_contacts(tables, env)
+        self.contact_count[t] = len(pairs)
+        key = pairs[:CONTACT_PAIRS_KEPT].tobytes()
+        if key != self._last_pairs:
+            self._last_pairs = key
+            self.contact_steps.append(t)
+            self.contact_pairs.append(pairs[:CONTACT_PAIRS_KEPT])
 
-    def record_after(self, t: int, env, reward: float) -> None:
+    def record_after(self, t: int, env, obs: dict, reward: float) -> None:
         self.reward[t] = reward
+        self.eef_achieved[t] = obs["robot0_eef_pos"] - self.eef_pos[t]
         for probe in self.probe_fns:
             self.probes[probe.name][t] = probe.compute(env)
 
+    def _contacts(self, steps: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
+        kept = [(s, p) for s, p in zip(self.contact_steps, self.contact_pairs) if s < steps]
+        used = sorted({int(g) for _, p in kept for g in p.ravel()})
+        local = {g: i for i, g in enumerate(used)}
+        table = np.full((len(kept), CONTACT_PAIRS_KEPT, 2), -1, dtype=np.int16)
+        for row, (_, pairs) in enumerate(kept):
+            for i, (a, b) in enumerate(pairs):
+                table[row, i] = (local[int(a)], local[int(b)])
+        return np.array([s for s, _ in kept], dtype=np.int32), table, [self.tables.geom_names[g] for g in used]
+
     def finish(self, steps: int) -> Trace:
+        contact_steps, contact_pairs, contact_geoms = self._contacts(steps)
         return Trace(
             actions=self.actions[:steps].copy(),
             eef_pos=self.eef_pos[:steps].copy(),
@@ -153,14 +196,19 @@ class _Recorder:
             phase_names=list(self.phase_names),
             objects={k: v[:steps].copy() for k, v in self.objects.items()},
             probes={k: v[:steps].copy() for k, v in self.probes.items()},
+            gripper_unit=self.tables.gap_unit,
+            joint_names=list(self.tables.joint_names),
+            joint_range=self.tables.joint_range.copy(),
+            joint_pos=self.joint_pos[:steps].copy(),
+            joint_vel=self.joint_vel[:steps].copy(),
+            eef_cmd=self.eef_cmd[:steps].copy() if self.eef_cmd is not None else None,
+            eef_achieved=self.eef_achieved[:steps].copy(),
+            gripper_cmd=self.gripper_cmd[:steps].copy(),
+            contact_count=self.contact_count[:steps].copy(),
+            contact_steps=contact_steps,
+            contact_pairs=contact_pairs,
+            contact_geoms=contact_geoms,
         )
-
-
-def _warning_counts(env) -> int:
-    import mujoco
-
-    data = env.sim.data._data
-    return sum(int(data.warning[getattr(mujoco.mjtWarning, name)].number) for name in _UNSTABLE_WARNINGS)
 
 
 class _Episode:
@@ -175,13 +223,18 @@ class _Episode:
         self.obs = reset_with_seed(env, task.seed)
         self.init_state = env.sim.get_state().flatten()
         self.low, self.high = env.action_spec
+        self.tables = robot_signals.build_tables(env)
         self.recorder = _Recorder(task.config.horizon, self.low.size, trace_object_keys(task.config.env, self.obs),
-                                  scene.probes(task.config.env))
-        self.warnings_at_start = _warning_counts(env)
+                                  scene.probes(task.config.env), self.tables)
+        # MuJoCo resets the state itself on a bad qacc/qvel/qpos; any rise in these counts means the simulation
+        # went unstable, so the rest of the episode is not physics any more.
+        self.warnings_at_start = robot_signals.warning_counts(self.tables, env)
         self.steps = self.clipped = self.hold = 0
         self.total_reward, self.max_reward = 0.0, float("-inf")
         self.phase: str | None = None
         self._last_progress = self.started
+        # Called with (step, obs) before each action: a probe reads the observations it was asked for.
+        self.observer: Callable[[int, dict], None] | None = None
 
     def run(self) -> Ending:
         self.phase = self.sandbox.reset(self.task.step_timeout_s)
@@ -189,9 +242,11 @@ class _Episode:
         self._ask()
         for t in range(horizon):
             self._check_budget(t)
+            if self.observer is not None:
+                self.observer(t, self.obs)
             raw = self._act()
             action = self._clip(self._validate(t, raw))
-            self.recorder.record(t, self.obs, action, self.phase)
+            self.recorder.record(t, self.obs, action, self.phase, self.env)
             self.steps = t + 1
             reward = self._step(t, action)
             # Ask for the next action before checking this step, so the policy's compute and its two process
@@ -227,7 +282,7 @@ class _Episode:
     def _validate(self, t: int, raw: np.ndarray) -> np.ndarray:
         problem = _action_problem(raw, self.low.size)
         if problem:
-            self.recorder.record(t, self.obs, np.zeros(self.low.size), self.phase)
+            self.recorder.record(t, self.obs, np.zeros(self.low.size), self.phase, self.env)
             self.steps = t + 1
             raise _EpisodeOver(Ending("invalid_action", error=f"step {t}: {problem}", failure_step=t))
         return raw
@@ -239,17 +294,21 @@ class _Episode:
         return action
 
     def _step(self, t: int, action: np.ndarray) -> float:
+        qvel_before = np.array(self.env.sim.data._data.qvel)
         try:
             self.obs, reward, _, _ = self.env.step(action)
         except Exception as exc:  # noqa: BLE001 - MuJoCo/robosuite failing mid-step is an unstable sim
-            raise _EpisodeOver(Ending("unstable", error=f"step {t}: the simulator raised {type(exc).__name__}: {exc}", failure_step=t)) from None
-        if _warning_counts(self.env) > self.warnings_at_start or not np.isfinite(self.env.sim.data.qpos).all():
-            raise _EpisodeOver(Ending("unstable", failure_step=t, error=f"step {t}: MuJoCo reported an unstable simulation "
-                                      "(bad qacc/qvel/qpos); check for huge or oscillating actions"))
+            where = robot_signals.unstable_description(self.tables, self.env, t, self.warnings_at_start, qvel_before)
+            raise _EpisodeOver(Ending("unstable", failure_step=t, error=f"{where}; the simulator raised "
+                                      f"{type(exc).__name__}: {exc}")) from None
+        counts = robot_signals.warning_counts(self.tables, self.env)
+        if any(counts[k] > self.warnings_at_start[k] for k in counts) or not np.isfinite(self.env.sim.data.qpos).all():
+            raise _EpisodeOver(Ending("unstable", failure_step=t, error=robot_signals.unstable_description(
+                self.tables, self.env, t, self.warnings_at_start, qvel_before)))
         return float(reward)
 
     def _record(self, t: int, reward: float) -> None:
-        self.recorder.record_after(t, self.env, reward)
+        self.recorder.record_after(t, self.env, self.obs, reward)
         self.total_reward += reward
         self.max_reward = max(self.max_reward, reward)
 
@@ -399,6 +458,59 @@ class Worker:
         return EpisodeRun(episode.result(ending, output), trace, episode.init_state,
                           level_from_report(sandbox.levels), list(sandbox.extra_obs))
 
+    # probing
+    def probe(self, cfg: EnvConfig, env_cfg: EnvConfig, seed: int, actions: np.ndarray | None, code: str | None,
+              fields: list[str] | None, jacobian: bool, joint_limits: bool, limits: SandboxLimits,
+              step_timeout_s: float, import_timeout_s: float) -> dict:
+        """Run `cfg.horizon` steps from `seed` in the warm env of `env_cfg`: the given actions, or a sandboxed policy.
+
+        The reply has "result" (a ProbeResult), or only "refused" with a message naming the valid choices.
+        """
+        task = EpisodeTask(eval_id=f"probe-{os.getpid()}-{time.monotonic_ns()}", index=0, seed=seed, config=cfg,
+                           code=code or "", filename="policy.py", success_hold=cfg.horizon + 1,
+                           step_timeout_s=step_timeout_s, import_timeout_s=import_timeout_s,
+                           episode_timeout_s=import_timeout_s + cfg.horizon * max(step_timeout_s, 1.0), limits=limits)
+        env = self.env_for(env_cfg)
+        try:
+            if code is not None:
+                try:
+                    sandbox, facts = self._load(task)
+                except _EpisodeOver as over:
+                    return {"result": _probe_result(cfg, seed, None, [], _ended(over.ending), False, None)}
+            else:
+                sandbox, facts = _ScriptedActions(actions), []
+            self.cancel.clear()
+            episode = _Episode(task, env, sandbox, facts, self.cancel, None)
+            refused = _probe_refusal(episode, actions, fields, jacobian, cfg)
+            if refused:
+                return {"refused": refused}
+            keys = fields or [k for k in PROBE_DEFAULT_FIELDS if k in episode.obs]
+            steps: list[ProbeStep] = []
+
+            def observe(t: int, obs: dict) -> None:
+                steps.append(_probe_step(t, obs, keys, episode, jacobian))
+
+            episode.observer = observe
+            try:
+                ending = episode.run()
+            except _EpisodeOver as over:
+                ending = over.ending
+            except (PolicyFailed, SandboxTimeout, SandboxDied) as exc:
+                ending = episode.ending_for(exc)
+            # An invalid action was never applied: the state after it is the one already observed.
+            if ending.outcome != "invalid_action" and (not steps or steps[-1].step != episode.steps):
+                observe(episode.steps, episode.obs)
+            trace = episode.recorder.finish(episode.steps)
+            for step in steps[:-1]:
+                step.action = [round(float(x), 5) for x in trace.actions[step.step]] if step.step < trace.steps else None
+            result = _probe_result(cfg, seed, episode.tables if joint_limits else None, steps,
+                                   "done" if ending.outcome in ("horizon", "success") else _ended(ending),
+                                   bool(env._check_success()), episode.tables.gap_unit)
+            return {"result": result}
+        finally:
+            if code is not None:
+                self.end_eval(task.eval_id)
+
     # rendering
     def render(self, cfg: EnvConfig, seed: int, actions: np.ndarray, steps: list[int], camera: str, size: int,
                video_path: str | None, fps: int, focus: str | None = None) -> dict:
@@ -503,6 +615,85 @@ def _close_env(env) -> None:
         pass
 
 
+# A probe returns these observations unless asked for others.
+PROBE_DEFAULT_FIELDS = ("robot0_eef_pos", "robot0_gripper_qpos")
+PROBE_CONTACTS_KEPT = 8
+# A probe's reply holds at most this many numbers.
+MAX_PROBE_VALUES = 50_000
+
+
+class _ScriptedActions:
+    """Stands in for the sandbox in a probe with an action list: hands out the actions in order."""
+
+    warmed = True
+
+    def __init__(self, actions: np.ndarray) -> None:
+        self.actions = actions
+        self.given = 0
+
+    def reset(self, timeout: float) -> None:
+        self.given = 0
+
+    def send_obs(self, obs: dict) -> None:
+        pass
+
+    def receive_action(self, timeout: float) -> tuple[np.ndarray, None]:
+        self.given += 1
+        return self.actions[self.given - 1], None
+
+
+def _probe_refusal(episode: _Episode, actions: np.ndarray | None, fields: list[str] | None, jacobian: bool,
+                   cfg: EnvConfig) -> str | None:
+    """Why a probe cannot run as asked, naming the valid choices; None when it can."""
+    obs = episode.obs
+    unknown = [f for f in fields or [] if f not in obs]
+    if unknown:
+        return f"observation {unknown[0]!r} is not in {cfg.env} with {cfg.robot}; choose from {', '.join(obs)}"
+    adim = episode.low.size
+    if actions is not None and (actions.ndim != 2 or actions.shape[1] != adim):
+        shape = "x".join(str(d) for d in actions.shape)
+        return (f"actions must be a list of steps, each {adim} values for {cfg.robot} with {cfg.controller}; got an array "
+                f"of shape {shape}")
+    keys = fields or [k for k in PROBE_DEFAULT_FIELDS if k in obs]
+    n = len(episode.tables.joint_names)
+    per_step = sum(int(np.size(obs[k])) for k in keys) + 1 + n + adim + 2 * PROBE_CONTACTS_KEPT + (6 * n if jacobian else 0)
+    total = per_step * (cfg.horizon + 1)
+    if total > MAX_PROBE_VALUES:
+        return (f"this probe would return {total} numbers, over the bound of {MAX_PROBE_VALUES}; ask for at most "
+                f"{MAX_PROBE_VALUES // per_step - 1} steps, fewer fields, or no jacobian")
+    return None
+
+
+def _probe_step(t: int, obs: dict, keys: list[str], episode: _Episode, jacobian: bool) -> ProbeStep:
+    tables, env = episode.tables, episode.env
+    data = env.sim.data._data
+    pairs = robot_signals.robot_contacts(tables, env)[:PROBE_CONTACTS_KEPT]
+    return ProbeStep(
+        step=t,
+        obs={k: np.round(np.atleast_1d(np.asarray(obs[k], dtype=float)), 5).tolist() for k in keys},
+        finger_gap=round(robot_signals.finger_gap(tables, env), 5),
+        joint_pos=np.round(data.qpos[tables.qpos_idx], 5).tolist(),
+        contacts=[(tables.geom_names[a], tables.geom_names[b]) for a, b in pairs],
+        jacobian=np.round(robot_signals.eef_jacobian(tables, env), 5).tolist() if jacobian else None,
+        phase=episode.phase,
+    )
+
+
+def _ended(ending: Ending) -> str:
+    return f"{ending.outcome}: {ending.error}" if ending.error else ending.outcome
+
+
+def _probe_result(cfg: EnvConfig, seed: int, tables: robot_signals.RobotTables | None, steps: list[ProbeStep],
+                  ended: str, success: bool, gap_unit: str | None) -> ProbeResult:
+    joints = []
+    if tables is not None:
+        joints = [JointLimit(name=n, low=None if np.isnan(lo) else float(lo), high=None if np.isnan(hi) else float(hi))
+                  for n, (lo, hi) in zip(tables.joint_names, tables.joint_range)]
+    return ProbeResult(env=cfg.env, robot=cfg.robot, controller=cfg.controller, seed=seed,
+                       gripper_unit=gap_unit or robot_signals.GAP_UNIT_M, joints=joints, steps=steps, ended=ended,
+                       success=success)
+
+
 def _action_problem(raw: np.ndarray, expected: int) -> str | None:
     if raw.size != expected:
         return f"get_action returned {raw.size} values; this controller expects {expected}"
@@ -582,6 +773,8 @@ def serve(conn_in: Connection, conn_out: Connection, cancel: PipeFlag) -> None:
                 worker.prepare_spare(message.get("limits") or SandboxLimits())
             elif op == "render":
                 conn_out.send({"op": "render", **worker.render(**message["args"])})
+            elif op == "probe":
+                conn_out.send({"op": "probe", **worker.probe(**message["args"])})
             elif op == "introspect":
                 conn_out.send({"op": "introspect", "reply": collect_reply(message["config"], message["two_arm"])})
             else:
