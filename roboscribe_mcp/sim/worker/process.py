@@ -319,6 +319,15 @@ class _Episode:
         self.hold += 1
         return self.hold >= self.task.success_hold
 
+    def play(self) -> tuple[Ending, bool]:
+        """Run the episode to its ending; also whether the sandbox is still usable (alive, not killed)."""
+        try:
+            return self.run(), True
+        except _EpisodeOver as over:
+            return over.ending, True
+        except (PolicyFailed, SandboxTimeout, SandboxDied) as exc:
+            return self.ending_for(exc), isinstance(exc, PolicyFailed)
+
     def ending_for(self, exc: Exception) -> Ending:
         """The ending of a sandbox failure during the loop."""
         steps = self.steps
@@ -443,14 +452,9 @@ class Worker:
             return EpisodeRun(EpisodeResult(index=task.index, seed=task.seed, success=False, steps=0, **_fields(over.ending)))
         self.cancel.clear()
         episode = _Episode(task, self.env_for(task.config), sandbox, facts, self.cancel, on_progress)
-        try:
-            ending = episode.run()
-        except _EpisodeOver as over:
-            ending = over.ending
-        except (PolicyFailed, SandboxTimeout, SandboxDied) as exc:
-            ending = episode.ending_for(exc)
-            if not isinstance(exc, PolicyFailed):
-                self.sandboxes.pop(task.eval_id, None)  # dead or killed: the next episode loads a fresh one
+        ending, sandbox_usable = episode.play()
+        if not sandbox_usable:
+            self.sandboxes.pop(task.eval_id, None)  # dead or killed: the next episode loads a fresh one
         if self.sandboxes.get(task.eval_id) is sandbox:
             sandbox.collect_output()
         output = sandbox.take_output()
@@ -491,12 +495,7 @@ class Worker:
                 steps.append(_probe_step(t, obs, keys, episode, jacobian))
 
             episode.observer = observe
-            try:
-                ending = episode.run()
-            except _EpisodeOver as over:
-                ending = over.ending
-            except (PolicyFailed, SandboxTimeout, SandboxDied) as exc:
-                ending = episode.ending_for(exc)
+            ending, _ = episode.play()
             # An invalid action was never applied: the state after it is the one already observed.
             if ending.outcome != "invalid_action" and (not steps or steps[-1].step != episode.steps):
                 observe(episode.steps, episode.obs)
