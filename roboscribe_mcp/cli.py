@@ -314,5 +314,65 @@ def http(
     run_http(_settings(workers, runs_dir, submissions_dir, wait_budget, warm, runs_max_gb, runs_max_days), host=host, port=port, token=token)
 
 
+@app.command()
+def run(
+    task: Annotated[Optional[str], typer.Argument(help="The task in plain language (not with --resume).")] = None,
+    model: Annotated[Optional[str], typer.Option(help="provider:name, e.g. anthropic:claude-sonnet-4-5, openai:gpt-4o, qwen:qwen-max, deepseek:deepseek-chat, openai-compatible:NAME.", envvar="ROBOSCRIBE_MODEL")] = None,
+    base_url: Annotated[Optional[str], typer.Option(help="Endpoint of an OpenAI-compatible server.")] = None,
+    threshold: Annotated[float, typer.Option(min=0, max=1, help="Verified success rate that ends the run.")] = 0.8,
+    max_turns: Annotated[int, typer.Option(min=1, help="Most model replies.")] = 40,
+    budget: Annotated[Optional[str], typer.Option(help="Tokens (200000, 200k) or money ($2) the run may spend.")] = None,
+    yes: Annotated[bool, typer.Option("--yes", "-y", help="Approve the plan and pick the best env without asking.")] = False,
+    plan: Annotated[Optional[Path], typer.Option(help="A phase plan (YAML) to use instead of drafting one.")] = None,
+    feedback: Annotated[bool, typer.Option(help="Ask for feedback after every test.")] = False,
+    resume: Annotated[Optional[Path], typer.Option(help="Continue the run in this folder.")] = None,
+    run_dir: Annotated[Optional[Path], typer.Option(help="Folder for the transcript and report (default runs/agent-<time>).")] = None,
+    episodes: Annotated[int, typer.Option(min=1, help="Episodes per test.")] = 10,
+    verify_episodes: Annotated[int, typer.Option(min=1, help="Episodes submit_policy verifies on.")] = 20,
+    horizon: Horizon = None,
+    robot: Robot = DEFAULT_ROBOT,
+    controller: Controller = DEFAULT_CONTROLLER,
+    name: Annotated[Optional[str], typer.Option(help="Submission file name without .py.")] = None,
+    workers: Workers = None,
+    submissions_dir: SubmissionsDir = Path("policies"),
+) -> None:
+    """Turn a task into a submitted, verified policy with a model: plan, review, write, test, edit, submit."""
+    import time
+
+    import anyio
+
+    from roboscribe_mcp.agent.config import AgentConfig, parse_budget
+    from roboscribe_mcp.agent.plan import Human, load_plan_file
+    from roboscribe_mcp.agent.report import LiveView
+    from roboscribe_mcp.agent.run import execute, load_run, prepare
+    from roboscribe_mcp.server import ServerSettings
+    from roboscribe_mcp.sim.requests import explain
+
+    if resume is not None:
+        config, settings = load_run(resume)
+        folder, phase_plan = resume, None
+    else:
+        if not task or not model:
+            raise BadRequest("give the task and --model provider:name (or --resume RUN_DIR)")
+        tokens, usd = parse_budget(budget)
+        try:
+            config = AgentConfig(task=task, model=model, base_url=base_url, threshold=threshold, max_turns=max_turns,
+                                 budget_tokens=tokens, budget_usd=usd, robot=robot, controller=controller,
+                                 test_episodes=episodes, horizon=horizon, submit_name=name, feedback=feedback)
+            settings = ServerSettings(workers=workers, submissions_dir=submissions_dir, submit_episodes=verify_episodes)
+        except ValidationError as exc:
+            raise ConfigError(explain(exc)) from exc
+        phase_plan = load_plan_file(plan) if plan is not None else None
+        folder = run_dir or Path("runs") / time.strftime("agent-%Y%m%d-%H%M%S")
+    prep = prepare(config, settings, folder, phase_plan, resume=resume is not None)
+    human = None if yes else Human(say=lambda text: err.print(text, highlight=False, markup=False, soft_wrap=True))
+    with LiveView(err) as view:
+        state = anyio.run(execute, prep, human, view.update, resume is not None)
+    sub = state.submission or {}
+    out.print(f"{state.finished}; submitted {sub.get('path', 'nothing')} (verified success "
+              f"{sub.get('success_rate', 0):.2f}); transcript, summary.json and report.html in {folder}", highlight=False, soft_wrap=True)
+    raise typer.Exit(0 if sub.get("success_rate", -1) >= config.threshold else 1)
+
+
 if __name__ == "__main__":
     sys.exit(app())

@@ -213,6 +213,43 @@ class BadRequest(RoboscribeError):
     """Raised when a request's arguments do not fit together (code and path both, empty seeds, over a limit)."""
 
 
+# the standalone agent (`roboscribe-mcp run`) ----------------------------------------------------------------------
+class AgentError(RoboscribeError):
+    """Raised when the standalone agent cannot start or cannot go on."""
+
+
+class UnknownModel(AgentError):
+    """Raised when --model is not provider:name, names an unknown provider, or needs a --base-url it lacks."""
+
+
+class MissingApiKey(AgentError):
+    """Raised when the environment variable holding the provider's API key is unset or empty."""
+
+
+class ProviderUnreachable(AgentError):
+    """Raised when the provider's base URL cannot be connected to, or a request timed out on every retry."""
+
+
+class ProviderFailed(AgentError):
+    """Raised when the provider answered with an error status after every retry, or refused the key."""
+
+
+class BadPlanFile(AgentError):
+    """Raised when a phase plan file (--plan, or the one the human edited) does not parse as a PhasePlan."""
+
+
+class BadAgentSetting(AgentError):
+    """Raised when a run setting (budget, threshold, run folder) is malformed or cannot be honoured."""
+
+
+class CannotResume(AgentError):
+    """Raised when --resume names a folder with no run.json and transcript.jsonl of an earlier run."""
+
+
+class EditDoesNotApply(AgentError):
+    """Raised when an edit_policy block's search text is not found exactly once in the current policy."""
+
+
 # the policy sandbox (worker-internal: each becomes an episode outcome, never reaches a user as an exception) -------
 class SandboxError(RoboscribeError):
     """Raised inside a worker when the policy sandbox fails; the worker turns it into an episode outcome."""

@@ -1,0 +1,267 @@
+"""The standalone agent against a scripted model server, through the real openai and anthropic SDKs."""
+
+from __future__ import annotations
+
+import io
+import json
+import socket
+import sys
+from pathlib import Path
+
+import anyio
+import pytest
+from typer.testing import CliRunner
+
+from roboscribe_mcp.agent.config import AgentConfig, parse_budget
+from roboscribe_mcp.agent.edits import apply_edits
+from roboscribe_mcp.agent.plan import Human, choose_env, close_candidates, parse_plan, plan_to_yaml, review_plan
+from roboscribe_mcp.agent.providers import parse_model
+from roboscribe_mcp.agent.run import execute, load_run, prepare
+from roboscribe_mcp.cli import app
+from roboscribe_mcp.errors import BadAgentSetting, BadPlanFile, EditDoesNotApply, MissingApiKey, ProviderFailed, UnknownModel
+from roboscribe_mcp.models.plan import PhasePlan
+from roboscribe_mcp.server import ServerSettings
+from tests.conftest import policy_code
+from tests.fake_model import Call, FakeModel, error, reply
+
+KEY = "sk-test-0123456789abcdefghij"
+LIFT_BASIC = policy_code("lift_basic.py")
+IDLE = policy_code("idle.py")
+PLAN = PhasePlan(task="lift the cube", env="Lift", phases=[
+    {"name": "reach", "goal": "above the cube", "strategy": "servo eef to cube_pos + 8 cm", "exit_condition": "within 1 cm"},
+    {"name": "lift", "goal": "cube up", "strategy": "close, servo up", "exit_condition": "cube 4 cm up"}])
+
+
+@pytest.fixture(autouse=True)
+def _keys(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("OPENAI_API_KEY", KEY)
+    monkeypatch.setenv("ANTHROPIC_API_KEY", KEY)
+
+
+def _config(provider: str, url: str, **kw) -> AgentConfig:
+    base = url + "/v1" if provider == "openai" else url
+    values = {"task": "lift the cube", "model": f"{provider}:gpt-4o" if provider == "openai" else f"{provider}:claude-sonnet-4-5",
+              "base_url": base, "max_retries": 2, "request_timeout_s": 10, "test_episodes": 2, "horizon": 150, **kw}
+    return AgentConfig(**values)
+
+
+def _run(tmp_path: Path, script: list, provider: str = "openai", plan: PhasePlan | None = PLAN, human: Human | None = None,
+         resume: bool = False, **kw):
+    settings = ServerSettings(workers=1, warm_start=False, submissions_dir=tmp_path / "policies", submit_episodes=2)
+    with FakeModel(script) as fake:
+        prep = prepare(_config(provider, fake.url, **kw), settings, tmp_path / "run", plan, resume=resume)
+        try:
+            state = anyio.run(execute, prep, human, None, resume)
+        finally:
+            requests = fake.requests
+    return state, requests
+
+
+def _events(tmp_path: Path) -> list[dict]:
+    return [json.loads(line) for line in (tmp_path / "run" / "transcript.jsonl").read_text(encoding="utf-8").splitlines()]
+
+
+def _tool_results(tmp_path: Path) -> list[dict]:
+    return [r for e in _events(tmp_path) if e["type"] == "message" and e["message"]["role"] == "tool"
+            for r in e["message"]["results"]]
+
+
+def _texts(result: dict) -> str:
+    return "\n".join(b["text"] for b in result["content"] if b["type"] == "text")
+
+
+# --- whole runs (real simulation, kept short) ---
+
+@pytest.mark.slow
+def test_a_whole_run_goes_from_a_sentence_to_a_submitted_verified_policy(tmp_path: Path) -> None:
+    script = [reply(Call("propose_plan", PLAN.model_dump())),
+              reply(Call("write_policy", {"code": LIFT_BASIC}), text="First version."),
+              reply(Call("test_policy", {"env": "Lift"})),
+              reply(Call("submit_policy", {"env": "Lift", "name": "ignored"}))]
+    state, requests = _run(tmp_path, script, provider="anthropic", plan=None, task="lift the red cube off the table")
+    assert state.finished == "verified"
+    submitted = Path(state.submission["path"])
+    assert submitted.parent == tmp_path / "policies" and LIFT_BASIC in submitted.read_text(encoding="utf-8")
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text(encoding="utf-8"))
+    assert summary["iterations"] == 1 and summary["success_per_iteration"] == [1.0]
+    assert summary["tokens_in"] == 4 * 100 and summary["verified_success"] == 1.0
+    assert "Iteration 1: success 1.00" in (tmp_path / "run" / "report.html").read_text(encoding="utf-8")
+    # The model saw the server's own tools, and the key never reached the transcript.
+    tools = {t["name"] for t in requests[-1]["body"]["tools"]}
+    assert {"test_policy", "submit_policy", "show_episode", "edit_policy"} <= tools
+    assert KEY not in (tmp_path / "run" / "transcript.jsonl").read_text(encoding="utf-8")
+
+
+@pytest.mark.slow
+def test_a_regression_reverts_to_the_best_policy_and_the_best_is_what_is_submitted(tmp_path: Path) -> None:
+    script = [reply(Call("write_policy", {"code": LIFT_BASIC})),
+              reply(Call("test_policy", {})),
+              reply(Call("write_policy", {"code": IDLE, "reason": "try another approach"})),
+              reply(Call("test_policy", {})),
+              reply(Call("submit_policy", {}))]
+    state, _ = _run(tmp_path, script)
+    assert [it.success_rate for it in state.iterations] == [1.0, 0.0]
+    assert "below the best so far (1.00, iteration 1)" in _texts(_tool_results(tmp_path)[3])
+    assert state.submitted_code == LIFT_BASIC and state.finished == "verified"
+
+
+# --- the loop without simulation ---
+
+def test_an_edit_that_does_not_apply_shows_the_closest_lines_and_changes_nothing(tmp_path: Path) -> None:
+    script = [reply(Call("write_policy", {"code": LIFT_BASIC})),
+              reply(Call("edit_policy", {"edits": [{"search": "    if PHASE == 'grasp':", "replace": "x"}]})),
+              reply(Call("edit_policy", {"edits": [{"search": "if _t > 15:", "replace": "if _t > 20:"}]}))]
+    state, _ = _run(tmp_path, script, max_turns=3)
+    failed, applied = _tool_results(tmp_path)[1:3]
+    assert failed["is_error"] and "edit 1 does not apply" in _texts(failed)
+    assert '  18|     if PHASE == "grasp":' in _texts(failed)
+    assert "+        if _t > 20:" in _texts(applied)
+    assert state.code == LIFT_BASIC.replace("if _t > 15:", "if _t > 20:")
+    assert state.finished == "the turn limit (3 model replies) was reached" and state.submission is None
+
+
+def test_a_rate_limit_is_retried_and_the_run_goes_on(tmp_path: Path) -> None:
+    script = [error(429), reply(Call("read_policy", {}))]
+    state, requests = _run(tmp_path, script, max_turns=1)
+    assert len(requests) == 2 and state.turns == 1
+    assert "there is no policy file yet" in _texts(_tool_results(tmp_path)[0])
+
+
+def test_a_server_error_on_every_try_stops_with_a_clear_error_and_an_intact_transcript(tmp_path: Path) -> None:
+    with pytest.raises(ProviderFailed) as caught:
+        _run(tmp_path, [error(500)] * 3, provider="anthropic")
+    assert "answered HTTP 500 for model 'claude-sonnet-4-5' on every one of 3 tries" in caught.value.describe("cli")
+    events = _events(tmp_path)
+    assert events[-1]["type"] == "error" and "HTTP 500" in events[-1]["message"]
+    assert (tmp_path / "run" / "summary.json").is_file()
+
+
+def test_the_token_budget_ends_the_run(tmp_path: Path) -> None:
+    script = [reply(Call("read_policy", {})), reply(Call("read_policy", {}))]
+    state, requests = _run(tmp_path, script, budget_tokens=150)
+    assert len(requests) == 1 and state.finished == "the token budget (150) was spent (150 tokens)"
+
+
+def test_a_malformed_tool_call_gets_an_error_the_model_can_act_on(tmp_path: Path) -> None:
+    script = [reply(Call("write_policy", raw='{"code": "import numpy')), reply(Call("write_policy", {"code": IDLE}))]
+    state, requests = _run(tmp_path, script, max_turns=2)
+    bad = _tool_results(tmp_path)[0]
+    assert bad["is_error"] and "the arguments are not valid JSON" in _texts(bad)
+    # The model got the error back as the tool's result, in OpenAI's format.
+    tool_msgs = [m for m in requests[1]["body"]["messages"] if m["role"] == "tool"]
+    assert "not valid JSON" in tool_msgs[0]["content"]
+    assert state.code == IDLE
+
+
+def test_a_run_resumes_from_its_transcript_after_a_kill(tmp_path: Path) -> None:
+    # The first session dies at its second model request (the script is exhausted: a non-retryable 500).
+    with pytest.raises(ProviderFailed):
+        _run(tmp_path, [reply(Call("write_policy", {"code": IDLE}))])
+    with (tmp_path / "run" / "transcript.jsonl").open("a", encoding="utf-8") as handle:
+        handle.write('{"type": "message", "stage": "co')  # a line cut short by the kill
+    config, _ = load_run(tmp_path / "run")
+    assert config.task == "lift the cube"
+    state, requests = _run(tmp_path, [reply(Call("read_policy", {}))], plan=None, resume=True, max_turns=2)
+    assert state.code == IDLE and state.turns == 2 and "turn limit" in state.finished
+    sent = requests[0]["body"]["messages"]
+    assert any(m["role"] == "tool" and "The policy file is written" in m["content"] for m in sent)
+
+
+# --- plan review and env choice through scripted terminal input ---
+
+def _human(lines: str, editor: str | None = None) -> tuple[Human, list[str]]:
+    said: list[str] = []
+    return Human(stdin=io.StringIO(lines), say=said.append, editor=editor), said
+
+
+def test_plan_review_approves_on_a(tmp_path: Path) -> None:
+    human, said = _human("a\n")
+    assert review_plan(PLAN, human).plan == PLAN
+    assert "1. reach" in said[0]
+
+
+def test_plan_review_regenerates_with_the_humans_feedback() -> None:
+    human, _ = _human("r\nlift higher, 10 cm\n")
+    verdict = review_plan(PLAN, human)
+    assert verdict.plan is None and verdict.feedback == "lift higher, 10 cm"
+
+
+def test_plan_review_edits_the_plan_as_yaml_in_the_editor(tmp_path: Path) -> None:
+    script = tmp_path / "editor.py"
+    script.write_text("import sys, pathlib\np = pathlib.Path(sys.argv[1])\n"
+                      "p.write_text(p.read_text().replace('name: lift', 'name: hoist'))\n", encoding="utf-8")
+    human, _ = _human("e\na\n", editor=f"{sys.executable} {script}")
+    assert [p.name for p in review_plan(PLAN, human).plan.phases] == ["reach", "hoist"]
+
+
+def test_an_edited_plan_that_does_not_parse_leaves_the_plan_unchanged(tmp_path: Path) -> None:
+    script = tmp_path / "editor.py"
+    script.write_text("import sys, pathlib\npathlib.Path(sys.argv[1]).write_text('phases: [')\n", encoding="utf-8")
+    human, said = _human("e\na\n", editor=f"{sys.executable} {script}")
+    assert review_plan(PLAN, human).plan == PLAN
+    assert any("the edited plan is not valid YAML" in s and "The plan is unchanged." in s for s in said)
+
+
+def test_the_plan_stage_asks_for_a_new_plan_with_feedback_then_takes_the_approved_one(tmp_path: Path) -> None:
+    second = PLAN.model_copy(update={"notes": "lift 10 cm"})
+    script = [reply(Call("propose_plan", PLAN.model_dump())), reply(Call("propose_plan", second.model_dump()))]
+    human, _ = _human("1\nr\nlift higher\na\n")
+    state, requests = _run(tmp_path, script, plan=None, human=human, max_turns=2)
+    assert state.plan == second and state.plan_approved
+    assert "lift higher" in json.dumps(requests[1]["body"]["messages"])
+
+
+def test_two_candidates_that_score_alike_are_asked_about() -> None:
+    candidates = close_candidates([{"name": "Stack", "score": 2.0, "reasons": ["stack"]},
+                                   {"name": "Lift", "score": 1.9, "reasons": ["cube"]},
+                                   {"name": "Door", "score": 0.5, "reasons": []}], margin=0.1)
+    human, said = _human("lift\n")
+    assert choose_env(candidates, human) == "Lift"
+    assert "1. Stack" in said[0] and "Door" not in said[0]
+
+
+# --- edits ---
+
+def test_an_edit_whose_search_text_occurs_twice_is_refused() -> None:
+    with pytest.raises(EditDoesNotApply, match="occurs 2 times"):
+        apply_edits("a = 1\na = 1\n", [{"search": "a = 1", "replace": "a = 2"}])
+
+
+# --- bad input: refused before any work starts ---
+
+def test_an_unknown_provider_is_refused_with_the_known_ones() -> None:
+    with pytest.raises(UnknownModel, match="unknown provider 'mistral' in --model 'mistral:large'; providers: openai, anthropic"):
+        parse_model("mistral:large")
+    with pytest.raises(UnknownModel, match="is not provider:name"):
+        parse_model("gpt-4o")
+
+
+def test_a_missing_key_names_its_variable(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("DEEPSEEK_API_KEY", raising=False)
+    with pytest.raises(MissingApiKey) as caught:
+        parse_model("deepseek:deepseek-chat").api_key()
+    assert caught.value.describe("cli") == ("deepseek needs an API key in the environment variable DEEPSEEK_API_KEY, "
+                                            "which is unset. Export DEEPSEEK_API_KEY=... and run again.")
+
+
+def test_a_money_budget_needs_a_known_price_and_budgets_parse() -> None:
+    assert parse_budget("200k") == (200_000, None) and parse_budget("$2.5") == (None, 2.5)
+    with pytest.raises(BadAgentSetting, match="neither a token count"):
+        parse_budget("lots")
+
+
+def test_the_cli_refuses_an_unreachable_base_url_and_a_plan_that_does_not_parse(tmp_path: Path) -> None:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    runner = CliRunner()
+    result = runner.invoke(app, ["run", "lift the cube", "--model", "openai-compatible:llama3", "--base-url",
+                                 f"http://127.0.0.1:{port}/v1", "--run-dir", str(tmp_path / "r1")])
+    assert result.exit_code == 2 and f"cannot connect to http://127.0.0.1:{port}/v1" in result.stderr
+    assert not (tmp_path / "r1").exists()
+    bad = tmp_path / "plan.yaml"
+    bad.write_text(plan_to_yaml(PLAN).replace("exit_condition: within 1 cm", ""), encoding="utf-8")
+    result = runner.invoke(app, ["run", "lift the cube", "--model", "openai:gpt-4o", "--plan", str(bad)])
+    assert result.exit_code == 2 and "is not a phase plan: phases.0.exit_condition: Field required" in result.stderr
+    with pytest.raises(BadPlanFile, match="not valid YAML"):
+        parse_plan("task: [", "plan.yaml")
