@@ -335,6 +335,7 @@ def run(
     name: Annotated[Optional[str], typer.Option(help="Submission file name without .py.")] = None,
     workers: Workers = None,
     submissions_dir: SubmissionsDir = Path("policies"),
+    warm: Warm = True,
 ) -> None:
     """Turn a task into a submitted, verified policy with a model: plan, review, write, test, edit, submit."""
     import time
@@ -359,7 +360,8 @@ def run(
             config = AgentConfig(task=task, model=model, base_url=base_url, threshold=threshold, max_turns=max_turns,
                                  budget_tokens=tokens, budget_usd=usd, robot=robot, controller=controller,
                                  test_episodes=episodes, horizon=horizon, submit_name=name, feedback=feedback)
-            settings = ServerSettings(workers=workers, submissions_dir=submissions_dir, submit_episodes=verify_episodes)
+            settings = ServerSettings(workers=workers, submissions_dir=submissions_dir, submit_episodes=verify_episodes,
+                                      warm_start=warm)
         except ValidationError as exc:
             raise ConfigError(explain(exc)) from exc
         phase_plan = load_plan_file(plan) if plan is not None else None

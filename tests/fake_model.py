@@ -1,6 +1,7 @@
 """A scripted model server on loopback that speaks the OpenAI Chat Completions and Anthropic Messages wire formats.
 
-Each request takes the next step of the script: a reply (text and tool calls) or an error status. The real SDKs
+Each request takes the next step of the script: a reply (text and tool calls), an error status, or a function of
+the request body that returns one (for replies that quote what the tools said). The real SDKs
 talk to it by base URL, so their retries, parsing and errors are the ones a user meets.
 """
 
@@ -10,6 +11,7 @@ import json
 import threading
 from dataclasses import dataclass, field
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
+from collections.abc import Callable
 from typing import Any
 
 USAGE_IN, USAGE_OUT = 100, 50
@@ -40,7 +42,7 @@ def error(status: int) -> Step:
 
 
 class FakeModel:
-    def __init__(self, script: list[Step]) -> None:
+    def __init__(self, script: list[Step | Callable[[dict], Step]]) -> None:
         self.script = list(script)
         self.requests: list[dict] = []
         self.lock = threading.Lock()
@@ -55,6 +57,8 @@ class FakeModel:
                 with fake.lock:
                     fake.requests.append({"path": self.path, "body": body, "headers": dict(self.headers)})
                     step = fake.script.pop(0) if fake.script else None
+                if callable(step):
+                    step = step(body)
                 if step is None or step.status is not None:
                     status = 500 if step is None else step.status
                     payload = {"error": {"type": "scripted_error", "message": "script exhausted" if step is None

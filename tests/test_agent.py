@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import socket
 import sys
 from pathlib import Path
@@ -15,14 +16,14 @@ from typer.testing import CliRunner
 from roboscribe_mcp.agent.config import AgentConfig, parse_budget
 from roboscribe_mcp.agent.edits import apply_edits
 from roboscribe_mcp.agent.plan import Human, choose_env, close_candidates, parse_plan, plan_to_yaml, review_plan
-from roboscribe_mcp.agent.providers import parse_model
+from roboscribe_mcp.agent.providers import AnthropicProvider, OpenAIProvider, parse_model
 from roboscribe_mcp.agent.run import execute, load_run, prepare
 from roboscribe_mcp.cli import app
 from roboscribe_mcp.errors import BadAgentSetting, BadPlanFile, EditDoesNotApply, MissingApiKey, ProviderFailed, UnknownModel
 from roboscribe_mcp.models.plan import PhasePlan
 from roboscribe_mcp.server import ServerSettings
 from tests.conftest import policy_code
-from tests.fake_model import Call, FakeModel, error, reply
+from tests.fake_model import Call, FakeModel, Step, error, reply
 
 KEY = "sk-test-0123456789abcdefghij"
 LIFT_BASIC = policy_code("lift_basic.py")
@@ -74,9 +75,15 @@ def _texts(result: dict) -> str:
 
 @pytest.mark.slow
 def test_a_whole_run_goes_from_a_sentence_to_a_submitted_verified_policy(tmp_path: Path) -> None:
+    def show_first_episode(body: dict) -> Step:
+        last = json.dumps(body["messages"][-1])
+        run_id = re.search(r"\d{8}-\d{6}-[0-9a-f]{6}", last).group(0)
+        return reply(Call("show_episode", {"run_id": run_id, "episode": 0, "steps": [0], "size": 64}))
+
     script = [reply(Call("propose_plan", PLAN.model_dump())),
               reply(Call("write_policy", {"code": LIFT_BASIC}), text="First version."),
               reply(Call("test_policy", {"env": "Lift"})),
+              show_first_episode,
               reply(Call("submit_policy", {"env": "Lift", "name": "ignored"}))]
     state, requests = _run(tmp_path, script, provider="anthropic", plan=None, task="lift the red cube off the table")
     assert state.finished == "verified"
@@ -84,8 +91,13 @@ def test_a_whole_run_goes_from_a_sentence_to_a_submitted_verified_policy(tmp_pat
     assert submitted.parent == tmp_path / "policies" and LIFT_BASIC in submitted.read_text(encoding="utf-8")
     summary = json.loads((tmp_path / "run" / "summary.json").read_text(encoding="utf-8"))
     assert summary["iterations"] == 1 and summary["success_per_iteration"] == [1.0]
-    assert summary["tokens_in"] == 4 * 100 and summary["verified_success"] == 1.0
-    assert "Iteration 1: success 1.00" in (tmp_path / "run" / "report.html").read_text(encoding="utf-8")
+    assert summary["tokens_in"] == 5 * 100 and summary["verified_success"] == 1.0
+    # The contact sheet reached the model as an image inside the tool result, and the report embeds it.
+    shown = [r for m in requests[4]["body"]["messages"] if m["role"] == "user" for r in m["content"]
+             if r.get("type") == "tool_result" and any(b["type"] == "image" for b in r["content"])]
+    assert shown and shown[0]["content"][0]["source"]["media_type"] == "image/png"
+    page = (tmp_path / "run" / "report.html").read_text(encoding="utf-8")
+    assert "Iteration 1: success 1.00" in page and 'src="data:image/png;base64,' in page
     # The model saw the server's own tools, and the key never reached the transcript.
     tools = {t["name"] for t in requests[-1]["body"]["tools"]}
     assert {"test_policy", "submit_policy", "show_episode", "edit_policy"} <= tools
@@ -99,9 +111,12 @@ def test_a_regression_reverts_to_the_best_policy_and_the_best_is_what_is_submitt
               reply(Call("write_policy", {"code": IDLE, "reason": "try another approach"})),
               reply(Call("test_policy", {})),
               reply(Call("submit_policy", {}))]
-    state, _ = _run(tmp_path, script)
+    human, said = _human("grip earlier\n\n")
+    state, _ = _run(tmp_path, script, human=human, feedback=True)
     assert [it.success_rate for it in state.iterations] == [1.0, 0.0]
+    assert "The human says: grip earlier" in _texts(_tool_results(tmp_path)[1])
     assert "below the best so far (1.00, iteration 1)" in _texts(_tool_results(tmp_path)[3])
+    assert "Feedback for the model" in said[-1]
     assert state.submitted_code == LIFT_BASIC and state.finished == "verified"
 
 
@@ -142,6 +157,21 @@ def test_the_token_budget_ends_the_run(tmp_path: Path) -> None:
     assert len(requests) == 1 and state.finished == "the token budget (150) was spent (150 tokens)"
 
 
+def test_the_money_budget_ends_the_run_at_the_models_list_price(tmp_path: Path) -> None:
+    # gpt-4o at $2.50 / $10 per million tokens: 100 in and 50 out cost $0.00075 a reply.
+    script = [reply(Call("read_policy", {}))] * 3
+    state, requests = _run(tmp_path, script, budget_usd=0.001)
+    assert len(requests) == 2 and state.finished == "the money budget ($0.001) was spent ($0.0015)"
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text(encoding="utf-8"))
+    assert summary["cost_usd"] == 0.0015 and summary["turns"] == 2
+
+
+def test_a_money_budget_for_a_model_without_a_known_price_is_refused(tmp_path: Path) -> None:
+    config = AgentConfig(task="lift", model="openai-compatible:llama3", base_url="http://127.0.0.1:9/v1", budget_usd=1)
+    with pytest.raises(BadAgentSetting, match="no list price is known for 'llama3'"):
+        prepare(config, ServerSettings(), tmp_path / "run")
+
+
 def test_a_malformed_tool_call_gets_an_error_the_model_can_act_on(tmp_path: Path) -> None:
     script = [reply(Call("write_policy", raw='{"code": "import numpy')), reply(Call("write_policy", {"code": IDLE}))]
     state, requests = _run(tmp_path, script, max_turns=2)
@@ -154,17 +184,47 @@ def test_a_malformed_tool_call_gets_an_error_the_model_can_act_on(tmp_path: Path
 
 
 def test_a_run_resumes_from_its_transcript_after_a_kill(tmp_path: Path) -> None:
-    # The first session dies at its second model request (the script is exhausted: a non-retryable 500).
     with pytest.raises(ProviderFailed):
         _run(tmp_path, [reply(Call("write_policy", {"code": IDLE}))])
-    with (tmp_path / "run" / "transcript.jsonl").open("a", encoding="utf-8") as handle:
-        handle.write('{"type": "message", "stage": "co')  # a line cut short by the kill
+    # Cut the transcript back to the model's tool call, as if the kill came while the tool ran, mid-line.
+    path = tmp_path / "run" / "transcript.jsonl"
+    lines = path.read_text(encoding="utf-8").splitlines()
+    asked = max(i for i, line in enumerate(lines) if '"tool_calls": [{' in line)
+    path.write_text("\n".join(lines[: asked + 1]) + '\n{"type": "message", "stage": "co', encoding="utf-8")
     config, _ = load_run(tmp_path / "run")
     assert config.task == "lift the cube"
     state, requests = _run(tmp_path, [reply(Call("read_policy", {}))], plan=None, resume=True, max_turns=2)
     assert state.code == IDLE and state.turns == 2 and "turn limit" in state.finished
     sent = requests[0]["body"]["messages"]
     assert any(m["role"] == "tool" and "The policy file is written" in m["content"] for m in sent)
+
+
+def test_the_run_command_runs_a_plan_file_to_its_limit_and_prints_where_the_outputs_are(tmp_path: Path) -> None:
+    plan_file = tmp_path / "plan.yaml"
+    plan_file.write_text(plan_to_yaml(PLAN), encoding="utf-8")
+    with FakeModel([reply(Call("write_policy", {"code": IDLE}))]) as fake:
+        result = CliRunner().invoke(app, [
+            "run", "lift the cube", "--model", "anthropic:claude-sonnet-4-5", "--base-url", fake.url, "--plan",
+            str(plan_file), "--max-turns", "1", "--run-dir", str(tmp_path / "run"), "--no-warm", "--submissions-dir",
+            str(tmp_path / "policies")])
+    assert result.exit_code == 1, result.output
+    assert "the turn limit (1 model replies) was reached; submitted nothing" in result.stdout
+    assert load_run(tmp_path / "run")[0].model == "anthropic:claude-sonnet-4-5"
+
+
+def test_images_go_to_each_provider_as_it_takes_them() -> None:
+    image = {"type": "image", "mime": "image/png", "data": "iVBORw0KGgo="}
+    messages = [{"role": "user", "content": [{"type": "text", "text": "go"}]},
+                {"role": "assistant", "text": "", "tool_calls": [{"id": "c1", "name": "show_episode", "arguments": {}}]},
+                {"role": "tool", "results": [{"id": "c1", "name": "show_episode", "is_error": False,
+                                              "content": [image, {"type": "text", "text": "caption"}]}]}]
+    openai_wire = OpenAIProvider(parse_model("openai:gpt-4o"), 10, 0, 1000)._wire("system", messages)
+    assert openai_wire[3] == {"role": "tool", "tool_call_id": "c1", "content": "caption"}
+    assert openai_wire[4]["content"][1] == {"type": "image_url", "image_url": {"url": "data:image/png;base64,iVBORw0KGgo="}}
+    anthropic_wire = AnthropicProvider(parse_model("anthropic:claude-sonnet-4-5"), 10, 0, 1000)._wire(messages)
+    assert anthropic_wire[2]["content"][0]["content"][0]["source"]["data"] == "iVBORw0KGgo="
+    text_only = OpenAIProvider(parse_model("openai-compatible:llama3", "http://127.0.0.1:9/v1"), 10, 0, 1000)
+    assert len(text_only._wire("system", messages)) == 4
 
 
 # --- plan review and env choice through scripted terminal input ---
