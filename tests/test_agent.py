@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import io
 import json
+import os
 import re
 import socket
+import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import anyio
@@ -18,6 +21,7 @@ from roboscribe_mcp.agent.edits import apply_edits
 from roboscribe_mcp.agent.plan import Human, choose_env, close_candidates, parse_plan, plan_to_yaml, review_plan
 from roboscribe_mcp.agent.providers import AnthropicProvider, OpenAIProvider, parse_model
 from roboscribe_mcp.agent.run import execute, load_run, prepare
+from roboscribe_mcp.agent.transcript import Transcript
 from roboscribe_mcp.cli import app
 from roboscribe_mcp.errors import BadAgentSetting, BadPlanFile, EditDoesNotApply, MissingApiKey, ProviderFailed, UnknownModel
 from roboscribe_mcp.models.plan import PhasePlan
@@ -25,6 +29,7 @@ from roboscribe_mcp.server import ServerSettings
 from tests.conftest import policy_code
 from tests.fake_model import Call, FakeModel, Step, error, reply
 
+REPO = Path(__file__).resolve().parents[1]
 KEY = "sk-test-0123456789abcdefghij"
 LIFT_BASIC = policy_code("lift_basic.py")
 IDLE = policy_code("idle.py")
@@ -42,7 +47,8 @@ def _keys(monkeypatch: pytest.MonkeyPatch) -> None:
 def _config(provider: str, url: str, **kw) -> AgentConfig:
     base = url + "/v1" if provider == "openai" else url
     values = {"task": "lift the cube", "model": f"{provider}:gpt-4o" if provider == "openai" else f"{provider}:claude-sonnet-4-5",
-              "base_url": base, "max_retries": 2, "request_timeout_s": 10, "test_episodes": 2, "horizon": 150, **kw}
+              "base_url": base, "max_retries": 2, "request_timeout_s": 10, "test_episodes": 2, "horizon": 150,
+              "report_video": False, **kw}
     return AgentConfig(**values)
 
 
@@ -85,7 +91,8 @@ def test_a_whole_run_goes_from_a_sentence_to_a_submitted_verified_policy(tmp_pat
               reply(Call("test_policy", {"env": "Lift"})),
               show_first_episode,
               reply(Call("submit_policy", {"env": "Lift", "name": "ignored"}))]
-    state, requests = _run(tmp_path, script, provider="anthropic", plan=None, task="lift the red cube off the table")
+    state, requests = _run(tmp_path, script, provider="anthropic", plan=None, task="lift the red cube off the table",
+                           report_video=True)
     assert state.finished == "verified"
     submitted = Path(state.submission["path"])
     assert submitted.parent == tmp_path / "policies" and LIFT_BASIC in submitted.read_text(encoding="utf-8")
@@ -98,6 +105,7 @@ def test_a_whole_run_goes_from_a_sentence_to_a_submitted_verified_policy(tmp_pat
     assert shown and shown[0]["content"][0]["source"]["media_type"] == "image/png"
     page = (tmp_path / "run" / "report.html").read_text(encoding="utf-8")
     assert "Iteration 1: success 1.00" in page and 'src="data:image/png;base64,' in page
+    assert f'href="runs/{state.best.run_id}/{state.best.run_id}_episode_0.mp4"' in page
     # The model saw the server's own tools, and the key never reached the transcript.
     tools = {t["name"] for t in requests[-1]["body"]["tools"]}
     assert {"test_policy", "submit_policy", "show_episode", "edit_policy"} <= tools
@@ -225,6 +233,40 @@ def test_images_go_to_each_provider_as_it_takes_them() -> None:
     assert anthropic_wire[2]["content"][0]["content"][0]["source"]["data"] == "iVBORw0KGgo="
     text_only = OpenAIProvider(parse_model("openai-compatible:llama3", "http://127.0.0.1:9/v1"), 10, 0, 1000)
     assert len(text_only._wire("system", messages)) == 4
+
+
+@pytest.mark.slow
+def test_the_run_command_resumes_a_run_killed_while_it_waited_for_the_model(tmp_path: Path) -> None:
+    reached, release = threading.Event(), threading.Event()
+
+    def hang(body: dict) -> Step:
+        reached.set()
+        release.wait(60)
+        return reply(Call("read_policy", {}))
+
+    plan_file = tmp_path / "plan.yaml"
+    plan_file.write_text(plan_to_yaml(PLAN), encoding="utf-8")
+    run_dir = tmp_path / "run"
+    script = [reply(Call("write_policy", {"code": IDLE})), hang, reply(Call("read_policy", {}))]
+    with FakeModel(script) as fake:
+        child = subprocess.Popen(
+            [sys.executable, "-m", "roboscribe_mcp.cli", "run", "lift the cube", "--model", "openai:gpt-4o",
+             "--base-url", fake.url + "/v1", "--plan", str(plan_file), "--max-turns", "2", "--run-dir", str(run_dir),
+             "--no-warm", "--submissions-dir", str(tmp_path / "policies")],
+            env={**os.environ, "PYTHONPATH": str(REPO)}, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            assert reached.wait(60), "the run never asked for its second reply"
+        finally:
+            child.kill()
+            child.wait()
+            release.set()
+        result = CliRunner().invoke(app, ["run", "--resume", str(run_dir)])
+    assert result.exit_code == 1, result.output
+    transcript = Transcript(run_dir, [])
+    transcript.load()
+    st = transcript.state
+    assert st.code == IDLE and st.turns == 2 and st.finished.startswith("the turn limit (2 model replies)")
+    assert [m["role"] for m in st.messages["code"]] == ["user", "assistant", "tool", "assistant", "tool"]
 
 
 # --- plan review and env choice through scripted terminal input ---

@@ -55,6 +55,8 @@ class AgentConfig(BaseModel):
     """Retries of a model request on a rate limit (429), a server error (5xx), a timeout or a dropped connection."""
     max_output_tokens: int = Field(8192, ge=256, le=128_000)
     """Most tokens the model may write in one reply."""
+    report_video: bool = True
+    """Render an mp4 of the best iteration's first episode at the end, linked from report.html."""
     tie_margin: float = Field(0.1, ge=0, le=1)
     """Two detect_env candidates whose scores differ by at most this fraction of the best are asked about."""
 

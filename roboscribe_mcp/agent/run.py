@@ -12,7 +12,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from mcp import Client
+from mcp import Client, MCPError
 from pydantic import ValidationError
 
 from roboscribe_mcp.agent.config import AgentConfig
@@ -103,6 +103,12 @@ async def execute(prep: Prepared, human: Human | None, on_event: Callable[[RunSt
             # Raised outside the client's task group, which would wrap it in an ExceptionGroup.
             failure = exc
             transcript.record({"type": "error", "message": exc.describe("cli")})
+        if cfg.report_video and st.best is not None:
+            # Reading the video resource renders the mp4 into the run's folder, where report.html links it.
+            try:
+                await client.read_resource(f"roboscribe://runs/{st.best.run_id}/videos/0")
+            except MCPError as exc:
+                transcript.record({"type": "note", "message": f"the video was not rendered: {exc}"})
     write_outputs(prep.run_dir, cfg, st, time.monotonic() - started)
     if failure is not None:
         raise failure

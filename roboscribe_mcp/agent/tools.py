@@ -108,6 +108,10 @@ class Toolbox:
         if call["name"] not in names:
             return text(f"there is no tool {call['name']!r} at this stage; tools: {', '.join(sorted(names))}", True)
         args = call["arguments"]
+        spec = AGENT_TOOLS.get(call["name"])
+        missing = [k for k in (spec or {}).get("input_schema", {}).get("required", []) if k not in args]
+        if missing:
+            return text(f"{call['name']} needs {', '.join(missing)}; call it again with them", True)
         handler = getattr(self, f"_{call['name']}", None)
         try:
             return await handler(args) if handler else await self._mcp(call["name"], args)
@@ -141,6 +145,8 @@ class Toolbox:
 
     async def _write_policy(self, args: dict) -> dict:
         before = self.transcript.state.code
+        if not isinstance(args["code"], str) or not args["code"].strip():
+            return text("write_policy needs the policy's full source as code, a non-empty string", True)
         self._record_policy(args["code"], "rewrite" if before else "write")
         return text("The policy file is written" + (" (a full rewrite)" if before else "") + ". Call test_policy next.")
 
