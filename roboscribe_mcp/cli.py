@@ -350,6 +350,8 @@ def run(
     from roboscribe_mcp.sim.requests import explain
 
     if resume is not None:
+        if task:
+            raise BadRequest("give either a task (a new run) or --resume RUN_DIR (an earlier one), not both")
         config, settings = load_run(resume)
         folder, phase_plan = resume, None
     else:
@@ -368,8 +370,13 @@ def run(
         folder = run_dir or Path("runs") / time.strftime("agent-%Y%m%d-%H%M%S")
     prep = prepare(config, settings, folder, phase_plan, resume=resume is not None)
     human = None if yes else Human(say=lambda text: err.print(text, highlight=False, markup=False, soft_wrap=True))
-    with LiveView(err) as view:
-        state = anyio.run(execute, prep, human, view.update, resume is not None)
+    try:
+        with LiveView(err) as view:
+            state = anyio.run(execute, prep, human, view.update, resume is not None)
+    except KeyboardInterrupt:
+        # Every event is on disk already: the transcript is whole up to the interrupted step.
+        err.print(f"interrupted; continue with `roboscribe-mcp run --resume {folder}`", highlight=False, soft_wrap=True)
+        raise typer.Exit(130) from None
     sub = state.submission or {}
     out.print(f"{state.finished}; submitted {sub.get('path', 'nothing')} (verified success "
               f"{sub.get('success_rate', 0):.2f}); transcript, summary.json and report.html in {folder}", highlight=False, soft_wrap=True)

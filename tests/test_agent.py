@@ -308,9 +308,12 @@ def test_the_plan_stage_asks_for_a_new_plan_with_feedback_then_takes_the_approve
     second = PLAN.model_copy(update={"notes": "lift 10 cm"})
     script = [reply(Call("propose_plan", PLAN.model_dump())), reply(Call("propose_plan", second.model_dump()))]
     human, _ = _human("1\nr\nlift higher\na\n")
-    state, requests = _run(tmp_path, script, plan=None, human=human, max_turns=2)
+    state, requests = _run(tmp_path, script, provider="anthropic", plan=None, human=human, max_turns=2)
     assert state.plan == second and state.plan_approved
-    assert "lift higher" in json.dumps(requests[1]["body"]["messages"])
+    sent = requests[1]["body"]["messages"]
+    # The feedback joins the turn that carries the tool result, so user and assistant turns alternate.
+    assert [m["role"] for m in sent] == ["user", "assistant", "user"]
+    assert [b["type"] for b in sent[2]["content"]] == ["tool_result", "text"] and "lift higher" in sent[2]["content"][1]["text"]
 
 
 def test_two_candidates_that_score_alike_are_asked_about() -> None:
@@ -346,7 +349,22 @@ def test_a_missing_key_names_its_variable(monkeypatch: pytest.MonkeyPatch) -> No
                                             "which is unset. Export DEEPSEEK_API_KEY=... and run again.")
 
 
-def test_a_money_budget_needs_a_known_price_and_budgets_parse() -> None:
+def test_the_cli_names_the_missing_key_variable_before_any_work(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("ANTHROPIC_API_KEY")
+    result = CliRunner().invoke(app, ["run", "lift the cube", "--model", "anthropic:claude-sonnet-4-5",
+                                      "--run-dir", str(tmp_path / "run")])
+    assert result.exit_code == 2 and "environment variable ANTHROPIC_API_KEY, which is unset" in result.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_keys_are_redacted_from_the_transcript_wherever_they_appear(tmp_path: Path) -> None:
+    transcript = Transcript(tmp_path, ["my-local-secret-value"])
+    transcript.record({"type": "note", "message": "key my-local-secret-value and sk-proj-abcdefghijklmnopqrstu"})
+    line = (tmp_path / "transcript.jsonl").read_text(encoding="utf-8")
+    assert "secret" not in line and "sk-proj" not in line and line.count("[redacted]") == 2
+
+
+def test_budgets_parse_as_tokens_or_money() -> None:
     assert parse_budget("200k") == (200_000, None) and parse_budget("$2.5") == (None, 2.5)
     with pytest.raises(BadAgentSetting, match="neither a token count"):
         parse_budget("lots")

@@ -23,8 +23,13 @@ PROMPTS = Path(__file__).resolve().parent / "prompts"
 
 
 @functools.cache
+def _template(name: str) -> Template:
+    return Template((PROMPTS / f"{name}.md").read_text(encoding="utf-8"))
+
+
 def render(name: str, **values: str) -> str:
-    return Template((PROMPTS / f"{name}.md").read_text(encoding="utf-8")).substitute(values).strip()
+    """Fill prompts/<name>.md; a placeholder without a value is an error, not a silent gap."""
+    return _template(name).substitute(values).strip()
 
 
 class LimitReached(Exception):

@@ -187,7 +187,7 @@ class OpenAIProvider:
             if m["role"] == "user":
                 out.append({"role": "user", "content": [self._block(b) for b in m["content"] if self._takes(b)]})
             elif m["role"] == "assistant":
-                msg: dict[str, Any] = {"role": "assistant", "content": m.get("text") or None}
+                msg: dict[str, Any] = {"role": "assistant", "content": m.get("text") or ("" if not m.get("tool_calls") else None)}
                 if m.get("tool_calls"):
                     msg["tool_calls"] = [{"id": c["id"], "type": "function", "function": {
                         "name": c["name"], "arguments": c.get("raw") or json.dumps(c.get("arguments") or {})}}
@@ -251,18 +251,23 @@ class AnthropicProvider:
     def _wire(self, messages: list[dict]) -> list[dict]:
         out: list[dict] = []
         for m in messages:
-            if m["role"] == "user":
-                out.append({"role": "user", "content": [self._block(b) for b in m["content"]]})
-            elif m["role"] == "assistant":
+            if m["role"] == "assistant":
                 content: list[dict] = [{"type": "text", "text": m["text"]}] if m.get("text") else []
                 content += [{"type": "tool_use", "id": c["id"], "name": c["name"], "input": c.get("arguments") or {}}
                             for c in m.get("tool_calls", [])]
-                out.append({"role": "assistant", "content": content})
+                out.append({"role": "assistant", "content": content or [{"type": "text", "text": "(no reply)"}]})
+                continue
+            if m["role"] == "user":
+                content = [self._block(b) for b in m["content"]]
             else:
-                out.append({"role": "user", "content": [
-                    {"type": "tool_result", "tool_use_id": r["id"], "is_error": r["is_error"],
-                     "content": [self._block(b) for b in r["content"]] or [{"type": "text", "text": "(no text)"}]}
-                    for r in m["results"]]})
+                content = [{"type": "tool_result", "tool_use_id": r["id"], "is_error": r["is_error"],
+                            "content": [self._block(b) for b in r["content"]] or [{"type": "text", "text": "(no text)"}]}
+                           for r in m["results"]]
+            # Tool results travel as a user turn: a note that follows them joins that turn, so turns alternate.
+            if out and out[-1]["role"] == "user":
+                out[-1]["content"] += content
+            else:
+                out.append({"role": "user", "content": content})
         return out
 
     async def complete(self, system: str, messages: list[dict], tools: list[dict]) -> Reply:
