@@ -338,6 +338,7 @@ def run(
     warm: Warm = True,
 ) -> None:
     """Turn a task into a submitted, verified policy with a model: plan, review, write, test, edit, submit."""
+    import logging
     import time
 
     import anyio
@@ -369,6 +370,8 @@ def run(
         phase_plan = load_plan_file(plan) if plan is not None else None
         folder = run_dir or Path("runs") / time.strftime("agent-%Y%m%d-%H%M%S")
     prep = prepare(config, settings, folder, phase_plan, resume=resume is not None)
+    # The in-memory server would set up INFO logging (one line per model request): keep the live view readable.
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
     human = None if yes else Human(say=lambda text: err.print(text, highlight=False, markup=False, soft_wrap=True))
     try:
         with LiveView(err) as view:
