@@ -27,6 +27,8 @@ def apply_edits(code: str, edits: list[dict]) -> str:
     if not edits:
         raise EditDoesNotApply("edit_policy got no edits; give a list of {search, replace} blocks")
     for i, edit in enumerate(edits, 1):
+        if not isinstance(edit, dict) or not isinstance(edit.get("search", ""), str) or not isinstance(edit.get("replace", ""), str):
+            raise EditDoesNotApply(f"edit {i} is not a {{search, replace}} object of two strings (no edit was made)")
         search, replace = edit.get("search", ""), edit.get("replace", "")
         if not search:
             raise EditDoesNotApply(f"edit {i} has an empty search text; quote the exact lines to replace")

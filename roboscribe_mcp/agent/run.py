@@ -20,11 +20,12 @@ from roboscribe_mcp.agent.loop import LimitReached, Session
 from roboscribe_mcp.agent.plan import Human
 from roboscribe_mcp.agent.providers import Provider, check_reachable, make_provider, parse_model
 from roboscribe_mcp.agent.report import write_outputs
-from roboscribe_mcp.agent.tools import Toolbox, snake
+from roboscribe_mcp.agent.tools import Toolbox
 from roboscribe_mcp.agent.transcript import TRANSCRIPT, RunState, Transcript
 from roboscribe_mcp.errors import AgentError, BadAgentSetting, CannotResume, NextStep
 from roboscribe_mcp.models.plan import PhasePlan
 from roboscribe_mcp.server import ServerSettings, create_server
+from roboscribe_mcp.server.prompting import snake
 
 RUN_JSON = "run.json"
 

@@ -7,7 +7,6 @@ submission is never of a policy worse than the best.
 
 from __future__ import annotations
 
-import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -63,10 +62,6 @@ def text(content: str, is_error: bool = False) -> dict:
 
 def numbered(code: str) -> str:
     return "\n".join(f"{n:4d}| {line}" for n, line in enumerate(code.splitlines(), 1))
-
-
-def snake(name: str) -> str:
-    return re.sub(r"(?<!^)(?=[A-Z])", "_", name).lower()
 
 
 def _blocks(result: Any) -> list[dict]:

@@ -34,7 +34,6 @@ class Iteration:
     seeds: list[int]
     diagnosis: str
     code: str
-    images: list[str] = field(default_factory=list)
     seconds: float = 0.0
 
 
