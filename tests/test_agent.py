@@ -114,17 +114,25 @@ def test_a_whole_run_goes_from_a_sentence_to_a_submitted_verified_policy(tmp_pat
 
 @pytest.mark.slow
 def test_a_regression_reverts_to_the_best_policy_and_the_best_is_what_is_submitted(tmp_path: Path) -> None:
-    script = [reply(Call("write_policy", {"code": LIFT_BASIC})),
+    script = [reply(Call("write_policy", {"code": IDLE})),
+              reply(Call("test_policy", {})),
+              reply(Call("write_policy", {"code": LIFT_BASIC, "reason": "the idle policy never moves"})),
               reply(Call("test_policy", {})),
               reply(Call("write_policy", {"code": IDLE, "reason": "try another approach"})),
               reply(Call("test_policy", {})),
               reply(Call("submit_policy", {}))]
-    human, said = _human("grip earlier\n\n")
+    human, said = _human("move at all\n\n\n")
     state, _ = _run(tmp_path, script, human=human, feedback=True)
-    assert [it.success_rate for it in state.iterations] == [1.0, 0.0]
-    assert "The human says: grip earlier" in _texts(_tool_results(tmp_path)[1])
-    assert "below the best so far (1.00, iteration 1)" in _texts(_tool_results(tmp_path)[3])
+    assert [it.success_rate for it in state.iterations] == [0.0, 1.0, 0.0]
+    results = _tool_results(tmp_path)
+    # The first failure brings the server's revise_policy prompt; the regression instead reverts the file.
+    assert "Revise a scripted robosuite policy using its evaluation report." in _texts(results[1])
+    assert "The human says: move at all" in _texts(results[1])
+    assert "below the best so far (1.00, iteration 2)" in _texts(results[5])
+    assert "Revise a scripted" not in _texts(results[5])
     assert "Feedback for the model" in said[-1]
+    page = (tmp_path / "run" / "report.html").read_text(encoding="utf-8")
+    assert "Change from iteration 1</h3><pre>--- iteration 1\n+++ iteration 2" in page
     assert state.submitted_code == LIFT_BASIC and state.finished == "verified"
 
 
@@ -307,8 +315,11 @@ def test_an_edited_plan_that_does_not_parse_leaves_the_plan_unchanged(tmp_path: 
 def test_the_plan_stage_asks_for_a_new_plan_with_feedback_then_takes_the_approved_one(tmp_path: Path) -> None:
     second = PLAN.model_copy(update={"notes": "lift 10 cm"})
     script = [reply(Call("propose_plan", PLAN.model_dump())), reply(Call("propose_plan", second.model_dump()))]
-    human, _ = _human("1\nr\nlift higher\na\n")
-    state, requests = _run(tmp_path, script, provider="anthropic", plan=None, human=human, max_turns=2)
+    human, said = _human("2\nr\nlift higher\na\n")
+    state, requests = _run(tmp_path, script, provider="anthropic", plan=None, human=human, max_turns=2,
+                           task="pick the object and place it", tie_margin=0.3)
+    assert said[0].startswith("These envs match the task about equally well:\n  1. Lift") and "2. PickPlace" in said[0]
+    assert "Env card (roboscribe://envs/PickPlace)" in requests[0]["body"]["messages"][0]["content"][0]["text"]
     assert state.plan == second and state.plan_approved
     sent = requests[1]["body"]["messages"]
     # The feedback joins the turn that carries the tool result, so user and assistant turns alternate.

@@ -85,6 +85,7 @@ class Toolbox:
     submit_name: str
     server_tools: list[dict] = field(default_factory=list)
     stage_done: bool = False
+    revise_shown: bool = False
 
     async def load(self) -> None:
         self.server_tools = [{"name": t.name, "description": t.description or "", "input_schema": t.input_schema}
@@ -184,6 +185,12 @@ class Toolbox:
             self._record_policy(previous_best.code, "revert")
             note += (f" That is below the best so far ({previous_best.success_rate:.2f}, iteration {previous_best.number}): "
                      "the policy file is back to that version. Edit it from there (read_policy shows it).")
+        elif report["success_rate"] < self.config.threshold and not self.revise_shown:
+            # The server's revise_policy prompt once: how to revise (small edits that keep what works), with the
+            # env card and constraints; later tests add only their diagnosis.
+            self.revise_shown = True
+            revise = await self.client.get_prompt("revise_policy", {"report": report["run_id"]})
+            result["content"] += [{"type": "text", "text": m.content.text} for m in revise.messages if m.content.type == "text"]
         if self.config.feedback and self.human is not None:
             said = self.human.ask(f"{note}\nFeedback for the model (Enter for none):")
             if said:
