@@ -23,7 +23,8 @@ from roboscribe_mcp.agent.providers import AnthropicProvider, OpenAIProvider, pa
 from roboscribe_mcp.agent.run import execute, load_run, prepare
 from roboscribe_mcp.agent.transcript import Transcript
 from roboscribe_mcp.cli import app
-from roboscribe_mcp.errors import BadAgentSetting, BadPlanFile, EditDoesNotApply, MissingApiKey, ProviderFailed, UnknownModel
+from roboscribe_mcp.errors import (BadAgentSetting, BadPlanFile, EditDoesNotApply, MissingApiKey, ProviderFailed,
+                                   ProviderUnreachable, UnknownModel)
 from roboscribe_mcp.models.plan import PhasePlan
 from roboscribe_mcp.server import ServerSettings
 from tests.conftest import policy_code
@@ -165,6 +166,22 @@ def test_a_server_error_on_every_try_stops_with_a_clear_error_and_an_intact_tran
     events = _events(tmp_path)
     assert events[-1]["type"] == "error" and "HTTP 500" in events[-1]["message"]
     assert (tmp_path / "run" / "summary.json").is_file()
+
+
+def test_a_server_that_goes_away_or_hangs_is_reported_as_unreachable(tmp_path: Path) -> None:
+    settings = ServerSettings(workers=1, warm_start=False, submissions_dir=tmp_path / "policies")
+    with FakeModel([]) as fake:
+        prep = prepare(_config("openai", fake.url, max_retries=1), settings, tmp_path / "gone", PLAN)
+    with pytest.raises(ProviderUnreachable, match=r"lost the connection to http://127.0.0.1:\d+/v1 \(on every one of 2 tries\)"):
+        anyio.run(execute, prep, None, None, False)
+    release = threading.Event()
+    with FakeModel([lambda body: release.wait(30) and reply()] * 2) as fake:
+        prep = prepare(_config("anthropic", fake.url, max_retries=1, request_timeout_s=0.5), settings, tmp_path / "hung", PLAN)
+        try:
+            with pytest.raises(ProviderUnreachable, match="did not answer within the request timeout .on every one of 2 tries"):
+                anyio.run(execute, prep, None, None, False)
+        finally:
+            release.set()
 
 
 def test_the_token_budget_ends_the_run(tmp_path: Path) -> None:
