@@ -246,6 +246,10 @@ class CannotResume(AgentError):
     """Raised when --resume names a folder with no run.json and transcript.jsonl of an earlier run."""
 
 
+class NoHumanAnswer(AgentError):
+    """Raised when the input closes while the run waits for the human (a plan review, an env choice, feedback)."""
+
+
 class EditDoesNotApply(AgentError):
     """Raised when an edit_policy block's search text is not found exactly once in the current policy."""
 

@@ -18,7 +18,7 @@ from typing import TextIO
 import yaml
 from pydantic import ValidationError
 
-from roboscribe_mcp.errors import BadPlanFile, NextStep
+from roboscribe_mcp.errors import BadPlanFile, NextStep, NoHumanAnswer
 from roboscribe_mcp.models.plan import PhasePlan
 
 
@@ -34,7 +34,8 @@ class Human:
         self.say(question)
         line = self.stdin.readline()
         if not line:
-            raise EOFError("the terminal closed while a question was open")
+            raise NoHumanAnswer("the input closed while the run waited for an answer",
+                                NextStep("run again with --yes to decide without asking, or --resume the run"))
         return line.strip()
 
     def edit(self, text: str, suffix: str) -> str:

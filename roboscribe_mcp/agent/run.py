@@ -104,7 +104,7 @@ async def execute(prep: Prepared, human: Human | None, on_event: Callable[[RunSt
             # Raised outside the client's task group, which would wrap it in an ExceptionGroup.
             failure = exc
             transcript.record({"type": "error", "message": exc.describe("cli")})
-        if cfg.report_video and st.best is not None:
+        if cfg.report_video and st.best is not None and failure is None:
             # Reading the video resource renders the mp4 into the run's folder, where report.html links it.
             try:
                 await client.read_resource(f"roboscribe://runs/{st.best.run_id}/videos/0")
