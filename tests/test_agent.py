@@ -107,9 +107,12 @@ def test_a_whole_run_goes_from_a_sentence_to_a_submitted_verified_policy(tmp_pat
     page = (tmp_path / "run" / "report.html").read_text(encoding="utf-8")
     assert "Iteration 1: success 1.00" in page and 'src="data:image/png;base64,' in page
     assert f'href="runs/{state.best.run_id}/{state.best.run_id}_episode_0.mp4"' in page
-    # The model saw the server's own tools, and the key never reached the transcript.
+    # The model saw the server's own tools (and the plan's schema with nothing to dereference), and the key never
+    # reached the transcript.
     tools = {t["name"] for t in requests[-1]["body"]["tools"]}
     assert {"test_policy", "submit_policy", "show_episode", "edit_policy"} <= tools
+    propose = next(t for t in requests[0]["body"]["tools"] if t["name"] == "propose_plan")
+    assert "$ref" not in json.dumps(propose) and "exit_condition" in propose["input_schema"]["properties"]["phases"]["items"]["required"]
     assert KEY not in (tmp_path / "run" / "transcript.jsonl").read_text(encoding="utf-8")
 
 

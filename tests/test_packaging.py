@@ -21,4 +21,5 @@ def test_the_wheel_ships_the_env_cards_and_resources_inside_the_package(tmp_path
     cards = {Path(n).name for n in names if n.startswith("roboscribe_mcp/resources/envs/")}
     assert {"Lift.json", "Door.json", "NutAssemblySquare.json"} <= cards
     assert "roboscribe_mcp/sim/sandbox_main.py" in names
+    assert "roboscribe_mcp/agent/prompts/system.md" in names
     assert any(n.startswith("roboscribe_mcp/resources/policies/") for n in names)

@@ -24,11 +24,25 @@ from roboscribe_mcp.models.plan import PhasePlan
 CODE_ONLY = {"test_policy", "get_test_result", "cancel_test", "show_episode", "submit_policy"}
 FINISHED = ("done", "cancelled", "failed")
 
+def inlined(schema: dict) -> dict:
+    """A JSON schema with its $defs references written out: some OpenAI-compatible servers cannot follow $ref."""
+    defs = schema.get("$defs", {})
+
+    def walk(node: Any) -> Any:
+        if isinstance(node, dict):
+            if "$ref" in node:
+                return walk(defs[node["$ref"].rsplit("/", 1)[-1]])
+            return {k: walk(v) for k, v in node.items() if k != "$defs"}
+        return [walk(v) for v in node] if isinstance(node, list) else node
+
+    return walk(schema)
+
+
 AGENT_TOOLS: dict[str, dict] = {
     "propose_plan": {
         "description": "Propose the phase plan for the human to review. Call it once you know the env's observations "
                        "and actions; the run waits for the human's verdict.",
-        "input_schema": PhasePlan.model_json_schema(),
+        "input_schema": inlined(PhasePlan.model_json_schema()),
         "stage": "plan",
     },
     "write_policy": {
