@@ -145,14 +145,16 @@ def test_a_regression_reverts_to_the_best_policy_and_the_best_is_what_is_submitt
 def test_an_edit_that_does_not_apply_shows_the_closest_lines_and_changes_nothing(tmp_path: Path) -> None:
     script = [reply(Call("write_policy", {"code": LIFT_BASIC})),
               reply(Call("edit_policy", {"edits": [{"search": "    if PHASE == 'grasp':", "replace": "x"}]})),
-              reply(Call("edit_policy", {"edits": [{"search": "if _t > 15:", "replace": "if _t > 20:"}]}))]
-    state, _ = _run(tmp_path, script, max_turns=3)
-    failed, applied = _tool_results(tmp_path)[1:3]
+              reply(Call("edit_policy", {"edits": [{"search": "if _t > 15:", "replace": "if _t > 20:"}]})),
+              reply(Call("write_policy", {"code": IDLE}))]
+    state, _ = _run(tmp_path, script, max_turns=4)
+    failed, applied, rewrite = _tool_results(tmp_path)[1:4]
+    assert rewrite["is_error"] and "change it with edit_policy, or give reason" in _texts(rewrite)
     assert failed["is_error"] and "edit 1 does not apply" in _texts(failed)
     assert '  18|     if PHASE == "grasp":' in _texts(failed)
     assert "+        if _t > 20:" in _texts(applied)
     assert state.code == LIFT_BASIC.replace("if _t > 15:", "if _t > 20:")
-    assert state.finished == "the turn limit (3 model replies) was reached" and state.submission is None
+    assert state.finished == "the turn limit (4 model replies) was reached" and state.submission is None
 
 
 def test_a_rate_limit_is_retried_and_the_run_goes_on(tmp_path: Path) -> None:

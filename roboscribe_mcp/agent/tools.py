@@ -47,10 +47,10 @@ AGENT_TOOLS: dict[str, dict] = {
     },
     "write_policy": {
         "description": "Write the whole policy file: the first version, or a full rewrite when edits cannot fix the "
-                       "structure (say why in reason). Prefer edit_policy for every other change.",
+                       "structure (a rewrite needs reason). Use edit_policy for every other change.",
         "input_schema": {"type": "object", "required": ["code"], "properties": {
             "code": {"type": "string", "description": "the full Python source of the policy module"},
-            "reason": {"type": "string", "description": "for a rewrite: why edits will not do"}}},
+            "reason": {"type": "string", "description": "required for a rewrite: why edits will not do"}}},
         "stage": "code",
     },
     "edit_policy": {
@@ -157,6 +157,9 @@ class Toolbox:
         before = self.transcript.state.code
         if not isinstance(args["code"], str) or not args["code"].strip():
             return text("write_policy needs the policy's full source as code, a non-empty string", True)
+        if before is not None and not str(args.get("reason") or "").strip():
+            return text("the policy file exists: change it with edit_policy, or give reason to ask for a full rewrite "
+                        "(the file was not changed)", True)
         self._record_policy(args["code"], "rewrite" if before else "write")
         return text("The policy file is written" + (" (a full rewrite)" if before else "") + ". Call test_policy next.")
 
