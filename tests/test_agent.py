@@ -211,10 +211,12 @@ def test_a_money_budget_for_a_model_without_a_known_price_is_refused(tmp_path: P
 
 
 def test_a_malformed_tool_call_gets_an_error_the_model_can_act_on(tmp_path: Path) -> None:
-    script = [reply(Call("write_policy", raw='{"code": "import numpy')), reply(Call("write_policy", {"code": IDLE}))]
+    script = [reply(Call("write_policy", raw='{"code": "import numpy'), Call("fly", {})),
+              reply(Call("write_policy", {"code": IDLE}))]
     state, requests = _run(tmp_path, script, max_turns=2)
-    bad = _tool_results(tmp_path)[0]
+    bad, unknown = _tool_results(tmp_path)[:2]
     assert bad["is_error"] and "the arguments are not valid JSON" in _texts(bad)
+    assert unknown["is_error"] and _texts(unknown).startswith("there is no tool 'fly' at this stage; tools: cancel_test,")
     # The model got the error back as the tool's result, in OpenAI's format.
     tool_msgs = [m for m in requests[1]["body"]["messages"] if m["role"] == "tool"]
     assert "not valid JSON" in tool_msgs[0]["content"]

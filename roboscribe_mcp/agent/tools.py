@@ -122,7 +122,9 @@ class Toolbox:
         missing = [k for k in (spec or {}).get("input_schema", {}).get("required", []) if k not in args]
         if missing:
             return text(f"{call['name']} needs {', '.join(missing)}; call it again with them", True)
-        handler = getattr(self, f"_{call['name']}", None)
+        handler = {"propose_plan": self._propose_plan, "write_policy": self._write_policy, "edit_policy": self._edit_policy,
+                   "read_policy": self._read_policy, "test_policy": self._test_policy,
+                   "submit_policy": self._submit_policy}.get(call["name"])
         try:
             return await handler(args) if handler else await self._mcp(call["name"], args)
         except EditDoesNotApply as exc:
