@@ -202,6 +202,8 @@ def test_the_money_budget_ends_the_run_at_the_models_list_price(tmp_path: Path) 
     assert len(requests) == 2 and state.finished == "the money budget ($0.001) was spent ($0.0015)"
     summary = json.loads((tmp_path / "run" / "summary.json").read_text(encoding="utf-8"))
     assert summary["cost_usd"] == 0.0015 and summary["turns"] == 2
+    per_call = [e["usage"] for e in _events(tmp_path) if e["type"] == "message" and "usage" in e]
+    assert per_call == [{"input_tokens": 100, "output_tokens": 50, "cost_usd": pytest.approx(0.00075)}] * 2
 
 
 def test_a_money_budget_for_a_model_without_a_known_price_is_refused(tmp_path: Path) -> None:
