@@ -225,6 +225,14 @@ def test_a_malformed_tool_call_gets_an_error_the_model_can_act_on(tmp_path: Path
     assert state.code == IDLE
 
 
+def test_a_reply_without_a_tool_call_is_answered_with_a_nudge(tmp_path: Path) -> None:
+    state, requests = _run(tmp_path, [reply(text="Let me think."), reply(Call("read_policy", {}))], max_turns=2)
+    last = requests[1]["body"]["messages"][-1]
+    assert last["role"] == "user" and last["content"][0]["text"].startswith("Your reply called no tool. Continue with a "
+                                                                           "tool call: write_policy, edit_policy")
+    assert state.turns == 2
+
+
 def test_a_run_resumes_from_its_transcript_after_a_kill(tmp_path: Path) -> None:
     with pytest.raises(ProviderFailed):
         _run(tmp_path, [reply(Call("write_policy", {"code": IDLE}))])
