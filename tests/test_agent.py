@@ -137,6 +137,8 @@ def test_a_regression_reverts_to_the_best_policy_and_the_best_is_what_is_submitt
     assert "Feedback for the model" in said[-1]
     page = (tmp_path / "run" / "report.html").read_text(encoding="utf-8")
     assert "Change from iteration 1</h3><pre>--- iteration 1\n+++ iteration 2" in page
+    # The model never called show_episode here: the report still shows a contact sheet for every iteration.
+    assert page.count('<img alt="contact sheet" src="data:image/png;base64,') == 3
     assert state.submitted_code == LIFT_BASIC and state.finished == "verified"
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import base64
 import html
 import json
 from pathlib import Path
@@ -30,30 +31,24 @@ def summary(cfg: AgentConfig, st: RunState, wall_s: float) -> dict:
     }
 
 
-def _images_by_run(st: RunState) -> dict[str, list[str]]:
-    """The contact sheets show_episode returned in stage 2, keyed by the run they show."""
-    calls, out = {}, {}
-    for m in st.messages["code"]:
-        if m["role"] == "assistant":
-            calls.update({c["id"]: (c.get("arguments") or {}).get("run_id") for c in m["tool_calls"] if c["name"] == "show_episode"})
-        elif m["role"] == "tool":
-            for r in m["results"]:
-                if calls.get(r["id"]):
-                    out.setdefault(calls[r["id"]], []).extend(b["data"] for b in r["content"] if b["type"] == "image")
-    return out
+def _sheets(run_dir: Path, run_id: str) -> list[str]:
+    """The contact sheets stored with a run (show_episode writes each beside the run's report), base64."""
+    return [base64.b64encode(path.read_bytes()).decode("ascii")
+            for path in sorted((run_dir / "runs" / run_id).glob("episode_*_*.png"))]
 
 
 def report_html(cfg: AgentConfig, st: RunState, wall_s: float, run_dir: Path) -> str:
     e = html.escape
     s = summary(cfg, st, wall_s)
-    parts = [f"<h1>{e(cfg.task)}</h1>", f"<pre>{e(json.dumps(s, indent=1))}</pre>"]
+    rows = "".join(f"<tr><th>{e(k.replace('_', ' '))}</th><td>{e(json.dumps(v))}</td></tr>" for k, v in s.items())
+    parts = [f"<h1>{e(cfg.task)}</h1>", f"<table>{rows}</table>"]
     if st.plan is not None:
         parts.append(f"<h2>Phase plan</h2><pre>{e(st.plan.as_text())}</pre>")
-    images, previous = _images_by_run(st), None
+    previous = None
     for it in st.iterations:
         parts.append(f"<h2>Iteration {it.number}: success {it.success_rate:.2f}</h2><p>run {e(it.run_id)}, "
                      f"{it.seconds:.1f} s</p><h3>Diagnosis</h3><pre>{e(it.diagnosis)}</pre>")
-        parts += [f'<img alt="contact sheet" src="data:image/png;base64,{data}">' for data in images.get(it.run_id, [])]
+        parts += [f'<img alt="contact sheet" src="data:image/png;base64,{data}">' for data in _sheets(run_dir, it.run_id)]
         videos = sorted((run_dir / "runs" / it.run_id).glob("*.mp4"))
         parts += [f'<p><a href="{e(str(v.relative_to(run_dir)))}">video {e(v.name)}</a></p>' for v in videos]
         if previous is not None:
@@ -62,7 +57,8 @@ def report_html(cfg: AgentConfig, st: RunState, wall_s: float, run_dir: Path) ->
         else:
             parts.append(f"<h3>Policy</h3><pre>{e(it.code)}</pre>")
         previous = it
-    style = "body{font-family:sans-serif;max-width:1100px;margin:auto}pre{background:#f4f4f4;padding:8px;overflow:auto}"
+    style = ("body{font-family:sans-serif;max-width:1100px;margin:auto}pre{background:#f4f4f4;padding:8px;overflow:auto}"
+             "table{border-collapse:collapse}th,td{text-align:left;padding:2px 12px 2px 0;vertical-align:top}")
     return f"<!doctype html><html><head><meta charset='utf-8'><title>roboscribe run</title><style>{style}</style></head><body>{''.join(parts)}</body></html>"
 
 

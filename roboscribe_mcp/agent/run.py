@@ -104,6 +104,7 @@ async def execute(prep: Prepared, human: Human | None, on_event: Callable[[RunSt
             # Raised outside the client's task group, which would wrap it in an ExceptionGroup.
             failure = exc
             transcript.record({"type": "error", "message": exc.describe("cli")})
+        await _contact_sheets(client, st, prep.run_dir)
         if cfg.report_video and st.best is not None and failure is None:
             # Reading the video resource renders the mp4 into the run's folder, where report.html links it.
             try:
@@ -114,6 +115,19 @@ async def execute(prep: Prepared, human: Human | None, on_event: Callable[[RunSt
     if failure is not None:
         raise failure
     return st
+
+
+async def _contact_sheets(client, st: RunState, run_dir: Path) -> None:
+    """A contact sheet for every tested iteration that has none yet (of its first failed episode), for the report."""
+    for it in st.iterations:
+        if any((run_dir / "runs" / it.run_id).glob("episode_*_*.png")):
+            continue
+        try:
+            report = json.loads((await client.read_resource(f"roboscribe://runs/{it.run_id}/report")).contents[0].text)
+            episode = next((e["index"] for e in report["episodes"] if not e["success"]), 0)
+            await client.call_tool("show_episode", {"run_id": it.run_id, "episode": episode})
+        except MCPError:
+            continue  # a run that stored no frames (no steps ran) simply has no sheet
 
 
 def _verified(st: RunState, cfg: AgentConfig) -> bool:
