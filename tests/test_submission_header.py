@@ -26,3 +26,26 @@ def test_the_header_states_success_hold_and_the_other_evaluation_settings():
 def test_a_report_without_settings_writes_no_settings_line():
     header = submission_header("lift_a", "lift the cube", _report(), datetime.now(timezone.utc))
     assert "Evaluation settings" not in header
+
+
+def test_a_policy_without_scene_facts_or_other_imports_needs_only_robosuite_and_numpy():
+    code = "import math\nimport numpy as np\nfrom robosuite.utils import transform_utils\n"
+    header = submission_header("lift_a", "lift the cube", _report(), datetime.now(timezone.utc), code)
+    assert "Needs only robosuite and numpy: reset() and get_action(obs)." in header
+    assert "with_scene_facts" not in header
+
+
+def test_a_policy_importing_another_package_says_it_needs_it():
+    header = submission_header("lift_a", "lift the cube", _report(), datetime.now(timezone.utc), "import scipy.spatial\n")
+    assert "Needs robosuite, numpy and scipy: reset()" in header
+    assert "Needs only" not in header
+
+
+def test_a_policy_reading_scene_facts_gets_the_three_lines_that_provide_them():
+    report = _report(extra_obs=["peg1_pos", "SquareNut_handle_pos"])
+    report.config = EnvConfig(env="NutAssemblySquare")
+    header = submission_header("nut-sq", "nut on peg", report, datetime.now(timezone.utc), "import numpy as np\n")
+    assert "Needs robosuite, numpy and roboscribe-mcp (for its scene facts)" in header
+    assert "#   import importlib, robosuite; nut_sq = importlib.import_module('nut-sq')\n" in header
+    assert "#   from roboscribe_mcp import with_scene_facts\n" in header
+    assert "#   env = with_scene_facts(robosuite.make('NutAssemblySquare', robots='Panda', ...), nut_sq)\n" in header

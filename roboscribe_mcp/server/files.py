@@ -5,7 +5,9 @@ Plain functions with no MCP in them; their errors are RoboscribeErrors, which ea
 
 from __future__ import annotations
 
+import ast
 import re
+import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -60,8 +62,49 @@ def _settings_lines(report: EvalReport) -> list[str]:
     ]
 
 
-def submission_header(name: str, task: str, report: EvalReport, written_at: datetime) -> str:
-    """Comment lines stating what the file is and how well it was measured to work (comments keep line numbers honest)."""
+def third_party_imports(code: str) -> list[str]:
+    """Top-level packages the code imports beyond the standard library, robosuite and numpy, sorted."""
+    try:
+        tree = ast.parse(code)
+    except SyntaxError:
+        return []
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name.split(".")[0] for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            names.add(node.module.split(".")[0])
+    return sorted(names - set(sys.stdlib_module_names) - {"robosuite", "numpy", "__future__"})
+
+
+def _needs_lines(name: str, report: EvalReport, code: str) -> list[str]:
+    """What the file needs to run elsewhere, and for scene facts the three lines that provide them."""
+    needs = ["robosuite", "numpy", *third_party_imports(code)]
+    if report.extra_obs:
+        needs.append("roboscribe-mcp (for its scene facts)")
+    listed = ", ".join(needs[:-1]) + " and " + needs[-1]
+    only = "only " if len(needs) == 2 else ""
+    lines = [f"# Full report: {name}.report.json. Needs {only}{listed}: reset() and get_action(obs)."]
+    if report.extra_obs:
+        cfg = report.config
+        # A name with '-' is a file name but not an identifier: import it by name then.
+        module = name if name.isidentifier() else name.replace("-", "_")
+        load = f"import robosuite, {name}" if module == name else f"import importlib, robosuite; {module} = importlib.import_module({name!r})"
+        lines += [
+            f"# It reads scene facts (EXTRA_OBS: {', '.join(report.extra_obs)}), which roboscribe-mcp test/record compute; "
+            "in your own robosuite loop, add them to every observation:",
+            f"#   {load}",
+            "#   from roboscribe_mcp import with_scene_facts",
+            f"#   env = with_scene_facts(robosuite.make({cfg.env!r}, robots={cfg.robot!r}, ...), {module})",
+        ]
+    return lines
+
+
+def submission_header(name: str, task: str, report: EvalReport, written_at: datetime, code: str = "") -> str:
+    """Comment lines stating what the file is and how well it was measured to work (comments keep line numbers honest).
+
+    `code` is the policy below the header: what it imports decides what the header says it needs.
+    """
     cfg = report.config
     lines = [
         f"# roboscribe-mcp submitted policy {name!r}",
@@ -74,12 +117,9 @@ def submission_header(name: str, task: str, report: EvalReport, written_at: date
         f"run {report.run_id}",
         f"# Policy sha256 (of the code below this header): {report.policy_sha256}",
         *_settings_lines(report),
-        f"# Full report: {name}.report.json. Needs only robosuite and numpy: reset() and get_action(obs).",
+        *_needs_lines(name, report, code),
+        HEADER_END,
     ]
-    if report.extra_obs:
-        lines.append(f"# It reads scene facts (EXTRA_OBS: {', '.join(report.extra_obs)}): roboscribe-mcp test/record compute them; "
-                     "elsewhere, add them to obs as roboscribe_mcp.sim.scene does.")
-    lines.append(HEADER_END)
     return "\n".join(lines) + "\n"
 
 
@@ -91,7 +131,7 @@ def write_submission(
     folder.mkdir(parents=True, exist_ok=True)
     target, report_path = submission_paths(folder, name)
     written_at = datetime.now(timezone.utc)
-    text = submission_header(name, task, report, written_at) + policy.code
+    text = submission_header(name, task, report, written_at, policy.code) + policy.code
     try:
         # Without overwrite, of two submissions racing for one name exactly one wins.
         write_atomic(target, text, replace=overwrite)

@@ -422,3 +422,51 @@ def resolve_extra_obs(env_name: str, names: list[str]) -> tuple[SceneFact, ...]:
 def compute_extra_obs(env, facts: tuple[SceneFact, ...]) -> dict[str, np.ndarray]:
     """The requested scene facts for the env's current state."""
     return {fact.name: fact.compute(env) for fact in facts}
+
+
+class SceneFactsEnv:
+    """A robosuite env whose reset() and step() observations also hold the scene facts a policy asked for.
+
+    Everything else (action_spec, sim, render, close, ...) is the wrapped env's own.
+    """
+
+    _OWN = frozenset({"env", "facts"})
+
+    def __init__(self, env, facts: tuple[SceneFact, ...]) -> None:
+        object.__setattr__(self, "env", env)
+        object.__setattr__(self, "facts", facts)
+
+    def reset(self) -> dict:
+        obs = self.env.reset()
+        obs.update(compute_extra_obs(self.env, self.facts))
+        return obs
+
+    def step(self, action):
+        obs, reward, done, info = self.env.step(action)
+        obs.update(compute_extra_obs(self.env, self.facts))
+        return obs, reward, done, info
+
+    def __getattr__(self, name: str):
+        return getattr(self.env, name)
+
+    def __setattr__(self, name: str, value) -> None:
+        # Settings such as env.hard_reset must reach the env itself, not stop at the wrapper.
+        if name in self._OWN:
+            object.__setattr__(self, name, value)
+        else:
+            setattr(self.env, name, value)
+
+
+def with_scene_facts(env, policy) -> SceneFactsEnv:
+    """Wrap a robosuite env so its observations carry the scene facts `policy` asks for in EXTRA_OBS.
+
+    `policy` is the imported policy module (or a list of fact names). This is how a policy that reads scene
+    facts runs in a plain robosuite loop, the same facts computed the same way as in `roboscribe-mcp test`:
+
+        import robosuite, my_policy
+        from roboscribe_mcp import with_scene_facts
+        env = with_scene_facts(robosuite.make("Door", robots="Panda"), my_policy)
+    """
+    names = list(policy) if isinstance(policy, (list, tuple)) else list(getattr(policy, "EXTRA_OBS", None) or [])
+    base = env.env if isinstance(env, SceneFactsEnv) else env
+    return SceneFactsEnv(base, resolve_extra_obs(type(base).__name__, names))
