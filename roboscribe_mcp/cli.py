@@ -267,6 +267,71 @@ def probe(
         out.print(probe_text(result), highlight=False, markup=False, soft_wrap=True)
 
 
+@app.command()
+def record(
+    policy: Annotated[Path, typer.Argument(help="Policy file with reset() and get_action(obs).")],
+    env: Annotated[str, typer.Option("--env", "-e", help="Environment name.")],
+    output: Annotated[Path, typer.Option("-o", "--out", help="The HDF5 file to write (robomimic layout).")],
+    demos: Annotated[int, typer.Option("-n", "--demos", min=1, help="Demos the file should hold.")] = 100,
+    robot: Robot = DEFAULT_ROBOT,
+    controller: Controller = DEFAULT_CONTROLLER,
+    horizon: Horizon = None,
+    cameras: Annotated[Optional[str], typer.Option(help="Cameras to record, e.g. agentview,robot0_eye_in_hand.")] = None,
+    size: Annotated[int, typer.Option(min=8, max=1024, help="Image height and width in pixels.")] = 84,
+    depth: Annotated[bool, typer.Option(help="Record each camera's depth too.")] = False,
+    action_noise: Annotated[float, typer.Option(min=0, help="Noise scale added to the actions (0: none).")] = 0.0,
+    noise_kind: Annotated[str, typer.Option(help="gaussian (scale = std) or uniform (scale = half width).")] = "gaussian",
+    noise_entries: Annotated[Optional[str], typer.Option(help="Action entries to perturb, e.g. 0,1,2 (default: all but the gripper).")] = None,
+    keep_all: Annotated[bool, typer.Option("--all", help="Keep failed episodes too (attribute success=false).")] = False,
+    max_attempts: Annotated[Optional[int], typer.Option(min=1, help="Most episodes to try (default 3 per demo + 10).")] = None,
+    seed_start: Annotated[int, typer.Option(help="Seed of the first attempt.")] = 0,
+    valid_fraction: Annotated[float, typer.Option(min=0, max=0.9, help="Share of demos in mask/valid.")] = 0.1,
+    subtasks: Annotated[Optional[str], typer.Option(help="MimicGen signals as SIGNAL:PHASE pairs, e.g. grasp:lift,place:release (default: one per phase).")] = None,
+    workers: Workers = None,
+    resume: Annotated[bool, typer.Option(help="Continue an interrupted recording, or append to the file (env_args must match).")] = False,
+) -> None:
+    """Record a policy's successful episodes as a robomimic/MimicGen HDF5 dataset (exit code 1 if fewer than -n)."""
+    from roboscribe_mcp.sim.policy_files import load_policy_file
+    from roboscribe_mcp.sim.record import RecordOptions, parse_subtasks, partial_path
+    from roboscribe_mcp.sim.record import record as record_demos
+    from roboscribe_mcp.sim.requests import build_request
+    from roboscribe_mcp.sim.worker.recording import ActionNoise, RecordSpec
+
+    if noise_kind not in ("gaussian", "uniform"):
+        raise BadRequest(f"--noise-kind is gaussian or uniform; got {noise_kind!r}")
+    try:
+        entries = tuple(int(x) for x in noise_entries.split(",")) if noise_entries else None
+    except ValueError:
+        raise BadRequest(f"--noise-entries takes action indices separated by commas, e.g. 0,1,2; got {noise_entries!r}") from None
+    request = build_request(env, robot, controller, horizon, 1)
+    spec = RecordSpec(cameras=tuple(c.strip() for c in cameras.split(",") if c.strip()) if cameras else (), size=size,
+                      depth=depth, noise=ActionNoise(noise_kind, action_noise, entries), keep_failures=keep_all)
+    options = RecordOptions(out=output, demos=demos, max_attempts=max_attempts, seed_start=seed_start, spec=spec,
+                            workers=workers, resume=resume, valid_fraction=valid_fraction,
+                            subtasks=parse_subtasks(subtasks))
+    source = load_policy_file(policy)
+    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("kept, {task.fields[tried]} tried"),
+               TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TextColumn("left {task.fields[left]}"))
+    try:
+        with Progress(*columns, console=err, transient=True) as bar:
+            task = bar.add_task(f"{request.config.env} demos", total=demos, tried=0, rate="", left="?")
+
+            def on_progress(p) -> None:
+                left = f"{p.eta_s:.0f} s" if p.eta_s is not None else "?"
+                bar.update(task, completed=p.kept, tried=p.tried, rate=f"{p.demos_per_s:.2f} demos/s", left=left)
+
+            summary = record_demos(source, request, options, on_progress)
+    except KeyboardInterrupt:
+        err.print(f"interrupted; {output} was not written. The demos so far are in {partial_path(output.resolve())}: "
+                  "continue with the same command and --resume", highlight=False, soft_wrap=True)
+        raise typer.Exit(130) from None
+    out.print(f"{summary.path}: {summary.total_demos} demos ({summary.kept} new, {summary.tried} tried, "
+              f"{summary.seconds:.1f} s)", highlight=False, soft_wrap=True)
+    for line in summary.failure_lines():
+        out.print(f"  failed {line}", highlight=False, markup=False, soft_wrap=True)
+    raise typer.Exit(0 if summary.total_demos >= demos else 1)
+
+
 def _run_with_progress(engine, source, request: EvalRequest) -> EvalReport:
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[ok]} ok"), TimeElapsedColumn())
     with Progress(*columns, console=err, transient=True) as bar:

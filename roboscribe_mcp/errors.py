@@ -231,6 +231,25 @@ class BadRequest(RoboscribeError):
     """Raised when a request's arguments do not fit together (code and path both, empty seeds, over a limit)."""
 
 
+# recording datasets (`roboscribe-mcp record`) ---------------------------------------------------------------------
+class RecordingError(RoboscribeError):
+    """Raised when a recording cannot start, cannot resume, or kept no demo."""
+
+
+class RecordingExists(RecordingError):
+    """Raised when the output file (or an interrupted recording of it) exists and --resume was not given."""
+
+
+class ResumeMismatch(RecordingError):
+    """Raised when --resume names a file recorded with other env_args (env, robot, controller, cameras, ...)."""
+
+
+class NothingRecorded(RecordingError):
+    """Raised when every attempt up to the cap failed, so no dataset was written."""
+
+    next_step = NextStep("test_policy", "to see why its episodes fail")
+
+
 # the standalone agent (`roboscribe-mcp run`) ----------------------------------------------------------------------
 class AgentError(RoboscribeError):
     """Raised when the standalone agent cannot start or cannot go on."""

@@ -60,22 +60,25 @@ def controller_config(robot: str, controller: str) -> dict[str, Any]:
     return config
 
 
-def make_env(cfg: EnvConfig, *, offscreen: bool = False):
+def make_env(cfg: EnvConfig, *, offscreen: bool = False, cameras: tuple[str, ...] = (), size: int = 84,
+             depth: bool = False):
     """A robosuite env for `cfg`: no onscreen renderer, horizon enforced by us (ignore_done), soft resets.
 
     With `offscreen` it has an offscreen renderer; the camera and the frame size are chosen per render.
+    With `cameras` its observations hold those cameras' images (and depth), `size` pixels square.
     """
     quiet_robosuite()
     import robosuite
 
-    kwargs = env_kwargs(cfg)
-    kwargs.update(has_offscreen_renderer=offscreen)
+    kwargs = env_kwargs(cfg, cameras, size, depth)
+    if not cameras:
+        kwargs.update(has_offscreen_renderer=offscreen)
     return robosuite.make(**kwargs)
 
 
-def env_kwargs(cfg: EnvConfig) -> dict[str, Any]:
+def env_kwargs(cfg: EnvConfig, cameras: tuple[str, ...] = (), size: int = 84, depth: bool = False) -> dict[str, Any]:
     """The robosuite.make keyword arguments for `cfg` (also what a recorded dataset stores as env_kwargs)."""
-    return dict(
+    kwargs = dict(
         env_name=cfg.env,
         robots=cfg.robot,
         controller_configs=controller_config(cfg.robot, cfg.controller),
@@ -92,6 +95,10 @@ def env_kwargs(cfg: EnvConfig) -> dict[str, Any]:
         # the same in every worker, so a seed means one initial state everywhere.
         seed=0,
     )
+    if cameras:
+        kwargs.update(has_offscreen_renderer=True, use_camera_obs=True, camera_names=list(cameras),
+                      camera_heights=size, camera_widths=size, camera_depths=depth)
+    return kwargs
 
 
 def reset_with_seed(env, seed: int) -> dict[str, np.ndarray]:

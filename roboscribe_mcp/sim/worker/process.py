@@ -24,7 +24,7 @@ from roboscribe_mcp.models.common import EnvConfig
 from roboscribe_mcp.models.eval import EpisodeResult, Outcome, SandboxLevel
 from roboscribe_mcp.models.trace import JointLimit, ProbeResult, ProbeStep
 from roboscribe_mcp.sim import scene
-from roboscribe_mcp.sim.worker import robot_signals
+from roboscribe_mcp.sim.worker import recording, robot_signals
 from roboscribe_mcp.sim.sandbox.handle import PolicyFailed, Sandbox, SandboxDied, SandboxLimits, SandboxTimeout, level_from_report
 from roboscribe_mcp.sim.trace import Trace
 
@@ -51,6 +51,8 @@ class EpisodeTask:
     import_timeout_s: float
     episode_timeout_s: float
     limits: SandboxLimits = field(default_factory=SandboxLimits)
+    # Set by `record`: add its noise to the actions, and replay a kept episode into a dataset's arrays.
+    record: recording.RecordSpec | None = None
 
 
 @dataclass
@@ -62,6 +64,8 @@ class EpisodeRun:
     init_state: np.ndarray | None = None
     sandbox: SandboxLevel | None = None
     extra_obs: list[str] = field(default_factory=list)
+    # For a recorded episode that was kept: the arrays of recording.replay.
+    recording: dict | None = None
 
 
 @dataclass(frozen=True)
@@ -233,6 +237,10 @@ class _Episode:
         self.total_reward, self.max_reward = 0.0, float("-inf")
         self.phase: str | None = None
         self._last_progress = self.started
+        spec = task.config.horizon, self.low.size
+        self.noise = task.record.noise.draw(task.seed, *spec, self.tables.gripper_action_idx) if task.record else None
+        # A recorded episode keeps its state before every action, to verify its replay against.
+        self.states = np.zeros((spec[0], self.init_state.size)) if task.record else None
         # Called with (step, obs) before each action: a probe reads the observations it was asked for.
         self.observer: Callable[[int, dict], None] | None = None
 
@@ -245,7 +253,9 @@ class _Episode:
             if self.observer is not None:
                 self.observer(t, self.obs)
             raw = self._act()
-            action = self._clip(self._validate(t, raw))
+            action = self._clip(self._perturb(t, self._validate(t, raw)))
+            if self.states is not None:
+                self.states[t] = self.env.sim.get_state().flatten()
             self.recorder.record(t, self.obs, action, self.phase, self.env)
             self.steps = t + 1
             reward = self._step(t, action)
@@ -286,6 +296,9 @@ class _Episode:
             self.steps = t + 1
             raise _EpisodeOver(Ending("invalid_action", error=f"step {t}: {problem}", failure_step=t))
         return raw
+
+    def _perturb(self, t: int, action: np.ndarray) -> np.ndarray:
+        return action if self.noise is None else action + self.noise[t]
 
     def _clip(self, raw: np.ndarray) -> np.ndarray:
         action = np.clip(raw, self.low, self.high)
@@ -366,14 +379,16 @@ class Worker:
         self.spare_limits: SandboxLimits | None = None
 
     # environments
-    def env_for(self, cfg: EnvConfig, offscreen: bool = False):
-        """The warm env for `cfg` (with an offscreen renderer when asked), made on first use; LRU beyond MAX_WARM_ENVS."""
+    def env_for(self, cfg: EnvConfig, offscreen: bool = False, cameras: tuple[str, ...] = (), size: int = 84,
+                depth: bool = False):
+        """The warm env for `cfg` (with an offscreen renderer, or camera observations, when asked), made on first use;
+        LRU beyond MAX_WARM_ENVS."""
         from roboscribe_mcp.sim.worker.envs import make_env
 
-        key = (cfg, offscreen)
+        key = (cfg, offscreen) if not cameras else (cfg, offscreen, cameras, size, depth)
         env = self.envs.get(key)
         if env is None:
-            env = make_env(cfg, offscreen=offscreen)
+            env = make_env(cfg, offscreen=offscreen, cameras=cameras, size=size, depth=depth)
             self.envs[key] = env
             while len(self.envs) > MAX_WARM_ENVS:
                 _, old = self.envs.popitem(last=False)
@@ -459,8 +474,23 @@ class Worker:
             sandbox.collect_output()
         output = sandbox.take_output()
         trace = episode.recorder.finish(episode.steps)
+        kept = task.record is not None and episode.steps and (ending.outcome == "success" or (
+            task.record.keep_failures and ending.outcome in ("horizon", "exception", "step_timeout", "episode_timeout")))
         return EpisodeRun(episode.result(ending, output), trace, episode.init_state,
-                          level_from_report(sandbox.levels), list(sandbox.extra_obs))
+                          level_from_report(sandbox.levels), list(sandbox.extra_obs),
+                          self._replay(task, episode, facts, trace.actions) if kept else None)
+
+    def _replay(self, task: EpisodeTask, episode: _Episode, facts, actions: np.ndarray) -> dict:
+        """Replay a kept episode from its initial state in an env with the cameras to record: the dataset's arrays."""
+        from roboscribe_mcp.sim.registry import get_card
+
+        spec = task.record
+        env = self.env_for(task.config, cameras=spec.cameras, size=spec.size, depth=spec.depth)
+        obs = episode.obs
+        objects = [(o.name, o.pos_key, o.quat_key) for o in get_card(task.config.env).trace_objects
+                   if o.quat_key and o.pos_key in obs and o.quat_key in obs]
+        return recording.replay(env, task.seed, episode.init_state, actions, episode.states[: len(actions)], facts, spec,
+                                objects, episode.tables.gripper_action_idx)
 
     # probing
     def probe(self, cfg: EnvConfig, env_cfg: EnvConfig, seed: int, actions: np.ndarray | None, code: str | None,
@@ -774,6 +804,10 @@ def serve(conn_in: Connection, conn_out: Connection, cancel: PipeFlag) -> None:
                 conn_out.send({"op": "render", **worker.render(**message["args"])})
             elif op == "probe":
                 conn_out.send({"op": "probe", **worker.probe(**message["args"])})
+            elif op == "env_kwargs":
+                from roboscribe_mcp.sim.worker.envs import env_kwargs
+
+                conn_out.send({"op": "env_kwargs", "kwargs": env_kwargs(**message["args"])})
             elif op == "introspect":
                 conn_out.send({"op": "introspect", "reply": collect_reply(message["config"], message["two_arm"])})
             else:

@@ -1,0 +1,345 @@
+"""`roboscribe-mcp record`: a working policy's episodes as a robomimic (and MimicGen) HDF5 dataset.
+
+Caller side: it runs in the CLI's process and never imports MuJoCo. Episodes run on the same worker pool and in the
+same policy sandbox as test_policy; a worker replays each kept episode from its saved initial state, checks the
+states, and sends back the arrays (sim/worker/recording.py). Here they are ordered by seed (so the dataset does not
+depend on the number of workers) and written to `.partial-<name>` beside the target, flushed after every demo, and
+renamed onto the target at the end: an interrupted, crashed or failed recording never leaves a file under the target
+name, and `resume` continues from the partial file (or appends to a finished one) once its env_args match.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import queue
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from roboscribe_mcp import __version__
+from roboscribe_mcp.errors import NextStep, NothingRecorded, RecordingExists, ResumeMismatch, WorkerFailed
+from roboscribe_mcp.models.eval import EpisodeResult, EvalRequest, PhaseSpan, PolicySource
+from roboscribe_mcp.sim import report as reports
+from roboscribe_mcp.sim.pool import WorkerHandle, WorkerPool
+from roboscribe_mcp.sim.registry import get_card
+from roboscribe_mcp.sim.runs import new_run_id
+from roboscribe_mcp.sim.sandbox.handle import SandboxLimits
+from roboscribe_mcp.sim.worker.process import EpisodeRun, EpisodeTask
+from roboscribe_mcp.sim.worker.recording import STATE_TOLERANCE, RecordSpec
+
+COMPRESSION = dict(chunks=True, compression="gzip", compression_opts=4)
+# The recording's own bookkeeping on `data` (robomimic ignores it): what --resume continues from.
+STATE_ATTR = "roboscribe_record"
+
+
+@dataclass(frozen=True)
+class RecordOptions:
+    """How many demos, where to, and how: everything of `record` but the policy and the env."""
+
+    out: Path
+    demos: int = 100
+    max_attempts: int | None = None  # attempts this run may make; default 3 per demo wanted plus 10
+    seed_start: int = 0
+    spec: RecordSpec = field(default_factory=RecordSpec)
+    workers: int | None = None
+    resume: bool = False
+    valid_fraction: float = 0.1
+    subtasks: list[tuple[str, str]] | None = None  # (signal name, the phase whose start ends that subtask)
+
+
+@dataclass(frozen=True)
+class RecordProgress:
+    kept: int
+    wanted: int
+    tried: int
+    seconds: float
+    demos_per_s: float
+    eta_s: float | None
+
+
+@dataclass
+class RecordSummary:
+    """What a recording did: the file, demos kept and tried, and why each failure failed."""
+
+    path: Path
+    kept: int
+    total_demos: int
+    tried: int
+    seconds: float
+    failures: dict[str, list[tuple[int, str]]] = field(default_factory=dict)
+
+    def failure_lines(self) -> list[str]:
+        lines = []
+        for cls, items in sorted(self.failures.items(), key=lambda kv: -len(kv[1])):
+            seeds = ", ".join(str(s) for s, _ in items[:8]) + (" ..." if len(items) > 8 else "")
+            lines.append(f"{cls}: {len(items)} (seeds {seeds}); e.g. {items[0][1][:160]}")
+        return lines
+
+
+def partial_path(out: Path) -> Path:
+    """Where a recording into `out` is written until it is finished."""
+    return out.with_name(f".partial-{out.name}")
+
+
+def parse_subtasks(text: str | None) -> list[tuple[str, str]] | None:
+    """'grasp:lift,place:release' -> [("grasp", "lift"), ("place", "release")]."""
+    if not text:
+        return None
+    pairs = []
+    for part in text.split(","):
+        name, sep, phase = part.strip().partition(":")
+        if not sep or not name or not phase:
+            from roboscribe_mcp.errors import BadRequest
+
+            raise BadRequest(f"--subtasks takes SIGNAL:PHASE pairs separated by commas, e.g. 'grasp:lift,place:release'; "
+                             f"got {part.strip()!r}")
+        pairs.append((name, phase))
+    return pairs
+
+
+def subtask_signals(spans: list[PhaseSpan], steps: int, subtasks: list[tuple[str, str]] | None) -> dict[str, np.ndarray]:
+    """MimicGen's subtask_term_signals from the phase timeline: 0 until the subtask is over, 1 from then on.
+
+    With `subtasks`, signal NAME turns 1 where PHASE first begins; by default each phase (but the last) gives a
+    signal of its own name, turning 1 where that phase is first left.
+    """
+    named = [s for s in spans if s.name != "-"]
+    ends: dict[str, int | None] = {}
+    if subtasks:
+        for name, phase in subtasks:
+            ends[name] = next((s.start for s in named if s.name == phase), None)
+    else:
+        for span in named:
+            if span.name not in ends and span.end < steps:
+                ends[span.name] = span.end
+    signals = {}
+    for name, end in ends.items():
+        signal = np.zeros(steps, dtype=np.int64)
+        if end is not None:
+            signal[end:] = 1
+        signals[name] = signal
+    return signals
+
+
+def env_args(env_name: str, kwargs: dict) -> dict:
+    """robomimic's env_args: the env's name, type 1 (robosuite), and the robosuite.make keyword arguments."""
+    return {"env_name": env_name, "type": 1, "env_kwargs": {k: v for k, v in kwargs.items() if k != "env_name"}}
+
+
+def _mismatch(found: dict, wanted: dict) -> str | None:
+    if found == wanted:
+        return None
+    if found.get("env_name") != wanted.get("env_name"):
+        return f"it holds {found.get('env_name')} demos and this recording is of {wanted.get('env_name')}"
+    a, b = found.get("env_kwargs", {}), wanted.get("env_kwargs", {})
+    keys = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+    return f"its env_kwargs differ in {', '.join(keys)} (file: {', '.join(repr(a.get(k))[:60] for k in keys)})"
+
+
+class _Writer:
+    """The partial HDF5 file: demos appended in seed order, bookkeeping flushed after each seed."""
+
+    def __init__(self, path: Path, args: dict, resume: bool, target: Path) -> None:
+        import h5py
+
+        self.path = path
+        self.file = h5py.File(path, "a" if resume else "w-")
+        data = self.file.require_group("data")
+        if "env_args" in data.attrs:
+            problem = _mismatch(json.loads(data.attrs["env_args"]), args)
+            if problem:
+                self.file.close()
+                raise ResumeMismatch(f"cannot resume {target}: {problem}", NextStep("record into another -o file", ""))
+        else:
+            data.attrs["env_args"] = json.dumps(args)
+        # A demo is complete once its num_samples is set (written last): a crash mid-demo leaves one to drop.
+        for name in [n for n in data if "num_samples" not in data[n].attrs]:
+            del data[name]
+        self.data = data
+        self.state = json.loads(data.attrs.get(STATE_ATTR, "{}")) or {"tried": 0, "next_seed": None, "failures": {}}
+
+    @property
+    def demos(self) -> int:
+        return sum(1 for n in self.data if n.startswith("demo_"))
+
+    def add_demo(self, run: EpisodeRun, phases: list[PhaseSpan], spec: RecordSpec,
+                 subtasks: list[tuple[str, str]] | None) -> None:
+        rec = run.recording
+        actions = run.trace.actions
+        steps = len(actions)
+        group = self.data.create_group(f"demo_{self.demos}")
+        put = lambda g, name, value: g.create_dataset(name, data=value, **COMPRESSION)  # noqa: E731
+        put(group, "states", rec["states"])
+        put(group, "actions", actions)
+        put(group, "rewards", rec["rewards"])
+        put(group, "dones", rec["dones"])
+        for part in ("obs", "next_obs"):
+            sub = group.create_group(part)
+            for key, value in rec[part].items():
+                put(sub, key, value)
+        info = group.create_group("datagen_info")
+        for key, value in rec["datagen_info"].items():
+            if isinstance(value, dict):
+                sub = info.create_group(key)
+                for name, array in value.items():
+                    put(sub, name, array)
+            else:
+                put(info, key, value)
+        signals = info.create_group("subtask_term_signals")
+        for name, signal in subtask_signals(phases, steps, subtasks).items():
+            put(signals, name, signal)
+        group.attrs["model_file"] = rec["model_file"]
+        group.attrs["seed"] = run.result.seed
+        group.attrs["success"] = bool(run.result.success)
+        group.attrs["phases"] = json.dumps([[p.name, p.start, p.end] for p in phases])
+        group.attrs["action_noise"] = json.dumps({"kind": spec.noise.kind, "scale": spec.noise.scale,
+                                                  "entries": list(spec.noise.entries) if spec.noise.entries is not None else "all but the gripper",
+                                                  "seeded_by": "the demo's seed"})
+        group.attrs["replay_max_state_error"] = rec["max_state_error"]
+        group.attrs["num_samples"] = steps
+        self.data.attrs["total"] = int(self.data.attrs.get("total", 0)) + steps
+
+    def note_seed(self, seed: int, failure: tuple[str, str] | None, policy_sha256: str) -> None:
+        state = self.state
+        state.update(tried=state["tried"] + 1, next_seed=seed + 1, policy_sha256=policy_sha256, version=__version__)
+        if failure is not None:
+            state["failures"][failure[0]] = state["failures"].get(failure[0], 0) + 1
+        self.data.attrs[STATE_ATTR] = json.dumps(state)
+        self.file.flush()
+
+    def finish(self, valid_fraction: float) -> None:
+        """Write the train/valid filter keys over every demo (deterministic) and close."""
+        names = sorted((n for n in self.data if n.startswith("demo_")), key=lambda n: int(n.split("_")[1]))
+        order = np.random.default_rng(0).permutation(len(names))
+        n_valid = 0
+        if valid_fraction > 0 and len(names) > 1:
+            n_valid = min(len(names) - 1, max(1, int(round(valid_fraction * len(names)))))
+        valid = sorted(names[i] for i in order[:n_valid])
+        train = [n for n in names if n not in set(valid)]
+        if "mask" in self.file:
+            del self.file["mask"]
+        mask = self.file.create_group("mask")
+        mask.create_dataset("train", data=np.array(train, dtype="S"))
+        mask.create_dataset("valid", data=np.array(valid, dtype="S"))
+        self.close()
+
+    def close(self) -> None:
+        if self.file.id.valid:
+            self.file.flush()
+            self.file.close()
+
+
+def record(policy: PolicySource, request: EvalRequest, options: RecordOptions,
+           on_progress: Callable[[RecordProgress], None] | None = None, limits: SandboxLimits | None = None) -> RecordSummary:
+    """Record `options.demos` demos of `policy` in `request.config`'s env into `options.out` (see the module doc).
+
+    Raises RecordingExists, ResumeMismatch, or NothingRecorded when every attempt up to the cap failed.
+    """
+    target = Path(options.out).resolve()
+    partial = partial_path(target)
+    if not options.resume:
+        for path, what in ((partial, "an interrupted recording into it"), (target, "the output file")):
+            if path.exists():
+                raise RecordingExists(f"{what} exists at {path}",
+                                      NextStep("pass --resume to continue it, or choose another -o (or delete it)", ""))
+    cfg, spec = request.config, options.spec
+    limits = limits or SandboxLimits()
+    results: queue.Queue[EpisodeRun] = queue.Queue()
+    job_id = new_run_id()
+
+    def run_one(handle: WorkerHandle, _job: str, item: tuple[int, int]) -> Callable[[], None]:
+        index, seed = item
+        task = EpisodeTask(eval_id=job_id, index=index, seed=seed, config=cfg, code=policy.code,
+                           filename=policy.filename, success_hold=request.success_hold,
+                           step_timeout_s=request.step_timeout_s, import_timeout_s=request.import_timeout_s,
+                           episode_timeout_s=request.episode_timeout_s, limits=limits, record=spec)
+        try:
+            run = handle.call({"op": "episode", "task": task})["run"]
+        except WorkerFailed as exc:
+            run = EpisodeRun(EpisodeResult(index=index, seed=seed, success=False, outcome="crash", steps=0,
+                                           error=f"{exc}: the simulator itself crashed on this episode"))
+        return lambda: results.put(run)
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    pool = WorkerPool(max(1, options.workers or os.cpu_count() or 1), limits, run_one)
+    writer = None
+    started = time.perf_counter()
+    try:
+        kwargs = pool.call({"op": "env_kwargs", "args": dict(cfg=cfg, cameras=spec.cameras, size=spec.size,
+                                                             depth=spec.depth)})["kwargs"]
+        args = env_args(cfg.env, kwargs)
+        if options.resume and not partial.exists() and target.exists():
+            shutil.copyfile(target, partial)
+        writer = _Writer(partial, args, options.resume and partial.exists(), target)
+        summary = _collect(writer, pool, results, job_id, policy, request, options, on_progress, started, target)
+    except BaseException:
+        # Ctrl-C, a crash, a full disk: stop the episodes in flight; the partial file stays for --resume.
+        pool.drop(job_id)
+        pool.interrupt(job_id)
+        if writer is not None:
+            writer.close()
+        pool.close()
+        raise
+    pool.close()
+    if summary.total_demos == 0:
+        writer.close()
+        partial.unlink()
+        attempts = f"{summary.tried} attempt{'s' if summary.tried != 1 else ''}"
+        raise NothingRecorded(f"no demo recorded: all {attempts} (the cap) failed, so no file was written. Why: "
+                              + "; ".join(summary.failure_lines()))
+    writer.finish(options.valid_fraction)
+    os.replace(partial, target)
+    return summary
+
+
+def _collect(writer: _Writer, pool: WorkerPool, results: queue.Queue, job_id: str, policy: PolicySource,
+             request: EvalRequest, options: RecordOptions, on_progress, started: float, target: Path) -> RecordSummary:
+    """Run attempts until the file holds `options.demos` demos or the attempt cap is reached."""
+    cfg = request.config
+    card = get_card(cfg.env)
+    have = writer.demos
+    wanted = options.demos
+    cap = options.max_attempts if options.max_attempts is not None else 3 * max(0, wanted - have) + 10
+    first = writer.state["next_seed"] if options.resume and writer.state["next_seed"] is not None else options.seed_start
+    summary = RecordSummary(path=target, kept=0, total_demos=have, tried=0, seconds=0.0)
+    if have >= wanted:
+        return summary
+    seeds = list(range(first, first + cap))
+    pool.add(job_id, list(enumerate(seeds)))
+    arrived: dict[int, EpisodeRun] = {}
+    for seed in seeds:
+        while seed not in arrived:
+            run = results.get()
+            arrived[run.result.seed] = run
+        run = arrived.pop(seed)
+        result = reports.annotate_episode(run.result, run.trace, cfg.horizon, card)
+        failure = None
+        rec = run.recording
+        if rec is None:
+            failure = (result.failure_class or result.outcome, result.evidence or result.error or result.outcome)
+        elif rec["max_state_error"] > STATE_TOLERANCE:
+            failure = ("replay_mismatch", f"replaying its actions strayed {rec['max_state_error']:.2g} from its states")
+        else:
+            writer.add_demo(run, result.phases, options.spec, options.subtasks)
+            summary.kept += 1
+            summary.total_demos += 1
+        if failure is not None:
+            summary.failures.setdefault(failure[0], []).append((seed, failure[1]))
+        summary.tried += 1
+        writer.note_seed(seed, failure, policy.sha256)
+        summary.seconds = time.perf_counter() - started
+        if on_progress is not None:
+            rate = summary.kept / summary.seconds if summary.seconds > 0 else 0.0
+            left = wanted - summary.total_demos
+            on_progress(RecordProgress(summary.total_demos, wanted, summary.tried, summary.seconds, rate,
+                                       left / rate if rate > 0 else None))
+        if summary.total_demos >= wanted:
+            break
+    pool.drop(job_id)
+    pool.interrupt(job_id)
+    return summary
