@@ -131,6 +131,21 @@ def env_args(env_name: str, kwargs: dict) -> dict:
     return {"env_name": env_name, "type": 1, "env_kwargs": {k: v for k, v in kwargs.items() if k != "env_name"}}
 
 
+def _check_resumable(path: Path, args: dict, target: Path) -> None:
+    """Refuse to resume `path` (the partial file or the finished target) unless it was recorded with `args`."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            found = json.loads(f["data"].attrs["env_args"])
+    except (OSError, KeyError, ValueError) as exc:
+        raise ResumeMismatch(f"cannot resume {target}: {path} is not a readable recording ({exc})",
+                             NextStep("delete it or record into another -o file", "")) from None
+    problem = _mismatch(found, args)
+    if problem:
+        raise ResumeMismatch(f"cannot resume {target}: {problem}", NextStep("record into another -o file", ""))
+
+
 def _mismatch(found: dict, wanted: dict) -> str | None:
     if found == wanted:
         return None
@@ -144,19 +159,13 @@ def _mismatch(found: dict, wanted: dict) -> str | None:
 class _Writer:
     """The partial HDF5 file: demos appended in seed order, bookkeeping flushed after each seed."""
 
-    def __init__(self, path: Path, args: dict, resume: bool, target: Path) -> None:
+    def __init__(self, path: Path, args: dict, resume: bool) -> None:
         import h5py
 
         self.path = path
         self.file = h5py.File(path, "a" if resume else "w-")
         data = self.file.require_group("data")
-        if "env_args" in data.attrs:
-            problem = _mismatch(json.loads(data.attrs["env_args"]), args)
-            if problem:
-                self.file.close()
-                raise ResumeMismatch(f"cannot resume {target}: {problem}", NextStep("record into another -o file", ""))
-        else:
-            data.attrs["env_args"] = json.dumps(args)
+        data.attrs["env_args"] = json.dumps(args)
         # A demo is complete once its num_samples is set (written last): a crash mid-demo leaves one to drop.
         for name in [n for n in data if "num_samples" not in data[n].attrs]:
             del data[name]
@@ -273,9 +282,12 @@ def record(policy: PolicySource, request: EvalRequest, options: RecordOptions,
         kwargs = pool.call({"op": "env_kwargs", "args": dict(cfg=cfg, cameras=spec.cameras, size=spec.size,
                                                              depth=spec.depth)})["kwargs"]
         args = env_args(cfg.env, kwargs)
-        if options.resume and not partial.exists() and target.exists():
-            shutil.copyfile(target, partial)
-        writer = _Writer(partial, args, options.resume and partial.exists(), target)
+        source = partial if partial.exists() else target if target.exists() else None
+        if options.resume and source is not None:
+            _check_resumable(source, args, target)
+            if source == target:
+                shutil.copyfile(target, partial)
+        writer = _Writer(partial, args, options.resume and source is not None)
         summary = _collect(writer, pool, results, job_id, policy, request, options, on_progress, started, target)
     except BaseException:
         # Ctrl-C, a crash, a full disk: stop the episodes in flight; the partial file stays for --resume.

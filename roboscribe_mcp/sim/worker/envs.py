@@ -60,24 +60,25 @@ def controller_config(robot: str, controller: str) -> dict[str, Any]:
     return config
 
 
-def make_env(cfg: EnvConfig, *, offscreen: bool = False, cameras: tuple[str, ...] = (), size: int = 84,
-             depth: bool = False):
+def make_env(cfg: EnvConfig, *, offscreen: bool = False):
     """A robosuite env for `cfg`: no onscreen renderer, horizon enforced by us (ignore_done), soft resets.
 
     With `offscreen` it has an offscreen renderer; the camera and the frame size are chosen per render.
-    With `cameras` its observations hold those cameras' images (and depth), `size` pixels square.
     """
     quiet_robosuite()
     import robosuite
 
-    kwargs = env_kwargs(cfg, cameras, size, depth)
-    if not cameras:
-        kwargs.update(has_offscreen_renderer=offscreen)
+    kwargs = env_kwargs(cfg)
+    kwargs.update(has_offscreen_renderer=offscreen)
     return robosuite.make(**kwargs)
 
 
 def env_kwargs(cfg: EnvConfig, cameras: tuple[str, ...] = (), size: int = 84, depth: bool = False) -> dict[str, Any]:
-    """The robosuite.make keyword arguments for `cfg` (also what a recorded dataset stores as env_kwargs)."""
+    """The robosuite.make keyword arguments for `cfg` (also what a recorded dataset stores as env_kwargs).
+
+    With `cameras`, the env's observations hold those cameras' images (and depth), `size` pixels square: what a
+    dataset recorded with them says to recreate its env.
+    """
     kwargs = dict(
         env_name=cfg.env,
         robots=cfg.robot,

@@ -379,16 +379,14 @@ class Worker:
         self.spare_limits: SandboxLimits | None = None
 
     # environments
-    def env_for(self, cfg: EnvConfig, offscreen: bool = False, cameras: tuple[str, ...] = (), size: int = 84,
-                depth: bool = False):
-        """The warm env for `cfg` (with an offscreen renderer, or camera observations, when asked), made on first use;
-        LRU beyond MAX_WARM_ENVS."""
+    def env_for(self, cfg: EnvConfig, offscreen: bool = False):
+        """The warm env for `cfg` (with an offscreen renderer when asked), made on first use; LRU beyond MAX_WARM_ENVS."""
         from roboscribe_mcp.sim.worker.envs import make_env
 
-        key = (cfg, offscreen) if not cameras else (cfg, offscreen, cameras, size, depth)
+        key = (cfg, offscreen)
         env = self.envs.get(key)
         if env is None:
-            env = make_env(cfg, offscreen=offscreen, cameras=cameras, size=size, depth=depth)
+            env = make_env(cfg, offscreen=offscreen)
             self.envs[key] = env
             while len(self.envs) > MAX_WARM_ENVS:
                 _, old = self.envs.popitem(last=False)
@@ -485,7 +483,12 @@ class Worker:
         from roboscribe_mcp.sim.registry import get_card
 
         spec = task.record
-        env = self.env_for(task.config, cameras=spec.cameras, size=spec.size, depth=spec.depth)
+        from roboscribe_mcp.sim.worker.envs import HARD_RESET_ENVS
+
+        env = self.env_for(task.config, offscreen=bool(spec.cameras))
+        if spec.cameras and type(env).__name__ in HARD_RESET_ENVS:
+            # The replay's hard reset builds a new sim and renderer; free the old renderer in its own GL context.
+            _release_renderer(env.sim)
         obs = episode.obs
         objects = [(o.name, o.pos_key, o.quat_key) for o in get_card(task.config.env).trace_objects
                    if o.quat_key and o.pos_key in obs and o.quat_key in obs]

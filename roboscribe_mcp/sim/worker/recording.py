@@ -78,11 +78,15 @@ def _target_pose(env, eef_pose: np.ndarray, action: np.ndarray) -> np.ndarray | 
 
 def replay(env, seed: int, init_state: np.ndarray, actions: np.ndarray, states: np.ndarray, facts, spec: RecordSpec,
            objects: list[tuple[str, str, str]], gripper_idx: np.ndarray) -> dict:
-    """Replay `actions` from `init_state` in `env` (which renders `spec.cameras`) and collect the dataset arrays.
+    """Replay `actions` from `init_state` in `env` (with an offscreen renderer for `spec.cameras`) and collect the
+    dataset arrays.
 
-    `states` are the episode's own states before each action; the reply's "max_state_error" says how far the replay
+    Every observation is computed from the state it belongs to, as robomimic regenerates observations from states
+    (what env.step returns has site poses one physics substep old). `states` are the episode's own states before each action; the reply's "max_state_error" says how far the replay
     strayed from them. `objects` are (name, pos obs key, quat obs key) for MimicGen's object poses.
     """
+    from robosuite.utils.camera_utils import get_real_depth_map
+
     from roboscribe_mcp.sim import scene
     from roboscribe_mcp.sim.worker.envs import reset_with_seed
 
@@ -91,18 +95,22 @@ def replay(env, seed: int, init_state: np.ndarray, actions: np.ndarray, states: 
     env.sim.forward()
     obs = env._get_observations(force_update=True)
     steps = len(actions)
-    image_keys = [f"{c}_image" for c in spec.cameras] + ([f"{c}_depth" for c in spec.cameras] if spec.depth else [])
 
     def frame(o: dict) -> dict:
         if facts:
             o.update(scene.compute_extra_obs(env, facts))
-        out = {}
-        for key, value in o.items():
-            if key in image_keys:
-                # robosuite renders bottom-up (OpenGL); robomimic's datasets hold images upright.
-                out[key] = np.ascontiguousarray(value[::-1])
-            elif not key.endswith(("_image", "_depth")):
-                out[key] = np.atleast_1d(np.asarray(value, dtype=np.float64))
+        # robomimic names robosuite's object-state "object".
+        out = {"object" if k == "object-state" else k: np.atleast_1d(np.asarray(v, dtype=np.float64)) for k, v in o.items()}
+        if spec.cameras:
+            # Each env has its own EGL context; robosuite draws into whichever is current.
+            env.sim._render_context_offscreen.gl_ctx.make_current()
+        for camera in spec.cameras:
+            rendered = env.sim.render(camera_name=camera, width=spec.size, height=spec.size, depth=spec.depth)
+            image, depth = rendered if spec.depth else (rendered, None)
+            # robosuite renders bottom-up (OpenGL); robomimic's datasets hold images upright, depth in metres H x W x 1.
+            out[f"{camera}_image"] = np.ascontiguousarray(image[::-1])
+            if depth is not None:
+                out[f"{camera}_depth"] = get_real_depth_map(env.sim, depth[::-1]).astype(np.float32).reshape(spec.size, spec.size, 1)
         return out
 
     frames = [frame(obs)]
@@ -122,7 +130,10 @@ def replay(env, seed: int, init_state: np.ndarray, actions: np.ndarray, states: 
         has_target = has_target and aim is not None
         if aim is not None:
             target[t] = aim
-        obs, reward, _, _ = env.step(actions[t])
+        _, reward, _, _ = env.step(actions[t])
+        # After mj_step the positions are new but the derived quantities (site poses) are one substep old.
+        env.sim.forward()
+        obs = env._get_observations(force_update=True)
         rewards[t] = reward
         # robomimic's convention: done at success and at the last step.
         dones[t] = int(t == steps - 1 or bool(env._check_success()))

@@ -1,0 +1,148 @@
+"""`record`: a policy's successes as a robomimic/MimicGen HDF5 file, verified, atomic and resumable (real robosuite, short)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from roboscribe_mcp.errors import NothingRecorded, RecordingExists, ResumeMismatch
+from roboscribe_mcp.models.eval import PolicySource
+from roboscribe_mcp.sim.record import RecordOptions, partial_path, record, subtask_signals
+from roboscribe_mcp.sim.requests import build_request
+from roboscribe_mcp.sim.worker.recording import ActionNoise, RecordSpec
+from roboscribe_mcp.models.eval import PhaseSpan
+from tests.conftest import policy_code
+
+LIFT = PolicySource(code=policy_code("lift_basic.py"), filename="lift_basic.py")
+SPEC = RecordSpec(cameras=("agentview",), size=32, depth=True)
+
+
+def _lift(tmp: Path, name: str = "demos.hdf5", demos: int = 2, **kw) -> tuple[Path, object]:
+    out = tmp / name
+    on_progress = kw.pop("on_progress", None)
+    options = RecordOptions(out=out, demos=demos, workers=1, spec=kw.pop("spec", SPEC), **kw)
+    return out, record(LIFT, build_request("Lift", horizon=150, episodes=1), options, on_progress)
+
+
+@pytest.fixture(scope="module")
+def lift_file(tmp_path_factory) -> Path:
+    out, summary = _lift(tmp_path_factory.mktemp("rec"), valid_fraction=0.5)
+    assert (summary.kept, summary.tried) == (2, 2)
+    return out
+
+
+def test_a_recording_has_the_keys_dtypes_and_shapes_robomimic_sequence_dataset_reads(lift_file):
+    with h5py.File(lift_file) as f:
+        data = f["data"]
+        args = json.loads(data.attrs["env_args"])
+        assert (args["env_name"], args["type"]) == ("Lift", 1)
+        assert args["env_kwargs"]["camera_names"] == ["agentview"] and "env_name" not in args["env_kwargs"]
+        demos = sorted(data)
+        assert demos == ["demo_0", "demo_1"]
+        assert data.attrs["total"] == sum(data[d].attrs["num_samples"] for d in demos)
+        assert sorted(f["mask"]) == ["train", "valid"]
+        assert sorted(f["mask/train"][:].tolist() + f["mask/valid"][:].tolist()) == [b"demo_0", b"demo_1"]
+        for name in demos:
+            demo = data[name]
+            n = demo.attrs["num_samples"]
+            assert demo.attrs["model_file"].startswith("<mujoco")
+            assert demo["actions"].shape == (n, 7) and demo["actions"].dtype == np.float64
+            assert np.abs(demo["actions"][:]).max() <= 1.0
+            assert demo["states"].shape[0] == n and demo["rewards"].shape == (n,) and demo["dones"].shape == (n,)
+            assert demo["dones"][-1] == 1
+            assert demo["obs/agentview_image"].shape == (n, 32, 32, 3) and demo["obs/agentview_image"].dtype == np.uint8
+            assert demo["obs/agentview_depth"].shape == (n, 32, 32, 1)
+            assert demo["obs/robot0_eef_pos"].shape == (n, 3) and "object" in demo["obs"]
+            assert sorted(demo["obs"]) == sorted(demo["next_obs"])
+            assert np.array_equal(demo["obs/robot0_eef_pos"][1:], demo["next_obs/robot0_eef_pos"][:-1])
+            assert demo["obs/robot0_eef_pos"].chunks is not None and demo["obs/robot0_eef_pos"].compression == "gzip"
+            info = demo["datagen_info"]
+            assert info["eef_pose"].shape == (n, 4, 4) and info["object_poses/cube"].shape == (n, 4, 4)
+            assert info["target_pose"].shape == (n, 4, 4) and info["gripper_action"].shape == (n, 1)
+            assert sorted(info["subtask_term_signals"]) == ["descend", "grasp", "reach"]
+            phases = json.loads(demo.attrs["phases"])
+            assert [p[0] for p in phases] == ["reach", "descend", "grasp", "lift"]
+            grasp_end = phases[2][2]
+            assert info["subtask_term_signals/grasp"][grasp_end - 1] == 0 and info["subtask_term_signals/grasp"][grasp_end] == 1
+            assert demo.attrs["replay_max_state_error"] <= 1e-6 and demo.attrs["success"]
+        assert [data[d].attrs["seed"] for d in demos] == [0, 1]
+
+
+def test_replaying_saved_states_reproduces_the_saved_observations(lift_file):
+    import robosuite
+
+    with h5py.File(lift_file) as f:
+        args = json.loads(f["data"].attrs["env_args"])
+        demo = f["data/demo_1"]
+        states, eef, cube = demo["states"][:], demo["obs/robot0_eef_pos"][:], demo["obs/cube_pos"][:]
+        images = demo["obs/agentview_image"][:]
+    env = robosuite.make(args["env_name"], **args["env_kwargs"])
+    env.reset()
+    for t in (0, len(states) // 2, len(states) - 1):
+        env.sim.set_state_from_flattened(states[t])
+        env.sim.forward()
+        obs = env._get_observations(force_update=True)
+        assert np.allclose(obs["robot0_eef_pos"], eef[t], atol=1e-9)
+        assert np.allclose(obs["cube_pos"], cube[t], atol=1e-9)
+        # Stored upright, as robomimic expects: robosuite's own frame flipped in height.
+        assert np.abs(obs["agentview_image"][::-1].astype(int) - images[t]).mean() < 1.0
+    env.close()
+
+
+def test_an_interrupted_recording_leaves_no_file_under_the_target_and_resumes_to_the_right_count(tmp_path):
+    def stop_after_first(progress) -> None:
+        if progress.kept == 1:
+            raise KeyboardInterrupt
+
+    spec = RecordSpec(noise=ActionNoise("uniform", 0.02))
+    with pytest.raises(KeyboardInterrupt):
+        _lift(tmp_path, demos=2, spec=spec, on_progress=stop_after_first)
+    out = tmp_path / "demos.hdf5"
+    assert not out.exists() and partial_path(out).exists()
+    with pytest.raises(RecordingExists, match="an interrupted recording into it exists at .*partial-demos.hdf5"):
+        _lift(tmp_path, demos=2, spec=spec)
+    _, summary = _lift(tmp_path, demos=2, spec=spec, resume=True)
+    assert (summary.kept, summary.total_demos) == (1, 2)
+    assert out.exists() and not partial_path(out).exists()
+    with h5py.File(out) as f:
+        assert [f[f"data/demo_{i}"].attrs["seed"] for i in range(2)] == [0, 1]
+        assert json.loads(f["data/demo_0"].attrs["action_noise"])["kind"] == "uniform"
+
+
+def test_resume_refuses_a_file_recorded_in_another_env(lift_file, tmp_path):
+    copy = tmp_path / "demos.hdf5"
+    shutil.copyfile(lift_file, copy)
+    options = RecordOptions(out=copy, demos=3, workers=1, resume=True)
+    with pytest.raises(ResumeMismatch, match=f"cannot resume {copy}: it holds Lift demos and this recording is of Stack"):
+        record(LIFT, build_request("Stack", horizon=20, episodes=1), options)
+    with h5py.File(copy) as f:
+        assert len(f["data"]) == 2
+    assert not partial_path(copy).exists()
+
+
+def test_a_policy_that_fails_every_episode_stops_at_the_attempt_cap_and_writes_nothing(tmp_path):
+    idle = PolicySource(code=policy_code("idle.py"), filename="idle.py")
+    out = tmp_path / "idle.hdf5"
+    options = RecordOptions(out=out, demos=2, max_attempts=3, workers=1)
+    with pytest.raises(NothingRecorded) as caught:
+        record(idle, build_request("Lift", horizon=20, episodes=1), options)
+    message = caught.value.describe("cli")
+    assert message.startswith("no demo recorded: all 3 attempts (the cap) failed, so no file was written. Why: ")
+    assert "(seeds 0, 1, 2)" in message and message.endswith("Run `roboscribe-mcp test POLICY.py --env ENV` to see why its episodes fail.")
+    assert not out.exists() and not partial_path(out).exists()
+
+
+def test_subtask_signals_turn_on_where_the_named_phase_begins_or_by_default_where_each_phase_ends():
+    spans = [PhaseSpan(name="reach", start=0, end=5), PhaseSpan(name="grasp", start=5, end=8),
+             PhaseSpan(name="lift", start=8, end=10)]
+    default = subtask_signals(spans, 10, None)
+    assert sorted(default) == ["grasp", "reach"]
+    assert default["reach"].tolist() == [0] * 5 + [1] * 5
+    named = subtask_signals(spans, 10, [("grasp", "lift"), ("place", "release")])
+    assert named["grasp"].tolist() == [0] * 8 + [1] * 2
+    assert named["place"].tolist() == [0] * 10
