@@ -146,3 +146,18 @@ def test_subtask_signals_turn_on_where_the_named_phase_begins_or_by_default_wher
     named = subtask_signals(spans, 10, [("grasp", "lift"), ("place", "release")])
     assert named["grasp"].tolist() == [0] * 8 + [1] * 2
     assert named["place"].tolist() == [0] * 10
+
+
+def test_the_cli_refuses_to_overwrite_an_existing_file_without_resume(tmp_path):
+    from typer.testing import CliRunner
+
+    from roboscribe_mcp.cli import app
+
+    out = tmp_path / "demos.hdf5"
+    out.write_bytes(b"not a recording")
+    policy = Path(__file__).parent / "policies" / "lift_basic.py"
+    result = CliRunner().invoke(app, ["record", str(policy), "--env", "Lift", "-n", "2", "-o", str(out)])
+    assert result.exit_code == 2
+    assert f"the output file exists at {out}. Pass --resume to continue it, or choose another -o (or delete it)." in \
+        " ".join(result.output.split())
+    assert out.read_bytes() == b"not a recording"

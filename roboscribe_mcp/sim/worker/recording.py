@@ -60,6 +60,16 @@ def _pose(pos: np.ndarray, quat_xyzw: np.ndarray) -> np.ndarray:
     return pose
 
 
+def _metres(env, depth: np.ndarray) -> np.ndarray:
+    """MuJoCo's normalized depth buffer as distances in metres (robosuite's camera_utils.get_real_depth_map).
+
+    Computed here: importing robosuite.utils.camera_utils prints gym warnings to the terminal.
+    """
+    extent = env.sim.model.stat.extent
+    near, far = env.sim.model.vis.map.znear * extent, env.sim.model.vis.map.zfar * extent
+    return (near / (1.0 - depth * (1.0 - near / far))).astype(np.float32)
+
+
 def _target_pose(env, eef_pose: np.ndarray, action: np.ndarray) -> np.ndarray | None:
     """The pose an OSC delta action aims the eef at, as MimicGen's robosuite interface computes it."""
     from robosuite.utils.transform_utils import axisangle2quat, quat2mat
@@ -85,8 +95,6 @@ def replay(env, seed: int, init_state: np.ndarray, actions: np.ndarray, states: 
     (what env.step returns has site poses one physics substep old). `states` are the episode's own states before each action; the reply's "max_state_error" says how far the replay
     strayed from them. `objects` are (name, pos obs key, quat obs key) for MimicGen's object poses.
     """
-    from robosuite.utils.camera_utils import get_real_depth_map
-
     from roboscribe_mcp.sim import scene
     from roboscribe_mcp.sim.worker.envs import reset_with_seed
 
@@ -110,7 +118,7 @@ def replay(env, seed: int, init_state: np.ndarray, actions: np.ndarray, states: 
             # robosuite renders bottom-up (OpenGL); robomimic's datasets hold images upright, depth in metres H x W x 1.
             out[f"{camera}_image"] = np.ascontiguousarray(image[::-1])
             if depth is not None:
-                out[f"{camera}_depth"] = get_real_depth_map(env.sim, depth[::-1]).astype(np.float32).reshape(spec.size, spec.size, 1)
+                out[f"{camera}_depth"] = _metres(env, depth[::-1]).reshape(spec.size, spec.size, 1)
         return out
 
     frames = [frame(obs)]
