@@ -1,0 +1,127 @@
+"""Recording throughput: `record` with 1 and 2 workers against a bare robosuite loop writing the same data.
+
+(a) bare loop: the policy imported in this process, one env made beforehand (with camera observations when
+--cameras is given), each successful episode's states, actions, rewards, dones and obs written to HDF5 with the
+same compression; no sandbox, no verification replay. (b) `record` with 1 worker, (c) with 2 workers: each a fresh
+call, so its worker start and env make are in its time (the figure a user sees), and each kept demo replayed and
+checked. Both are run without cameras and with --cameras, rounds interleaved; the figures are demos per second,
+medians over the rounds, and the ratios b/a and c/a (goal for c/a without cameras: >= 1.7).
+
+    python bench/record_throughput.py [--demos 12] [--horizon 150] [--rounds 3] [--cameras agentview] [--size 84]
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import os
+import platform
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import h5py  # noqa: E402
+import numpy as np  # noqa: E402
+
+from roboscribe_mcp.sim.policy_files import load_policy_file  # noqa: E402
+from roboscribe_mcp.sim.record import COMPRESSION, RecordOptions, record  # noqa: E402
+from roboscribe_mcp.sim.requests import build_request  # noqa: E402
+from roboscribe_mcp.sim.worker.envs import env_kwargs, quiet_robosuite, reset_with_seed  # noqa: E402
+from roboscribe_mcp.sim.worker.recording import RecordSpec  # noqa: E402
+
+REPO = Path(__file__).resolve().parent.parent
+POLICY = REPO / "tests" / "policies" / "lift_basic.py"
+
+
+def bare_loop(env, policy, horizon: int, demos: int, out: Path) -> float:
+    """Seconds to write `demos` successful episodes, the way a hand-written recording script would."""
+    started = time.perf_counter()
+    kept = seed = 0
+    with h5py.File(out, "w") as f:
+        data = f.create_group("data")
+        while kept < demos:
+            obs = reset_with_seed(env, seed)
+            policy.reset()
+            seed += 1
+            states, actions, rewards, frames = [], [], [], [obs]
+            success = False
+            for _ in range(horizon):
+                states.append(env.sim.get_state().flatten())
+                action = policy.get_action(obs)
+                obs, reward, _, _ = env.step(action)
+                actions.append(action)
+                rewards.append(reward)
+                frames.append(obs)
+                if env._check_success():
+                    success = True
+                    break
+            if not success:
+                continue
+            group = data.create_group(f"demo_{kept}")
+            for name, value in (("states", states), ("actions", actions), ("rewards", rewards)):
+                group.create_dataset(name, data=np.array(value), **COMPRESSION)
+            dones = np.zeros(len(actions), dtype=np.int64)
+            dones[-1] = 1
+            group.create_dataset("dones", data=dones, **COMPRESSION)
+            for key in frames[0]:
+                stacked = np.stack([np.atleast_1d(o[key]) for o in frames])
+                group.create_dataset(f"obs/{key}", data=stacked[:-1], **COMPRESSION)
+                group.create_dataset(f"next_obs/{key}", data=stacked[1:], **COMPRESSION)
+            group.attrs["num_samples"] = len(actions)
+            kept += 1
+    return time.perf_counter() - started
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--demos", type=int, default=12)
+    parser.add_argument("--horizon", type=int, default=150)
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--cameras", default="agentview")
+    parser.add_argument("--size", type=int, default=84)
+    args = parser.parse_args()
+
+    quiet_robosuite()
+    import robosuite
+
+    spec = importlib.util.spec_from_file_location("bench_policy", POLICY)
+    policy = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(policy)
+    source = load_policy_file(POLICY)
+    request = build_request("Lift", horizon=args.horizon, episodes=1)
+    cameras = tuple(c for c in args.cameras.split(",") if c)
+    envs = {False: robosuite.make(**env_kwargs(request.config)),
+            True: robosuite.make(**env_kwargs(request.config, cameras, args.size))}
+    rates: dict[tuple[str, bool], list[float]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for round_ in range(args.rounds):
+            for with_cameras in (False, True):
+                timings = {"bare": bare_loop(envs[with_cameras], policy, args.horizon, args.demos, Path(tmp) / "bare.hdf5")}
+                for workers in (1, 2):
+                    out = Path(tmp) / f"rec{workers}.hdf5"
+                    out.unlink(missing_ok=True)
+                    options = RecordOptions(out=out, demos=args.demos, workers=workers,
+                                            spec=RecordSpec(cameras=cameras if with_cameras else (), size=args.size))
+                    started = time.perf_counter()
+                    record(source, request, options)
+                    timings[f"record {workers}w"] = time.perf_counter() - started
+                for name, seconds in timings.items():
+                    rates.setdefault((name, with_cameras), []).append(args.demos / seconds)
+                print(f"round {round_} cameras={with_cameras}: " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()),
+                      flush=True)
+    print(f"\n{platform.machine()}, {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}; Lift, {args.demos} demos, "
+          f"horizon {args.horizon}, cameras {','.join(cameras)} at {args.size}px; medians of {args.rounds} rounds")
+    for with_cameras in (False, True):
+        bare = statistics.median(rates[("bare", with_cameras)])
+        line = [f"{'with' if with_cameras else 'without'} cameras: bare {bare:.2f} demos/s"]
+        for workers in (1, 2):
+            rate = statistics.median(rates[(f"record {workers}w", with_cameras)])
+            line.append(f"record {workers}w {rate:.2f} demos/s ({rate / bare:.2f}x)")
+        print("; ".join(line))
+
+
+if __name__ == "__main__":
+    main()
