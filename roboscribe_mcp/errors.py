@@ -244,6 +244,10 @@ class ResumeMismatch(RecordingError):
     """Raised when --resume names a file recorded with other env_args (env, robot, controller, cameras, ...)."""
 
 
+class RecordingWriteFailed(RecordingError):
+    """Raised when the dataset cannot be written (a full disk, a file size limit); the target is left untouched."""
+
+
 class NothingRecorded(RecordingError):
     """Raised when every attempt up to the cap failed, so no dataset was written."""
 

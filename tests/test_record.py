@@ -10,7 +10,7 @@ import h5py
 import numpy as np
 import pytest
 
-from roboscribe_mcp.errors import NothingRecorded, RecordingExists, ResumeMismatch
+from roboscribe_mcp.errors import NothingRecorded, RecordingExists, RecordingWriteFailed, ResumeMismatch
 from roboscribe_mcp.models.eval import PolicySource
 from roboscribe_mcp.sim.record import RecordOptions, partial_path, record, subtask_signals
 from roboscribe_mcp.sim.requests import build_request
@@ -161,3 +161,27 @@ def test_the_cli_refuses_to_overwrite_an_existing_file_without_resume(tmp_path):
     assert f"the output file exists at {out}. Pass --resume to continue it, or choose another -o (or delete it)." in \
         " ".join(result.output.split())
     assert out.read_bytes() == b"not a recording"
+
+
+def test_a_disk_too_full_for_the_next_demo_leaves_no_file_under_the_target_and_says_so(tmp_path, monkeypatch):
+    import shutil as real_shutil
+
+    from roboscribe_mcp.sim import record as record_module
+
+    out = tmp_path / "demos.hdf5"
+    usage = real_shutil.disk_usage(tmp_path)
+
+    def fill_the_disk(progress) -> None:
+        # After the first demo the disk reports 1 MB free: less than the next demo's images need.
+        full = type(usage)(usage.total, usage.total - 1_000_000, 1_000_000)
+        monkeypatch.setattr(record_module.shutil, "disk_usage", lambda path: full)
+
+    with pytest.raises(RecordingWriteFailed) as caught:
+        _lift(tmp_path, demos=3, spec=RecordSpec(cameras=("agentview",), size=96), on_progress=fill_the_disk)
+    message = caught.value.describe("cli")
+    assert message.startswith(f"could not write {partial_path(out)} ([Errno 28] 1.0 MB free, and the next demo needs up to ")
+    assert f"{out} was not written or changed" in message and message.endswith("pass --resume, or delete the partial file.")
+    assert not out.exists()
+    monkeypatch.undo()
+    with h5py.File(partial_path(out)) as f:
+        assert sorted(f["data"]) == ["demo_0"] and f["data/demo_0"].attrs["num_samples"] > 0

@@ -10,6 +10,7 @@ name, and `resume` continues from the partial file (or appends to a finished one
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import queue
@@ -22,7 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from roboscribe_mcp import __version__
-from roboscribe_mcp.errors import NextStep, NothingRecorded, RecordingExists, ResumeMismatch, WorkerFailed
+from roboscribe_mcp.errors import (NextStep, NothingRecorded, RecordingExists, RecordingWriteFailed, ResumeMismatch,
+                                   WorkerFailed)
 from roboscribe_mcp.models.eval import EpisodeResult, EvalRequest, PhaseSpan, PolicySource
 from roboscribe_mcp.sim import report as reports
 from roboscribe_mcp.sim.pool import WorkerHandle, WorkerPool
@@ -33,6 +35,8 @@ from roboscribe_mcp.sim.worker.process import EpisodeRun, EpisodeTask
 from roboscribe_mcp.sim.worker.recording import STATE_TOLERANCE, RecordSpec
 
 COMPRESSION = dict(chunks=True, compression="gzip", compression_opts=4)
+# Room kept free beyond a demo's uncompressed size (HDF5 metadata, the masks, the file system's own needs).
+DISK_MARGIN = 8 * 1024**2
 # The recording's own bookkeeping on `data` (robomimic ignores it): what --resume continues from.
 STATE_ATTR = "roboscribe_record"
 
@@ -79,6 +83,12 @@ class RecordSummary:
             seeds = ", ".join(str(s) for s, _ in items[:8]) + (" ..." if len(items) > 8 else "")
             lines.append(f"{cls}: {len(items)} (seeds {seeds}); e.g. {items[0][1][:160]}")
         return lines
+
+
+def _nbytes(value) -> int:
+    if isinstance(value, dict):
+        return sum(_nbytes(v) for v in value.values())
+    return value.nbytes if isinstance(value, np.ndarray) else len(value) if isinstance(value, str) else 0
 
 
 def partial_path(out: Path) -> Path:
@@ -176,9 +186,18 @@ class _Writer:
     def demos(self) -> int:
         return sum(1 for n in self.data if n.startswith("demo_"))
 
+    def check_room(self, rec: dict) -> None:
+        """Refuse a demo the disk may not hold: HDF5 can crash the process when a write fails mid-flush."""
+        need = DISK_MARGIN + sum(_nbytes(v) for v in rec.values())
+        free = shutil.disk_usage(self.path.parent).free
+        if free < need:
+            raise OSError(errno.ENOSPC, f"{free / 1e6:.1f} MB free, and the next demo needs up to {need / 1e6:.1f} MB "
+                                        "before compression")
+
     def add_demo(self, run: EpisodeRun, phases: list[PhaseSpan], spec: RecordSpec,
                  subtasks: list[tuple[str, str]] | None) -> None:
         rec = run.recording
+        self.check_room(rec)
         actions = run.trace.actions
         steps = len(actions)
         group = self.data.create_group(f"demo_{self.demos}")
@@ -289,13 +308,21 @@ def record(policy: PolicySource, request: EvalRequest, options: RecordOptions,
                 shutil.copyfile(target, partial)
         writer = _Writer(partial, args, options.resume and source is not None)
         summary = _collect(writer, pool, results, job_id, policy, request, options, on_progress, started, target)
-    except BaseException:
+    except BaseException as exc:
         # Ctrl-C, a crash, a full disk: stop the episodes in flight; the partial file stays for --resume.
         pool.drop(job_id)
         pool.interrupt(job_id)
         if writer is not None:
-            writer.close()
+            try:
+                writer.close()
+            except OSError:
+                pass  # the disk that just failed may fail the close too
         pool.close()
+        if isinstance(exc, OSError):
+            raise RecordingWriteFailed(
+                f"could not write {partial} ({exc}); {target} was not written or changed. The demos flushed before "
+                "the failure stay in the partial file", NextStep("free space and pass --resume, or delete the partial file", "")
+            ) from exc
         raise
     pool.close()
     if summary.total_demos == 0:
@@ -304,7 +331,11 @@ def record(policy: PolicySource, request: EvalRequest, options: RecordOptions,
         attempts = f"{summary.tried} attempt{'s' if summary.tried != 1 else ''}"
         raise NothingRecorded(f"no demo recorded: all {attempts} (the cap) failed, so no file was written. Why: "
                               + "; ".join(summary.failure_lines()))
-    writer.finish(options.valid_fraction)
+    try:
+        writer.finish(options.valid_fraction)
+    except OSError as exc:
+        raise RecordingWriteFailed(f"could not finish {partial} ({exc}); {target} was not written or changed",
+                                   NextStep("free space and pass --resume, or delete the partial file", "")) from exc
     os.replace(partial, target)
     return summary
 
