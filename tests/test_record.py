@@ -185,3 +185,26 @@ def test_a_disk_too_full_for_the_next_demo_leaves_no_file_under_the_target_and_s
     monkeypatch.undo()
     with h5py.File(partial_path(out)) as f:
         assert sorted(f["data"]) == ["demo_0"] and f["data/demo_0"].attrs["num_samples"] > 0
+
+
+def test_resume_appends_to_a_finished_file_from_the_seed_after_its_last(lift_file, tmp_path):
+    copy = tmp_path / "demos.hdf5"
+    shutil.copyfile(lift_file, copy)
+    _, summary = _lift(tmp_path, demos=3, resume=True)
+    assert (summary.kept, summary.total_demos, summary.tried) == (1, 3, 1)
+    with h5py.File(copy) as f:
+        assert [f[f"data/demo_{i}"].attrs["seed"] for i in range(3)] == [0, 1, 2]
+        assert f["data"].attrs["total"] == sum(f[f"data/demo_{i}"].attrs["num_samples"] for i in range(3))
+        assert len(f["mask/train"]) + len(f["mask/valid"]) == 3
+    assert not partial_path(copy).exists()
+
+
+def test_with_keep_failures_a_failing_policy_still_gives_demos_marked_unsuccessful(tmp_path):
+    idle = PolicySource(code=policy_code("idle.py"), filename="idle.py")
+    out = tmp_path / "idle.hdf5"
+    options = RecordOptions(out=out, demos=2, workers=1, spec=RecordSpec(keep_failures=True))
+    summary = record(idle, build_request("Lift", horizon=20, episodes=1), options)
+    assert (summary.kept, summary.tried) == (2, 2)
+    with h5py.File(out) as f:
+        assert [bool(f[f"data/demo_{i}"].attrs["success"]) for i in range(2)] == [False, False]
+        assert f["data/demo_0/actions"].shape == (20, 7)
