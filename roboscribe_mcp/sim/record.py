@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from roboscribe_mcp import __version__
-from roboscribe_mcp.errors import (NextStep, NothingRecorded, RecordingExists, RecordingWriteFailed, ResumeMismatch,
+from roboscribe_mcp.errors import (BadRequest, NextStep, NothingRecorded, RecordingExists, RecordingWriteFailed, ResumeMismatch,
                                    WorkerFailed)
 from roboscribe_mcp.models.eval import EpisodeResult, EvalRequest, PhaseSpan, PolicySource
 from roboscribe_mcp.sim import report as reports
@@ -104,8 +104,6 @@ def parse_subtasks(text: str | None) -> list[tuple[str, str]] | None:
     for part in text.split(","):
         name, sep, phase = part.strip().partition(":")
         if not sep or not name or not phase:
-            from roboscribe_mcp.errors import BadRequest
-
             raise BadRequest(f"--subtasks takes SIGNAL:PHASE pairs separated by commas, e.g. 'grasp:lift,place:release'; "
                              f"got {part.strip()!r}")
         pairs.append((name, phase))
@@ -201,7 +199,10 @@ class _Writer:
         actions = run.trace.actions
         steps = len(actions)
         group = self.data.create_group(f"demo_{self.demos}")
-        put = lambda g, name, value: g.create_dataset(name, data=value, **COMPRESSION)  # noqa: E731
+
+        def put(parent, name: str, value: np.ndarray) -> None:
+            parent.create_dataset(name, data=value, **COMPRESSION)
+
         put(group, "states", rec["states"])
         put(group, "actions", actions)
         put(group, "rewards", rec["rewards"])
@@ -230,7 +231,6 @@ class _Writer:
                                                   "seeded_by": "the demo's seed"})
         group.attrs["replay_max_state_error"] = rec["max_state_error"]
         group.attrs["num_samples"] = steps
-        self.data.attrs["total"] = int(self.data.attrs.get("total", 0)) + steps
 
     def note_seed(self, seed: int, failure: tuple[str, str] | None, policy_sha256: str) -> None:
         state = self.state
@@ -241,8 +241,9 @@ class _Writer:
         self.file.flush()
 
     def finish(self, valid_fraction: float) -> None:
-        """Write the train/valid filter keys over every demo (deterministic) and close."""
+        """Write `total` and the train/valid filter keys over every demo (deterministic) and close."""
         names = sorted((n for n in self.data if n.startswith("demo_")), key=lambda n: int(n.split("_")[1]))
+        self.data.attrs["total"] = sum(int(self.data[n].attrs["num_samples"]) for n in names)
         order = np.random.default_rng(0).permutation(len(names))
         n_valid = 0
         if valid_fraction > 0 and len(names) > 1:
