@@ -823,6 +823,11 @@ def serve(conn_in: Connection, conn_out: Connection, cancel: PipeFlag) -> None:
 
 def main(argv: list[str]) -> None:
     """`python -m roboscribe_mcp.sim.worker IN_FD OUT_FD CANCEL_FD`, started by the pool."""
+    import signal
+
+    # Ctrl-C in a terminal reaches the whole process group: the caller handles it and stops its workers through
+    # the pipes (which also end a worker whose caller died), so a worker need not print a traceback of its own.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     in_fd, out_fd, cancel_fd = (int(x) for x in argv[:3])
     serve(Connection(in_fd, writable=False), Connection(out_fd, readable=False), PipeFlag(cancel_fd))
 
