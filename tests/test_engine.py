@@ -107,7 +107,8 @@ def test_a_simulation_that_blows_up_is_unstable_and_never_a_success(monkeypatch,
     import os
 
     from roboscribe_mcp.sim.worker import envs
-    from roboscribe_mcp.sim.worker.process import EpisodeTask, PipeFlag, Worker
+    from roboscribe_mcp.sim.worker.episode import EpisodeTask
+    from roboscribe_mcp.sim.worker.process import PipeFlag, Worker
 
     real_reset = envs.reset_with_seed
 

@@ -14,7 +14,6 @@ import roboscribe_mcp
 from roboscribe_mcp.errors import ConfigError, IntrospectionError, UnknownEnv
 from roboscribe_mcp.models.common import EnvConfig
 from roboscribe_mcp.sim import introspect as introspect_module
-from roboscribe_mcp.errors import ConfigError, IntrospectionError, UnknownEnv
 from roboscribe_mcp.sim.introspect import cache_key, introspect
 from roboscribe_mcp.sim.pool import WorkerPool
 from roboscribe_mcp.sim.registry import get_card

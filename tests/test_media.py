@@ -10,7 +10,8 @@ import pytest
 from roboscribe_mcp.errors import BadFrameRequest
 from roboscribe_mcp.models.eval import EpisodeResult
 from roboscribe_mcp.sim.media import MAX_FRAMES, check_frames, contact_sheet, step_caption
-from roboscribe_mcp.sim.worker.process import FOCUS_DISTANCE_M, Trace, _aim
+from roboscribe_mcp.sim.trace import Trace
+from roboscribe_mcp.sim.worker.render import FOCUS_DISTANCE_M, aim
 
 
 def test_chosen_steps_are_sorted_without_repeats() -> None:
@@ -81,7 +82,7 @@ def test_a_close_up_looks_at_the_target_the_way_the_chosen_camera_looks(forward)
                           model=SimpleNamespace(camera_name2id=lambda name: 0))
     cam = mujoco.MjvCamera()
     target = np.array([0.1, -0.2, 0.85])
-    _aim(cam, sim, "frontview", target)
+    aim(cam, sim, "frontview", target)
     az, el = np.radians(cam.azimuth), np.radians(cam.elevation)
     looks = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
     assert cam.type == mujoco.mjtCamera.mjCAMERA_FREE

@@ -32,7 +32,7 @@ from roboscribe_mcp.sim.requests import env_config
 from roboscribe_mcp.sim.runs import DEFAULT_MAX_AGE_S, DEFAULT_MAX_BYTES, RunStore, atomic_target, new_run_id, write_atomic
 from roboscribe_mcp.sim.sandbox.handle import SandboxLimits
 from roboscribe_mcp.sim.trace import Trace, trace_page
-from roboscribe_mcp.sim.worker.process import EpisodeRun, EpisodeTask
+from roboscribe_mcp.sim.worker.episode import EpisodeRun, EpisodeTask
 
 _OPEN_ENGINES: "weakref.WeakSet[Engine]" = weakref.WeakSet()
 # A probe is a look, not an episode: longer runs belong to test_policy.

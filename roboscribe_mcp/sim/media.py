@@ -8,7 +8,7 @@ import numpy as np
 
 from roboscribe_mcp.errors import BadFrameRequest
 from roboscribe_mcp.models.eval import EpisodeResult
-from roboscribe_mcp.sim.worker.process import Trace
+from roboscribe_mcp.sim.trace import Trace
 
 MIN_SIZE, MAX_SIZE = 32, 512
 MAX_FRAMES = 12
