@@ -138,6 +138,15 @@ def test_print_flood_is_captured_bounded_and_the_policy_still_succeeds(engine):
     assert 0 < len(episode.output) <= 8192
 
 
+def test_a_raised_output_limit_keeps_that_much_of_what_the_policy_printed(engine):
+    code = IDLE + "def get_action(obs):\n    print('y' * 50_000)\n    return np.zeros(7)\n"
+    request = _request(horizon=3).model_copy(update={"output_limit": 30_000})
+    episode = engine.evaluate(PolicySource(code=code), request).episodes[0]
+    assert len(episode.output) == 30_000 and episode.output_chars >= 150_000
+    default = engine.evaluate(PolicySource(code=code), _request(horizon=3)).episodes[0]
+    assert len(default.output) == 8192
+
+
 def test_exception_reports_the_line_in_the_policy_file(engine):
     code = IDLE + "def get_action(obs):\n    x = obs['no_such_key']\n    return np.zeros(7)\n"
     episode = engine.evaluate(PolicySource(code=code), _request()).episodes[0]

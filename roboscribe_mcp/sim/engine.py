@@ -334,6 +334,7 @@ class Engine:
             eval_id=job.id, index=index, seed=seed, config=request.config, code=job.policy.code,
             filename=job.policy.filename, success_hold=request.success_hold, step_timeout_s=request.step_timeout_s,
             import_timeout_s=request.import_timeout_s, episode_timeout_s=request.episode_timeout_s, limits=self.limits,
+            output_limit=request.output_limit,
         )
         try:
             run = handle.call({"op": "episode", "task": task}, on_progress=advanced)["run"]

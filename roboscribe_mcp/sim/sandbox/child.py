@@ -30,6 +30,8 @@ import traceback
 _HEADER = struct.Struct("<I")
 MAX_PHASE_CHARS = 64
 STDOUT_KEEP = 8192
+# Whatever the worker asks, no more than this is kept per episode (EvalRequest.output_limit has the same bound).
+STDOUT_KEEP_MAX = 65536
 # The process cap in force, once measured: a fork refused with EAGAIN under it is that cap speaking.
 PROCESS_CAP: int | None = None
 
@@ -59,9 +61,10 @@ _FS_READ_ALL = _FS_EXECUTE | _FS_READ_FILE | _FS_READ_DIR
 
 
 class BoundedOutput(io.TextIOBase):
-    """Stands in for stdout/stderr: keeps the first STDOUT_KEEP characters and counts the rest."""
+    """Stands in for stdout/stderr: keeps the first `limit` characters (STDOUT_KEEP unless the worker says) and counts the rest."""
 
     def __init__(self) -> None:
+        self.limit = STDOUT_KEEP
         self.kept: list[str] = []
         self.kept_chars = 0
         self.total_chars = 0
@@ -72,7 +75,7 @@ class BoundedOutput(io.TextIOBase):
     def write(self, text: str) -> int:
         n = len(text)
         self.total_chars += n
-        room = STDOUT_KEEP - self.kept_chars
+        room = self.limit - self.kept_chars
         if room > 0:
             piece = text[:room]
             self.kept.append(piece)
@@ -482,6 +485,8 @@ def serve(chan: Channel, config: dict, levels: dict, output: BoundedOutput) -> N
         return
     if message[0] != "load":
         return
+    if len(message) > 2:
+        output.limit = min(max(int(message[2]), 0), STDOUT_KEEP_MAX)
     policy_path = os.path.realpath(os.path.join(config["workdir"], os.path.basename(str(message[1]))))
     try:
         module, target = load_policy(policy_path)

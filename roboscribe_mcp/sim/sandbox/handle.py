@@ -126,6 +126,7 @@ class Sandbox:
     levels: dict = field(default_factory=dict)
     output_text: str = ""
     output_chars: int = 0
+    output_limit: int = 8192
     warmed: bool = False
     layout: tuple | None = None
     asked_at: float | None = None
@@ -167,8 +168,12 @@ class Sandbox:
         os.set_blocking(from_child_r, False)
         return cls(process=process, rfd=from_child_r, wfd=to_child_w, workdir=workdir, cgroup=cgroup)
 
-    def load(self, code: str, filename: str, import_timeout: float) -> None:
-        """Hand the waiting child its policy file and wait for the import to finish."""
+    def load(self, code: str, filename: str, import_timeout: float, output_limit: int = 8192) -> None:
+        """Hand the waiting child its policy file and wait for the import to finish.
+
+        The policy's printed output is kept up to `output_limit` characters per episode (and counted beyond).
+        """
+        self.output_limit = output_limit
         name = _safe_filename(filename)
         with open(os.path.join(self.workdir, name), "w", encoding="utf-8") as handle:
             handle.write(code)
@@ -177,7 +182,7 @@ class Sandbox:
             idle = self._recv(deadline)
             if idle["t"] != "idle":
                 raise self._protocol_error(f"expected idle, got {idle['t']!r}")
-            self._send(("load", name))
+            self._send(("load", name, output_limit))
             ready = self._recv(deadline)
         except SandboxTimeout:
             raise SandboxTimeout(f"the policy file did not finish importing within {import_timeout:g} s (an endless loop at module level?)") from None
@@ -283,7 +288,7 @@ class Sandbox:
     def _keep_output(self, message: dict) -> None:
         output = message.get("output")
         if isinstance(output, dict):
-            room = 8192 - len(self.output_text)
+            room = self.output_limit - len(self.output_text)
             if room > 0:
                 self.output_text += str(output.get("text", ""))[:room]
             self.output_chars += int(output.get("chars", 0))

@@ -39,6 +39,7 @@ class EpisodeTask:
     import_timeout_s: float
     episode_timeout_s: float
     limits: SandboxLimits = field(default_factory=SandboxLimits)
+    output_limit: int = 8192
 
 
 @dataclass

@@ -97,7 +97,7 @@ class Worker:
         while len(self.sandboxes) > MAX_WARM_SANDBOXES:
             _, old = self.sandboxes.popitem(last=False)
             old.close()
-        sandbox.load(task.code, task.filename, task.import_timeout_s)
+        sandbox.load(task.code, task.filename, task.import_timeout_s, task.output_limit)
         # Start the next spare now: with evaluations interleaved, the next switch should not wait for an interpreter.
         self.prepare_spare(task.limits)
         return sandbox
