@@ -25,6 +25,7 @@ from roboscribe_mcp.models.common import DEFAULT_CONTROLLER, DEFAULT_ROBOT, Cont
 from roboscribe_mcp.models.eval import EvalReport, EvalRequest
 
 DEFAULT_HTTP_PORT = 8765
+DEFAULT_SERVE_PORT = 8780
 REFUSED = 2
 
 out = Console()
@@ -420,6 +421,35 @@ def run(
     out.print(f"{state.finished}; submitted {sub.get('path', 'nothing')} (verified success "
               f"{sub.get('success_rate', 0):.2f}); transcript, summary.json and report.html in {folder}", highlight=False, soft_wrap=True)
     raise typer.Exit(0 if sub.get("success_rate", -1) >= config.threshold else 1)
+
+
+@app.command()
+def serve(
+    port: Annotated[int, typer.Option(min=1, max=65535, help="TCP port.")] = DEFAULT_SERVE_PORT,
+    host: Annotated[str, typer.Option(help="Address to bind; loopback by default.")] = "127.0.0.1",
+    token: Annotated[Optional[str], typer.Option(help="Token the page's URL carries (generated and printed if not given).", envvar="ROBOSCRIBE_TOKEN")] = None,
+    runs_root: Annotated[Path, typer.Option(help="Folder of the run folders the page lists and starts runs in.")] = Path("runs"),
+    max_turns: Annotated[int, typer.Option(min=1, help="Most model replies per run.")] = 40,
+    episodes: Annotated[int, typer.Option(min=1, help="Episodes per test.")] = 10,
+    verify_episodes: Annotated[int, typer.Option(min=1, help="Episodes submit_policy verifies on.")] = 20,
+    horizon: Horizon = None,
+    workers: Workers = None,
+    submissions_dir: SubmissionsDir = Path("policies"),
+    warm: Warm = True,
+) -> None:
+    """Serve a local page to start runs, review plans, watch iterations and videos, and steer the model."""
+    from roboscribe_mcp.server import ServerSettings
+    from roboscribe_mcp.sim.requests import explain
+    from roboscribe_mcp.web.app import serve as serve_page
+    from roboscribe_mcp.web.runs import Runs
+
+    try:
+        settings = ServerSettings(workers=workers, submissions_dir=submissions_dir, submit_episodes=verify_episodes,
+                                  warm_start=warm).resolved()
+    except ValidationError as exc:
+        raise ConfigError(explain(exc)) from exc
+    defaults = {"max_turns": max_turns, "test_episodes": episodes, "horizon": horizon}
+    serve_page(Runs(runs_root.resolve(), settings, defaults), host=host, port=port, token=token)
 
 
 if __name__ == "__main__":

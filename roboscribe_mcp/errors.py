@@ -268,6 +268,14 @@ class NoHumanAnswer(AgentError):
     """Raised when the input closes while the run waits for the human (a plan review, an env choice, feedback)."""
 
 
+class PlanEditError(AgentError):
+    """Raised when a plan edited in the `serve` page does not fit the phase plan schema; `fields` names each field."""
+
+    def __init__(self, fields: list[dict]) -> None:
+        super().__init__("the edited plan is not a phase plan: " + "; ".join(f"{f['field']}: {f['message']}" for f in fields))
+        self.fields = fields
+
+
 class EditDoesNotApply(AgentError):
     """Raised when an edit_policy block's search text is not found exactly once in the current policy."""
 

@@ -14,7 +14,7 @@ from string import Template
 from mcp import Client
 
 from roboscribe_mcp.agent.config import AgentConfig
-from roboscribe_mcp.agent.plan import Human, choose_env, close_candidates, review_plan
+from roboscribe_mcp.agent.plan import Human, choose_env, close_candidates
 from roboscribe_mcp.agent.providers import Provider
 from roboscribe_mcp.agent.tools import Toolbox
 from roboscribe_mcp.agent.transcript import RunState, Transcript
@@ -80,6 +80,9 @@ class Session:
             if last is not None and last["role"] == "assistant":
                 self.say(stage, render("nudge", next="propose_plan when the plan is ready." if stage == "plan"
                                        else "write_policy, edit_policy, test_policy or submit_policy."))
+            for said in self.human.pending_feedback() if self.human is not None else []:
+                self.transcript.record({"type": "feedback", "text": said})
+                self.say(stage, f"The human says: {said}")
             self.check_limits()
             reply = await self.provider.complete(system, messages, self.toolbox.specs(stage))
             self.transcript.record({"type": "message", "stage": stage, "message": reply.message, "usage": {
@@ -98,7 +101,7 @@ class Session:
         while not st.plan_approved:
             if not st.plan_review_due:
                 await self.run_stage("plan")
-            verdict = review_plan(st.plan, self.human) if self.human is not None else None
+            verdict = self.human.review(st.plan) if self.human is not None else None
             if verdict is None or verdict.plan is not None:
                 plan = verdict.plan if verdict is not None else st.plan
                 self.transcript.record({"type": "plan", "plan": plan.model_dump(), "approved": True})

@@ -48,6 +48,14 @@ class Human:
             subprocess.run([*shlex.split(self.editor), str(path)], check=False)
             return path.read_text(encoding="utf-8")
 
+    def review(self, plan: PhasePlan) -> Verdict:
+        """The verdict on a drafted plan (the web page's Human answers from its own controls)."""
+        return review_plan(plan, self)
+
+    def pending_feedback(self) -> list[str]:
+        """Text the human sent unasked since the model's last turn; at the terminal feedback is asked for instead."""
+        return []
+
 
 def plan_to_yaml(plan: PhasePlan) -> str:
     return yaml.safe_dump(plan.model_dump(), sort_keys=False, allow_unicode=True, width=110)
