@@ -225,6 +225,7 @@ class Runs:
         prep = await anyio.to_thread.run_sync(prepare, config, self.settings, run_dir)
         live = LiveRun(name, run_dir, config, asyncio.get_running_loop())
         self.live = live
+        live._publish()
         threading.Thread(target=live.run, args=(prep,), name=f"run {name}", daemon=True).start()
         return live
 
