@@ -187,3 +187,118 @@ def test_a_run_that_cannot_start_is_refused_with_the_field_or_the_reason(tmp_pat
                                                    "base_url": f"http://127.0.0.1:{port}/v1"})
         assert status == 400 and f"cannot connect to http://127.0.0.1:{port}/v1" in body["error"]
         assert not any((tmp_path / "runs").glob("*/run.json"))
+
+
+# --- the page in a real browser (Debian's chromium driven by Playwright), with real simulation ---
+
+CHROMIUM = "/usr/bin/chromium"
+
+
+def _in_view(page, selector: str) -> dict:
+    """The element is drawn inside the screenshot's viewport, with a size; its box, for comparing sizes."""
+    box = page.locator(selector).bounding_box()
+    size = page.viewport_size
+    assert box is not None and box["width"] > 0 and box["height"] > 0, f"{selector} is not drawn"
+    assert box["x"] >= 0 and box["x"] + box["width"] <= size["width"] + 1, f"{selector} is outside the screenshot"
+    return box
+
+
+def _screenshot(page, path: Path, selectors: list[str]) -> dict[str, dict]:
+    page.screenshot(path=str(path))
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    return {s: _in_view(page, s) for s in selectors}
+
+
+@pytest.mark.slow
+def test_the_page_runs_a_task_from_plan_review_to_live_iterations_feedback_and_video(tmp_path: Path) -> None:
+    if shutil.which("chromium") is None and not Path(CHROMIUM).is_file():
+        pytest.fail("Debian's chromium is not installed (apt-get install -y chromium; .ci/run installs it): "
+                    "the page's browser test needs it")
+    from playwright.sync_api import expect, sync_playwright
+
+    held, release = threading.Event(), threading.Event()
+
+    def hold(body: dict) -> Step:
+        held.set()
+        release.wait(500)
+        return reply(Call("read_policy", {}))
+
+    script = [reply(Call("propose_plan", PLAN), text="Here is the plan."),
+              reply(Call("write_policy", {"code": policy_code("idle.py")})),
+              reply(Call("test_policy", {})),
+              reply(Call("write_policy", {"code": policy_code("lift_basic.py"), "reason": "the idle policy never moves"})),
+              reply(Call("test_policy", {})),
+              hold,
+              reply(Call("read_policy", {}))]
+    shots = tmp_path / "shots"
+    shots.mkdir()
+    with FakeModel(script) as fake, _page(tmp_path, max_turns=7, request_timeout_s=600) as (base, runs), sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, args=["--no-sandbox"])
+        try:
+            context = browser.new_context(viewport={"width": 1440, "height": 900})
+            page = context.new_page()
+            page.goto(f"{base}/?token={TOKEN}")
+            page.fill("#task", "lift the cube")
+            page.fill("#model", "openai:gpt-4o")
+            page.fill("#base-url", fake.url + "/v1")
+            page.select_option("#robot", "Panda")
+            page.click("#start")
+            # Plan review: the drafted plan as an editable table; a cleared field says what is wrong.
+            expect(page.locator("#approve")).to_be_enabled(timeout=60_000)
+            expect(page.locator("#plan-table tbody tr")).to_have_count(2)
+            _screenshot(page, shots / "plan.png", ["#plan-table", "#approve", "#regenerate"])
+            cell = page.locator('[data-field="phases.0.exit_condition"]')
+            assert cell.input_value() == "within 1 cm"
+            cell.fill("")
+            page.click("#approve")
+            expect(page.locator(".field-error")).to_have_text("must not be empty")
+            assert "invalid" in cell.get_attribute("class")
+            cell.fill("within 1 cm of the hover point")
+            page.click("#approve")
+            expect(page.locator("#plan-state")).to_contain_text("(approved): reach → lift", timeout=30_000)
+            # The first iteration arrives live; then the browser goes away mid-run.
+            expect(page.locator("#chart circle.chart-point")).to_have_count(1, timeout=180_000)
+            name = page.locator("#run-name").text_content()
+            context.close()
+            assert _until(base, name, lambda s: len(s["iterations"]) == 2, timeout=240)["status"] == "running"
+            # Reopening the page (no run named in the URL) shows the run that went on meanwhile.
+            context = browser.new_context(viewport={"width": 1440, "height": 900})
+            page = context.new_page()
+            page.goto(f"{base}/?token={TOKEN}")
+            expect(page.locator("#chart circle.chart-point")).to_have_count(2, timeout=30_000)
+            rates = [float(r) for r in page.locator("#chart circle.chart-point").evaluate_all("els => els.map(e => e.dataset.rate)")]
+            assert rates[0] == 0.0 and len(rates) == 2
+            expect(page.locator("#iteration")).to_have_text("2")
+            expect(page.locator("#diag-iteration")).to_contain_text("iteration 2")
+            assert page.locator("#diagnosis").text_content().strip()
+            expect(page.locator("#code")).to_contain_text("def get_action")
+            expect(page.locator("#tokens")).to_have_text("500 in / 250 out")
+            expect(page.locator("#sheet")).to_have_js_property("complete", True, timeout=120_000)
+            assert page.locator("#sheet").evaluate("img => img.naturalWidth") > 0
+            # The video of a chosen episode plays in the page.
+            page.select_option("#episode", index=1)
+            page.click("#play")
+            page.wait_for_function("() => document.getElementById('video').readyState >= 2", timeout=180_000)
+            assert page.locator("#video").evaluate("v => v.videoWidth") > 0
+            page.click("#show-diff")
+            expect(page.locator("#diff")).to_contain_text("--- iteration 1")
+            boxes = _screenshot(page, shots / "live.png", ["#chart", "#video", "#diagnosis", "#sheet", "#diff", "header"])
+            area = {s: b["width"] * b["height"] for s, b in boxes.items()}
+            assert min(area["#chart"], area["#video"]) > max(area["#diagnosis"], area["#diff"], area["#sheet"])
+            # Feedback sent from the page reaches the model at its next turn and shows in the transcript.
+            assert held.wait(60)
+            page.fill("#feedback-text", "lift the cube higher before the end")
+            page.click("#send-feedback")
+            expect(page.locator("#feedback-note")).to_contain_text("lift the cube higher before the end")
+            release.set()
+            expect(page.locator("#log li.human")).to_contain_text("lift the cube higher before the end", timeout=60_000)
+            expect(page.locator("#stage")).to_have_text("finished", timeout=240_000)
+            _screenshot(page, shots / "finished.png", ["#chart", "#log"])
+            expect(page.locator("#runs-list li")).to_have_count(1)
+        finally:
+            release.set()
+            browser.close()
+    last = json.dumps(fake.requests[6]["body"]["messages"])
+    assert "The human says: lift the cube higher before the end" in last
+    assert "lift the cube higher" not in json.dumps(fake.requests[5]["body"]["messages"])
+    assert not runs.busy()

@@ -172,7 +172,10 @@ class LiveRun:
             self._state = st
         self.snapshot = view(self.name, self.run_dir, self.config, self._state, self.status, self.human, self.error)
         self.version += 1
-        self.loop.call_soon_threadsafe(self._wake_all)
+        try:
+            self.loop.call_soon_threadsafe(self._wake_all)
+        except RuntimeError:
+            pass  # the page's server has stopped: the run goes on, its transcript the record, unwatched
 
     def _wake_all(self) -> None:
         self._wake.set()

@@ -92,7 +92,9 @@ const PLAN_FIELDS = ["name", "goal", "strategy", "exit_condition"];
 function renderPlan(s) {
   $("plan-box").hidden = !s.plan;
   if (!s.plan) return;
-  text("plan-state", s.plan_approved ? "(approved)" : (s.reviewing ? "(drafted: review it)" : "(drafting)"));
+  text("plan-state", s.plan_approved ? `(approved): ${s.plan.phases.map((p) => p.name).join(" → ")}` :
+                    (s.reviewing ? "(drafted: review it)" : "(drafting)"));
+  $("plan-box").classList.toggle("approved", s.plan_approved);
   for (const id of ["approve", "regenerate", "regen-comment"]) $(id).disabled = !s.reviewing;
   const key = JSON.stringify(s.plan);
   if (key === shownPlan) return;  // keep the user's edits in place until the plan itself changes
@@ -216,7 +218,7 @@ async function sendFeedback() {
   const said = $("feedback-text").value.trim();
   if (!current || !said) return;
   const {ok, data} = await api(`/api/runs/${encodeURIComponent(current.name)}/feedback`, {text: said});
-  text("feedback-note", ok ? `sent: ${data.note}` : data.error);
+  text("feedback-note", ok ? `sent "${said}": ${data.note}` : data.error);
   if (ok) $("feedback-text").value = "";
 }
 
