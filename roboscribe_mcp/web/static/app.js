@@ -63,6 +63,7 @@ function render(s) {
   const last = s.iterations[s.iterations.length - 1];
   text("diag-iteration", last ? `(iteration ${last.number}, success ${last.success_rate.toFixed(2)})` : "");
   text("diagnosis", last ? last.diagnosis : "no iteration yet");
+  $("sheet").hidden = !last;
   if (last && (!before || !before.iterations.length || before.iterations[before.iterations.length - 1].run_id !== last.run_id)) {
     $("sheet").src = `/api/runs/${encodeURIComponent(s.name)}/sheet/${last.run_id}/${firstFailed(last)}`;
   }
@@ -154,7 +155,9 @@ async function verdict(body) {
 }
 
 function renderChart(s) {
-  const svg = $("chart"), W = 600, H = 300, L = 44, R = 16, T = 14, B = 34;
+  // Drawn in the element's own pixels, so the labels are not stretched.
+  const svg = $("chart"), W = svg.clientWidth || 600, H = svg.clientHeight || 400, L = 44, R = 16, T = 14, B = 34;
+  svg.setAttribute("viewBox", `0 0 ${W} ${H}`);
   const n = s.iterations.length;
   const x = (i) => L + (n <= 1 ? (W - L - R) / 2 : (i * (W - L - R)) / (n - 1));
   const y = (v) => T + (1 - v) * (H - T - B);
