@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
 import socket
 import threading
 import urllib.error
@@ -45,24 +44,20 @@ def _page(tmp_path: Path, **defaults) -> Iterator[tuple[str, Runs]]:
     settings = ServerSettings(workers=1, warm_start=False, submissions_dir=tmp_path / "policies", submit_episodes=2)
     runs = Runs(tmp_path / "runs", settings, {"test_episodes": 2, "horizon": 150, "report_video": False,
                                               "max_retries": 0, "request_timeout_s": 30, **defaults})
-    port = _free_port()
-    server = uvicorn.Server(uvicorn.Config(create_app(runs, TOKEN, "127.0.0.1", port), host="127.0.0.1", port=port,
-                                           log_level="warning", lifespan="off"))
-    thread = threading.Thread(target=server.run, daemon=True)
+    # The socket listens before the server thread starts: the first request waits in its backlog, no polling.
+    sock = socket.socket()
+    sock.bind(("127.0.0.1", 0))
+    sock.listen(16)
+    port = sock.getsockname()[1]
+    server = uvicorn.Server(uvicorn.Config(create_app(runs, TOKEN, "127.0.0.1", port), log_level="warning", lifespan="off"))
+    thread = threading.Thread(target=server.run, kwargs={"sockets": [sock]}, daemon=True)
     thread.start()
-    ready = threading.Event()
-    # uvicorn sets `started` once the socket listens; wait on it without sleeping blindly.
-    for _ in range(200):
-        if server.started:
-            ready.set()
-            break
-        threading.Event().wait(0.05)
-    assert ready.is_set(), "the page's server did not start"
     try:
         yield f"http://127.0.0.1:{port}", runs
     finally:
         server.should_exit = True
         thread.join(10)
+        sock.close()
 
 
 def _call(url: str, body: dict | None = None, token: str | None = TOKEN, headers: dict | None = None) -> tuple[int, dict]:
@@ -178,6 +173,26 @@ def test_a_malformed_plan_edit_says_which_field_and_feedback_reaches_the_next_tu
     assert again["status"] == "finished" and again["plan"] == final["plan"] and again["log"] == final["log"]
 
 
+def test_the_page_answers_the_env_question_and_regenerates_the_plan_with_a_comment(tmp_path: Path) -> None:
+    second = {**PLAN, "env": "PickPlace", "notes": "lift 10 cm"}
+    script = [reply(Call("propose_plan", {**PLAN, "env": "PickPlace"})), reply(Call("propose_plan", second))]
+    with FakeModel(script) as fake, _page(tmp_path, max_turns=2, tie_margin=0.3) as (base, runs):
+        name = _start(base, fake, task="pick the object and place it")
+        asked = _until(base, name, lambda s: s["question"] is not None)
+        assert asked["question"].startswith("These envs match the task about equally well:\n  1. Lift")
+        assert _call(f"{base}/api/runs/{name}/answer", {"text": "2"})[0] == 200
+        _until(base, name, lambda s: s["reviewing"])
+        assert _call(f"{base}/api/runs/{name}/plan", {"action": "regenerate", "comment": "lift higher"})[0] == 200
+        redrafted = _until(base, name, lambda s: s["reviewing"] and s["plan"]["notes"] == "lift 10 cm")
+        assert _call(f"{base}/api/runs/{name}/plan", {"action": "approve", "plan": redrafted["plan"]})[0] == 200
+        final = _until(base, name, _ended)
+        status, body = _call(f"{base}/api/runs/{name}/answer", {"text": "1"})
+    assert status == 409 and body["error"] == f"run {name} is asking nothing now"
+    assert final["env"] == "PickPlace" and final["plan_approved"] and final["plan"]["notes"] == "lift 10 cm"
+    assert "Env card (roboscribe://envs/PickPlace)" in json.dumps(fake.requests[0]["body"]["messages"])
+    assert "lift higher" in json.dumps(fake.requests[1]["body"]["messages"][-1])
+
+
 def test_a_run_that_cannot_start_is_refused_with_the_field_or_the_reason(tmp_path: Path) -> None:
     with _page(tmp_path) as (base, _):
         status, body = _call(f"{base}/api/runs", {"task": "", "model": "openai:gpt-4o", "threshold": 2})
@@ -211,7 +226,7 @@ def _screenshot(page, path: Path, selectors: list[str]) -> dict[str, dict]:
 
 @pytest.mark.slow
 def test_the_page_runs_a_task_from_plan_review_to_live_iterations_feedback_and_video(tmp_path: Path) -> None:
-    if shutil.which("chromium") is None and not Path(CHROMIUM).is_file():
+    if not Path(CHROMIUM).is_file():
         pytest.fail("Debian's chromium is not installed (apt-get install -y chromium; .ci/run installs it): "
                     "the page's browser test needs it")
     from playwright.sync_api import expect, sync_playwright

@@ -170,4 +170,5 @@ def serve(runs: Runs, host: str, port: int, token: str | None = None) -> None:
     app = create_app(runs, token, host, port)
     url_host = f"[{host}]" if ":" in host else host
     print(f"roboscribe-mcp: open http://{url_host}:{port}/?token={token}", file=sys.stderr, flush=True)
-    uvicorn.run(app, host=host, port=port, log_level="warning", access_log=False)
+    # A page's open event stream would otherwise hold Ctrl-C's graceful shutdown forever.
+    uvicorn.run(app, host=host, port=port, log_level="warning", access_log=False, timeout_graceful_shutdown=2)

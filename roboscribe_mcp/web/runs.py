@@ -234,7 +234,7 @@ class Runs:
 
     def folder(self, name: str) -> Path:
         path = self.root / name
-        if "/" in name or name.startswith(".") or not (path / RUN_JSON).is_file():
+        if Path(name).name != name or name.startswith(".") or not (path / RUN_JSON).is_file():
             raise BadRequest(f"there is no run {name!r} in {self.root}", NextStep("pick one from the list of runs"))
         return path
 
