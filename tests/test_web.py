@@ -137,7 +137,8 @@ def test_a_second_run_while_one_is_going_is_refused_with_the_reason(tmp_path: Pa
         release.set()
         final = _until(base, name, _ended)
         assert final["status"] == "finished" and "turn limit" in final["finished"]
-        assert [r["name"] for r in _call(f"{base}/api/runs")[1]["runs"]] == [name]
+        listed = _call(f"{base}/api/runs")[1]["runs"]
+        assert [(r["name"], r["outcome"]) for r in listed] == [(name, "the turn limit (1 model replies) was reached")]
 
 
 def test_a_malformed_plan_edit_says_which_field_and_feedback_reaches_the_next_turn(tmp_path: Path) -> None:
@@ -310,6 +311,8 @@ def test_the_page_runs_a_task_from_plan_review_to_live_iterations_feedback_and_v
             expect(page.locator("#stage")).to_have_text("finished", timeout=240_000)
             _screenshot(page, shots / "finished.png", ["#chart", "#log"])
             expect(page.locator("#runs-list li")).to_have_count(1)
+            expect(page.locator("#runs-list li small")).to_have_text(f"{name}: the turn limit (7 model replies) was reached, verified 1.00",
+                                                                timeout=30_000)
         finally:
             release.set()
             browser.close()

@@ -249,7 +249,8 @@ class Runs:
                 task = data.get("task") or json.loads(path.read_text(encoding="utf-8"))["config"]["task"]
             except (OSError, ValueError, KeyError):
                 continue
-            outcome = live.status if live else (data.get("finished") or "stopped")
+            going = live is not None and live.status in ("starting", "running")
+            outcome = "running" if going else data.get("finished") or ("failed" if live and live.error else "stopped")
             out.append({"name": folder.name, "task": task, "outcome": outcome, "live": live is not None,
                         "iterations": data.get("iterations"), "verified_success": data.get("verified_success")})
         return out

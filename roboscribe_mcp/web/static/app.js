@@ -44,6 +44,7 @@ function text(id, value) { $(id).textContent = value; }
 function render(s) {
   const before = current;
   current = s;
+  if (before && before.name === s.name && before.status !== s.status) loadRuns();  // the list shows each run's outcome
   text("run-name", s.name);
   const waiting = s.reviewing || s.question;
   text("status", waiting ? "waiting for you" : s.status);
