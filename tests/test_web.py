@@ -313,6 +313,16 @@ def test_the_page_runs_a_task_from_plan_review_to_live_iterations_feedback_and_v
             expect(page.locator("#runs-list li")).to_have_count(1)
             expect(page.locator("#runs-list li small")).to_have_text(f"{name}: the turn limit (7 model replies) was reached, verified 1.00",
                                                                 timeout=30_000)
+            # A later server over the same folder lists the run; opening it shows the same page from its transcript.
+            with _page(tmp_path) as (later, _):
+                page.goto(f"{later}/?token={TOKEN}")
+                page.click(f'#runs-list li[data-name="{name}"]')
+                expect(page.locator("#chart circle.chart-point")).to_have_count(2)
+                expect(page.locator("#status")).to_have_text("finished")
+                expect(page.locator("#run-message")).to_contain_text("(verified success 1.00)")
+                expect(page.locator("#log li.human")).to_contain_text("lift the cube higher before the end")
+                expect(page.locator("#plan-state")).to_contain_text("(approved): reach → lift")
+                _screenshot(page, shots / "past.png", ["#chart", "#video", "#diagnosis"])
         finally:
             release.set()
             browser.close()

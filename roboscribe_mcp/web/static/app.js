@@ -55,7 +55,9 @@ function render(s) {
   text("best", best ? `${best.success_rate.toFixed(2)} (#${best.number})` : "-");
   text("tokens", `${s.tokens_in} in / ${s.tokens_out} out`);
   text("cost", s.cost_usd == null ? "unknown" : `$${s.cost_usd.toFixed(4)}`);
-  text("run-error", s.error ? `The run failed: ${s.error}` : (s.finished ? `Finished: ${s.finished}` : ""));
+  const submitted = s.submission ? `; submitted ${s.submission.path} (verified success ${s.submission.success_rate.toFixed(2)})` : "";
+  text("run-message", s.error ? `The run failed: ${s.error}` : (s.finished ? `Finished: ${s.finished}${submitted}` : ""));
+  $("run-message").className = s.error ? "error" : "note";
   $("question-box").hidden = !s.question;
   text("question", s.question || "");
   renderPlan(s);
@@ -234,7 +236,7 @@ document.addEventListener("DOMContentLoaded", async () => {
   $("play").onclick = playChosen;
   $("answer").onclick = async () => {
     const {ok, data} = await api(`/api/runs/${encodeURIComponent(current.name)}/answer`, {text: $("answer-text").value});
-    if (!ok) text("run-error", data.error);
+    if (!ok) text("run-message", data.error);
   };
   $("show-code").onclick = () => { showDiff = false; if (current) render(current); };
   $("show-diff").onclick = () => { showDiff = true; if (current) render(current); };
