@@ -13,7 +13,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from collections.abc import Callable
 
 import anyio
 from mcp import Client, MCPError
@@ -22,7 +22,7 @@ from pydantic import ValidationError
 from roboscribe_mcp.agent.config import AgentConfig
 from roboscribe_mcp.agent.edits import unified_diff
 from roboscribe_mcp.agent.plan import Human, Verdict
-from roboscribe_mcp.agent.run import RUN_JSON, execute, load_run, prepare
+from roboscribe_mcp.agent.run import RUN_JSON, Prepared, execute, load_run, prepare
 from roboscribe_mcp.agent.transcript import TRANSCRIPT, RunState, Transcript
 from roboscribe_mcp.errors import BadRequest, NextStep, PlanEditError, RoboscribeError
 from roboscribe_mcp.models.plan import PhasePlan
@@ -45,7 +45,7 @@ def field_errors(exc: ValidationError) -> list[dict]:
 class WebHuman(Human):
     """The person at the page: plan verdicts and answers arrive on queues, feedback whenever they send it."""
 
-    def __init__(self, changed: Any) -> None:
+    def __init__(self, changed: Callable[[], None]) -> None:
         super().__init__(stdin=None, say=self._note, editor=None)
         self._changed = changed
         self.verdicts: queue.Queue[Verdict] = queue.Queue()
@@ -162,16 +162,19 @@ class LiveRun:
     version: int = 0
     _state: RunState = field(default_factory=RunState)
     _wake: asyncio.Event = field(default_factory=asyncio.Event)
+    # The run thread publishes on every event, the web loop when feedback arrives: one snapshot at a time.
+    _lock: threading.Lock = field(default_factory=threading.Lock)
 
     def __post_init__(self) -> None:
         self.human = WebHuman(self._publish)
 
     def _publish(self, st: RunState | None = None) -> None:
         """Called from the run thread: a new snapshot, and every waiting page woken on the web loop."""
-        if st is not None:
-            self._state = st
-        self.snapshot = view(self.name, self.run_dir, self.config, self._state, self.status, self.human, self.error)
-        self.version += 1
+        with self._lock:
+            if st is not None:
+                self._state = st
+            self.snapshot = view(self.name, self.run_dir, self.config, self._state, self.status, self.human, self.error)
+            self.version += 1
         try:
             self.loop.call_soon_threadsafe(self._wake_all)
         except RuntimeError:
@@ -186,7 +189,7 @@ class LiveRun:
         while self.version <= seen:
             await self._wake.wait()
 
-    def run(self, prep: Any) -> None:
+    def run(self, prep: Prepared) -> None:
         self.status = "running"
         self._publish()
         try:
