@@ -130,6 +130,19 @@ async def _contact_sheets(client, st: RunState, run_dir: Path) -> None:
             continue  # a run that stored no frames (no steps ran) simply has no sheet
 
 
+async def render_episode(settings: ServerSettings, run_dir: Path, run_id: str, episode: int, video: bool) -> None:
+    """Render a stored iteration's mp4 (or its key-frame sheet) into the run folder, with a server of its own.
+
+    For `serve`: it works on a finished run as on a live one, whose own server is busy in another thread.
+    """
+    settings = settings.model_copy(update={"runs_dir": run_dir / "runs", "warm_start": False, "workers": 1})
+    async with Client(create_server(settings)) as client:
+        if video:
+            await client.read_resource(f"roboscribe://runs/{run_id}/videos/{episode}")
+        else:
+            await client.call_tool("show_episode", {"run_id": run_id, "episode": episode})
+
+
 def _verified(st: RunState, cfg: AgentConfig) -> bool:
     return st.submission is not None and st.submission["success_rate"] >= cfg.threshold
 

@@ -7,6 +7,7 @@ snapshots. The browser can come and go: the run never depends on a connection, a
 from __future__ import annotations
 
 import asyncio
+import functools
 import json
 import queue
 import threading
@@ -16,17 +17,17 @@ from pathlib import Path
 from collections.abc import Callable
 
 import anyio
-from mcp import Client, MCPError
+from mcp import MCPError
 from pydantic import ValidationError
 
 from roboscribe_mcp.agent.config import AgentConfig
 from roboscribe_mcp.agent.edits import unified_diff
 from roboscribe_mcp.agent.plan import Human, Verdict
-from roboscribe_mcp.agent.run import RUN_JSON, Prepared, execute, load_run, prepare
+from roboscribe_mcp.agent.run import RUN_JSON, Prepared, execute, load_run, prepare, render_episode
 from roboscribe_mcp.agent.transcript import TRANSCRIPT, RunState, Transcript
 from roboscribe_mcp.errors import BadRequest, NextStep, PlanEditError, RoboscribeError
 from roboscribe_mcp.models.plan import PhasePlan
-from roboscribe_mcp.server import ServerSettings, create_server
+from roboscribe_mcp.server import ServerSettings
 
 LOG_ENTRIES = 80
 LOG_TEXT = 600
@@ -95,8 +96,9 @@ def _sheets(run_dir: Path, run_id: str) -> list[str]:
     return sorted(p.name for p in (run_dir / "runs" / run_id).glob("episode_*_*.png"))
 
 
+@functools.lru_cache(maxsize=256)
 def _episodes(run_dir: Path, run_id: str) -> list[dict]:
-    """Each stored episode's index, seed and outcome, for the page's video picker."""
+    """Each stored episode's index, seed and outcome, for the page's video picker (a stored report never changes)."""
     try:
         report = json.loads((run_dir / "runs" / run_id / "report.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
@@ -318,13 +320,8 @@ class Runs:
         # One render at a time: each starts its own simulation worker next to the live run's.
         async with self._media_lock:
             if not path.is_file():
-                settings = self.settings.model_copy(update={"runs_dir": run_dir / "runs", "warm_start": False, "workers": 1})
                 try:
-                    async with Client(create_server(settings)) as client:
-                        if kind == "video":
-                            await client.read_resource(f"roboscribe://runs/{run_id}/videos/{episode}")
-                        else:
-                            await client.call_tool("show_episode", {"run_id": run_id, "episode": episode})
+                    await render_episode(self.settings, run_dir, run_id, episode, video=kind == "video")
                 except MCPError as exc:
                     raise BadRequest(f"episode {episode} of {run_id} cannot be rendered: {exc}") from exc
         if not path.is_file():
