@@ -330,3 +330,37 @@ def test_the_page_runs_a_task_from_plan_review_to_live_iterations_feedback_and_v
     assert "The human says: lift the cube higher before the end" in last
     assert "lift the cube higher" not in json.dumps(fake.requests[5]["body"]["messages"])
     assert not runs.busy()
+
+
+@pytest.mark.slow
+def test_the_serve_command_prints_its_tokened_url_and_refuses_requests_without_the_token(tmp_path: Path) -> None:
+    import os
+    import subprocess
+    import sys
+    import time
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    cmd = [sys.executable, "-m", "roboscribe_mcp.cli", "serve", "--port", str(port), "--token", "cli-test-token",
+           "--runs-root", str(tmp_path / "runs")]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=tmp_path,
+                            env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+    try:
+        url = f"http://127.0.0.1:{port}/?token=cli-test-token"
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                with urllib.request.urlopen(url, timeout=5) as page:
+                    assert page.status == 200 and b"roboscribe" in page.read()
+                break
+            except (urllib.error.URLError, ConnectionError):
+                assert proc.poll() is None and time.monotonic() < deadline, "serve did not come up"
+                time.sleep(0.2)
+        with pytest.raises(urllib.error.HTTPError) as refused:
+            urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=5)
+        assert refused.value.code == 403
+    finally:
+        proc.terminate()
+        output, _ = proc.communicate(timeout=20)
+    assert url in output
