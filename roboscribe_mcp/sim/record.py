@@ -31,7 +31,7 @@ from roboscribe_mcp.sim.pool import WorkerHandle, WorkerPool
 from roboscribe_mcp.sim.registry import get_card
 from roboscribe_mcp.sim.runs import new_run_id
 from roboscribe_mcp.sim.sandbox.handle import SandboxLimits
-from roboscribe_mcp.sim.worker.process import EpisodeRun, EpisodeTask
+from roboscribe_mcp.sim.worker.episode import EpisodeRun, EpisodeTask
 from roboscribe_mcp.sim.worker.recording import STATE_TOLERANCE, RecordSpec
 
 COMPRESSION = dict(chunks=True, compression="gzip", compression_opts=4)
