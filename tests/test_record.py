@@ -36,6 +36,7 @@ def lift_file(tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_a_recording_has_the_keys_dtypes_and_shapes_robomimic_sequence_dataset_reads(lift_file):
     with h5py.File(lift_file) as f:
         data = f["data"]
@@ -73,6 +74,7 @@ def test_a_recording_has_the_keys_dtypes_and_shapes_robomimic_sequence_dataset_r
         assert [data[d].attrs["seed"] for d in demos] == [0, 1]
 
 
+@pytest.mark.slow
 def test_replaying_saved_states_reproduces_the_saved_observations(lift_file):
     import robosuite
 
@@ -94,6 +96,7 @@ def test_replaying_saved_states_reproduces_the_saved_observations(lift_file):
     env.close()
 
 
+@pytest.mark.slow
 def test_an_interrupted_recording_leaves_no_file_under_the_target_and_resumes_to_the_right_count(tmp_path):
     def stop_after_first(progress) -> None:
         if progress.kept == 1:
@@ -114,6 +117,7 @@ def test_an_interrupted_recording_leaves_no_file_under_the_target_and_resumes_to
         assert json.loads(f["data/demo_0"].attrs["action_noise"])["kind"] == "uniform"
 
 
+@pytest.mark.slow
 def test_resume_refuses_a_file_recorded_in_another_env(lift_file, tmp_path):
     copy = tmp_path / "demos.hdf5"
     shutil.copyfile(lift_file, copy)
@@ -125,6 +129,7 @@ def test_resume_refuses_a_file_recorded_in_another_env(lift_file, tmp_path):
     assert not partial_path(copy).exists()
 
 
+@pytest.mark.slow
 def test_a_policy_that_fails_every_episode_stops_at_the_attempt_cap_and_writes_nothing(tmp_path):
     idle = PolicySource(code=policy_code("idle.py"), filename="idle.py")
     out = tmp_path / "idle.hdf5"
@@ -163,6 +168,7 @@ def test_the_cli_refuses_to_overwrite_an_existing_file_without_resume(tmp_path):
     assert out.read_bytes() == b"not a recording"
 
 
+@pytest.mark.slow
 def test_a_disk_too_full_for_the_next_demo_leaves_no_file_under_the_target_and_says_so(tmp_path, monkeypatch):
     import shutil as real_shutil
 
@@ -187,6 +193,7 @@ def test_a_disk_too_full_for_the_next_demo_leaves_no_file_under_the_target_and_s
         assert sorted(f["data"]) == ["demo_0"] and f["data/demo_0"].attrs["num_samples"] > 0
 
 
+@pytest.mark.slow
 def test_resume_appends_to_a_finished_file_from_the_seed_after_its_last(lift_file, tmp_path):
     copy = tmp_path / "demos.hdf5"
     shutil.copyfile(lift_file, copy)
@@ -199,6 +206,7 @@ def test_resume_appends_to_a_finished_file_from_the_seed_after_its_last(lift_fil
     assert not partial_path(copy).exists()
 
 
+@pytest.mark.slow
 def test_with_keep_failures_a_failing_policy_still_gives_demos_marked_unsuccessful(tmp_path):
     idle = PolicySource(code=policy_code("idle.py"), filename="idle.py")
     out = tmp_path / "idle.hdf5"
