@@ -125,21 +125,21 @@ def create_app(runs: Runs, token: str, host: str = "127.0.0.1", port: int = DEFA
             return _refused(exc, 409)
         return JSONResponse({"ok": True})
 
-    async def feedback(request: Request) -> Response:
-        try:
-            body = await request.json()
-            runs.feedback(request.path_params["name"], str(body.get("text") or ""))
-        except RoboscribeError as exc:
-            return _refused(exc, 409)
-        return JSONResponse({"ok": True, "note": "it reaches the model at its next turn"})
+    def text_to(deliver, reply: dict):
+        """A handler that hands the posted {"text": ...} to `deliver(run_name, text)` and answers `reply`."""
 
-    async def answer(request: Request) -> Response:
-        try:
-            body = await request.json()
-            runs.answer(request.path_params["name"], str(body.get("text") or ""))
-        except RoboscribeError as exc:
-            return _refused(exc, 409)
-        return JSONResponse({"ok": True})
+        async def handler(request: Request) -> Response:
+            try:
+                body = await request.json()
+                deliver(request.path_params["name"], str(body.get("text") or ""))
+            except RoboscribeError as exc:
+                return _refused(exc, 409)
+            return JSONResponse(reply)
+
+        return handler
+
+    feedback = text_to(runs.feedback, {"ok": True, "note": "it reaches the model at its next turn"})
+    answer = text_to(runs.answer, {"ok": True})
 
     async def media(request: Request) -> Response:
         p = request.path_params
