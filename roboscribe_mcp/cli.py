@@ -21,7 +21,7 @@ from typer.core import TyperGroup
 
 from roboscribe_mcp import __version__
 from roboscribe_mcp.errors import BadRequest, ConfigError, RoboscribeError
-from roboscribe_mcp.models.common import DEFAULT_CONTROLLER, DEFAULT_ROBOT, ControllerName, RobotName
+from roboscribe_mcp.models.common import DEFAULT_CONTROLLER, DEFAULT_ROBOT, AnyRobotName, ConfigurationName, ControllerName, RobotName
 from roboscribe_mcp.models.eval import EvalReport, EvalRequest
 
 DEFAULT_HTTP_PORT = 8765
@@ -54,7 +54,9 @@ app = typer.Typer(
 )
 
 Workers = Annotated[Optional[int], typer.Option(min=1, max=64, help="Simulation workers (default: one per core).")]
-Robot = Annotated[RobotName, typer.Option(help="Robot model.")]
+Robot = Annotated[AnyRobotName, typer.Option(help="Robot model (a two-arm task gets two of it, or one bimanual Baxter).")]
+Configuration = Annotated[Optional[ConfigurationName], typer.Option(
+    "--configuration", help="Two-arm tasks: opposed (default), parallel, or single-robot (one bimanual robot).")]
 Controller = Annotated[ControllerName, typer.Option(help="Arm controller inside robosuite's BASIC composite controller.")]
 Horizon = Annotated[Optional[int], typer.Option(help="Episode length (default: the env card's).")]
 
@@ -113,12 +115,13 @@ def inspect(
     controller: Controller = DEFAULT_CONTROLLER,
     horizon: Horizon = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print JSON.")] = False,
+    configuration: Configuration = None,
 ) -> None:
     """Introspect an environment: observation keys, action meaning, success source, scene facts."""
     from roboscribe_mcp.sim.introspect import introspect
 
     with err.status(f"introspecting {env} ..."):
-        info = introspect(env, robot=robot, controller=controller, horizon=horizon)
+        info = introspect(env, robot=robot, controller=controller, horizon=horizon, configuration=configuration)
     if as_json:
         print(info.model_dump_json(indent=1))
         return
@@ -205,6 +208,7 @@ def test(
     frames: Annotated[bool, typer.Option(help="Render a PNG contact sheet of the first failure.")] = False,
     step_timeout: Annotated[float, typer.Option(help="Seconds get_action may take per step.")] = 2.0,
     as_json: Annotated[bool, typer.Option("--json", help="Print the EvalReport as JSON on stdout.")] = False,
+    configuration: Configuration = None,
 ) -> None:
     """Test a policy file over randomized episodes and print a diagnosis (exit code 0 only if every episode succeeded)."""
     from roboscribe_mcp.sim.engine import Engine
@@ -212,7 +216,7 @@ def test(
     from roboscribe_mcp.sim.requests import build_request
 
     request = build_request(env, robot, controller, horizon, episodes, seed_start=seed_start, frames=frames,
-                            step_timeout_s=step_timeout)
+                            step_timeout_s=step_timeout, configuration=configuration)
     source = load_policy_file(policy)
     with Engine(workers=workers) as engine:
         report = _run_with_progress(engine, source, request)
@@ -246,6 +250,7 @@ def probe(
     robot: Robot = DEFAULT_ROBOT,
     controller: Controller = DEFAULT_CONTROLLER,
     as_json: Annotated[bool, typer.Option("--json", help="Print the ProbeResult as JSON on stdout.")] = False,
+    configuration: Configuration = None,
 ) -> None:
     """Run a few steps from a seed (an action list or a policy) and show the observations, finger gap and contacts."""
     from roboscribe_mcp.server.text import probe as probe_text
@@ -260,7 +265,7 @@ def probe(
             raise BadRequest(f"--actions must be a JSON list of action vectors, e.g. '[[0,0,0,0,0,0,1]]'; got {actions!r}") from None
     code = load_policy_file(policy).code if policy is not None else None
     with Engine(workers=1) as engine, err.status(f"probing {env} ..."):
-        result = engine.probe(env, seed, robot=robot, controller=controller, actions=listed, code=code, steps=steps,
+        result = engine.probe(env, seed, robot=robot, controller=controller, configuration=configuration, actions=listed, code=code, steps=steps,
                               fields=fields, jacobian=jacobian, joint_limits=joint_limits)
     if as_json:
         print(result.model_dump_json(indent=1))
@@ -290,6 +295,7 @@ def record(
     subtasks: Annotated[Optional[str], typer.Option(help="MimicGen signals as SIGNAL:PHASE pairs, e.g. grasp:lift,place:release (default: one per phase).")] = None,
     workers: Workers = None,
     resume: Annotated[bool, typer.Option(help="Continue an interrupted recording, or append to the file (env_args must match).")] = False,
+    configuration: Configuration = None,
 ) -> None:
     """Record a policy's successful episodes as a robomimic/MimicGen HDF5 dataset (exit code 1 if fewer than -n)."""
     from roboscribe_mcp.sim.policy_files import load_policy_file
@@ -304,7 +310,7 @@ def record(
         entries = tuple(int(x) for x in noise_entries.split(",")) if noise_entries else None
     except ValueError:
         raise BadRequest(f"--noise-entries takes action indices separated by commas, e.g. 0,1,2; got {noise_entries!r}") from None
-    request = build_request(env, robot, controller, horizon, 1)
+    request = build_request(env, robot, controller, horizon, 1, configuration=configuration)
     spec = RecordSpec(cameras=tuple(c.strip() for c in cameras.split(",") if c.strip()) if cameras else (), size=size,
                       depth=depth, noise=ActionNoise(noise_kind, action_noise, entries), keep_failures=keep_all)
     options = RecordOptions(out=output, demos=demos, max_attempts=max_attempts, seed_start=seed_start, spec=spec,
@@ -432,7 +438,7 @@ def run(
     episodes: Annotated[int, typer.Option(min=1, help="Episodes per test.")] = 10,
     verify_episodes: Annotated[int, typer.Option(min=1, help="Episodes submit_policy verifies on.")] = 20,
     horizon: Horizon = None,
-    robot: Robot = DEFAULT_ROBOT,
+    robot: Annotated[RobotName, typer.Option(help="Robot model.")] = DEFAULT_ROBOT,
     controller: Controller = DEFAULT_CONTROLLER,
     name: Annotated[Optional[str], typer.Option(help="Submission file name without .py.")] = None,
     workers: Workers = None,

@@ -94,6 +94,11 @@ class UnknownRobot(ConfigError):
     """Raised when a robot name matches none of SUPPORTED_ROBOTS (the message lists them)."""
 
 
+class RobotNotInEnv(ConfigError):
+    """Raised when a robot or env_configuration cannot be put in an env (a bimanual robot in a single-arm task, a
+    configuration a task does not take); the message names what works."""
+
+
 class RobotCardError(ConfigError):
     """Raised when a shipped robot card is missing or does not parse (a broken install or an ungenerated card)."""
 

@@ -165,6 +165,7 @@ class Introspection(BaseModel):
     env: str
     robot: str
     controller: str
+    configuration: str | None = Field(None, description="env_configuration of a two-arm task; None for single-arm")
     horizon: int
     control_freq: int
     robosuite_version: str

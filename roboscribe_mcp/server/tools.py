@@ -15,7 +15,7 @@ from mcp.types import CallToolResult, ImageContent, TextContent, ToolAnnotations
 from pydantic import BaseModel, Field
 
 from roboscribe_mcp.errors import BadRequest, PathNotAllowed, RoboscribeError
-from roboscribe_mcp.models.common import DEFAULT_CONTROLLER, DEFAULT_ROBOT, ControllerName, RobotName
+from roboscribe_mcp.models.common import DEFAULT_CONTROLLER, DEFAULT_ROBOT, AnyRobotName, ConfigurationName, ControllerName
 from roboscribe_mcp.models.env import Introspection
 from roboscribe_mcp.models.eval import OUTPUT_LIMIT_DEFAULT, OUTPUT_LIMIT_MAX, EvalReport, PolicySource
 from roboscribe_mcp.models.server import EnvDetection, EnvList, JobStatus
@@ -37,7 +37,11 @@ from roboscribe_mcp.sim.requests import build_request
 CANCEL_WAIT_S = 15.0
 
 EnvName = Annotated[str, Field(description="robosuite env name as list_envs shows it, e.g. 'Lift' (case is forgiven)")]
-Robot = Annotated[RobotName, Field(description="robot model")]
+Robot = Annotated[AnyRobotName, Field(description=(
+    "robot model; a two-arm task (TwoArm*) gets two of a single-arm model, or one bimanual robot (Baxter)"))]
+Configuration = Annotated[ConfigurationName | None, Field(description=(
+    "two-arm tasks only: 'opposed' (default: two robots facing each other across the table), 'parallel' (side by "
+    "side) or 'single-robot' (one bimanual robot, the default for one); leave out for single-arm tasks"))]
 Controller = Annotated[
     ControllerName,
     Field(description="arm controller inside robosuite's BASIC composite controller; OSC_POSE takes eef deltas"),
@@ -148,6 +152,7 @@ async def inspect_env(
     robot: Robot = DEFAULT_ROBOT,
     controller: Controller = DEFAULT_CONTROLLER,
     horizon: Horizon = None,
+    configuration: Configuration = None,
 ) -> Annotated[CallToolResult, Introspection]:
     """Build the env once and report what a policy sees and sends.
 
@@ -158,7 +163,8 @@ async def inspect_env(
     """
     with _tool_errors():
         pool = state(ctx).engine.pool
-        info = await anyio.to_thread.run_sync(lambda: introspect(env, robot, controller, horizon, pool=pool))
+        info = await anyio.to_thread.run_sync(lambda: introspect(env, robot, controller, horizon, pool=pool,
+                                                                            configuration=configuration))
     return _result(info, text.introspection(info))
 
 
@@ -235,6 +241,7 @@ async def test_policy(
     success_hold: SuccessHold = 1,
     output_limit: OutputLimit = OUTPUT_LIMIT_DEFAULT,
     wait_s: WaitS = None,
+    configuration: Configuration = None,
 ) -> Annotated[CallToolResult, JobStatus]:
     """Run a policy in the simulator over seeded randomized episodes and return its report.
 
@@ -252,7 +259,7 @@ async def test_policy(
     with _tool_errors():
         policy = _policy(st, code, path)
         request = build_request(env, robot, controller, horizon, episodes, seeds, seed_start, success_hold,
-                                st.settings.max_episodes, output_limit=output_limit)
+                                st.settings.max_episodes, configuration, output_limit=output_limit)
         record = st.jobs.submit(policy, request, "test")
         return await _status(ctx, record, st.wait_budget(wait_s))
 
@@ -361,6 +368,7 @@ async def probe_env(
     joint_limits: Annotated[bool, Field(description="also return the arm joints' names and limits")] = False,
     robot: Robot = DEFAULT_ROBOT,
     controller: Controller = DEFAULT_CONTROLLER,
+    configuration: Configuration = None,
 ) -> Annotated[CallToolResult, ProbeResult]:
     """Run a few steps from a seed, an action list or a policy, and return what each step showed.
 
@@ -375,7 +383,7 @@ async def probe_env(
         if code is not None:
             code = _policy(st, code, None).code
         result = await anyio.to_thread.run_sync(lambda: st.engine.probe(
-            env, seed, robot=robot, controller=controller, actions=actions, code=code, steps=steps, fields=fields,
+            env, seed, robot=robot, controller=controller, configuration=configuration, actions=actions, code=code, steps=steps, fields=fields,
             jacobian=jacobian, joint_limits=joint_limits))
     return _result(result, text.probe(result))
 
@@ -400,6 +408,7 @@ async def submit_policy(
     success_hold: SuccessHold = 1,
     overwrite: Annotated[bool, Field(description="replace an existing submission of the same name")] = False,
     wait_s: WaitS = None,
+    configuration: Configuration = None,
 ) -> Annotated[CallToolResult, JobStatus]:
     """Verify a policy on fresh seeds and save it as a standalone file with its measured success.
 
@@ -417,7 +426,7 @@ async def submit_policy(
         policy = _policy(st, code, path)
         request = build_request(env, robot, controller, horizon, episodes or st.settings.submit_episodes, None,
                                 st.settings.submit_seed_start if seed_start is None else seed_start, success_hold,
-                                st.settings.max_episodes)
+                                st.settings.max_episodes, configuration)
         task_text = task or registry.get_card(env).description
 
         def finish(report: EvalReport):

@@ -206,7 +206,7 @@ class Engine:
         return trace_page(trace, run_id, episode, fields, start, end, every)
 
     def probe(self, env: str, seed: int, *, robot: str = DEFAULT_ROBOT, controller: str = DEFAULT_CONTROLLER,
-              actions: list[list[float]] | None = None, code: str | None = None, steps: int | None = None,
+              configuration: str | None = None, actions: list[list[float]] | None = None, code: str | None = None, steps: int | None = None,
               fields: list[str] | None = None, jacobian: bool = False, joint_limits: bool = False,
               step_timeout_s: float = 2.0, import_timeout_s: float = 30.0) -> ProbeResult:
         """Run a short action list, or a sandboxed policy for `steps` steps, from `seed`, and return what each step showed.
@@ -224,7 +224,7 @@ class Engine:
         steps = MAX_PROBE_STEPS if steps is None else steps
         if not 1 <= steps <= MAX_PROBE_STEPS:
             raise BadProbeRequest(f"a probe runs 1-{MAX_PROBE_STEPS} steps (got {steps}); use test_policy for whole episodes")
-        env_cfg = env_config(env, robot, controller)
+        env_cfg = env_config(env, robot, controller, configuration=configuration)
         cfg = env_cfg.model_copy(update={"horizon": steps})
         array = None
         if actions is not None:

@@ -39,7 +39,7 @@ from roboscribe_mcp.sim.runs import write_atomic
 from roboscribe_mcp.sim.sandbox.handle import SandboxLimits
 
 # Bump when the Introspection model or what the child collects changes, so old cache files are ignored.
-CACHE_FORMAT = 1
+CACHE_FORMAT = 2
 WORKER_TIMEOUT_S = 300.0
 SAMPLE_LEN = 8
 SOURCE_METHODS = ("reward", "_check_success", "staged_rewards")
@@ -54,6 +54,7 @@ def introspect(
     horizon: int | None = None,
     control_freq: int = 20,
     pool: WorkerPool | None = None,
+    configuration: str | None = None,
 ) -> Introspection:
     """Observation keys, action layout, success source, geometry, scene facts and probes of a live env.
 
@@ -61,9 +62,9 @@ def introspect(
     one, on a worker started for this call.
     """
     # Validated here (UnknownEnv, ConfigError), so a typo costs no simulation.
-    cfg = env_config(env, robot, controller, horizon, control_freq)
+    cfg = env_config(env, robot, controller, horizon, control_freq, configuration)
     card = get_card(cfg.env)
-    path = cache_dir() / "introspect" / f"{cfg.env}-{cfg.robot}-{cfg.controller}-{cache_key(cfg, card)}.json"
+    path = cache_dir() / "introspect" / f"{cfg.env}-{cfg.robot}-{cfg.configuration or 'one'}-{cfg.controller}-{cache_key(cfg, card)}.json"
     if path.is_file():
         try:
             return Introspection.model_validate_json(path.read_text(encoding="utf-8"))
@@ -95,6 +96,7 @@ def cache_key(cfg: EnvConfig, card: EnvCard) -> str:
         "env": cfg.env,
         "robot": cfg.robot,
         "controller": cfg.controller,
+        "configuration": cfg.configuration,
         "horizon": cfg.horizon,
         "control_freq": cfg.control_freq,
         # The result embeds the card's geometry and key meanings, so a card edit must invalidate it.
@@ -147,7 +149,7 @@ def collect_reply(cfg: dict[str, Any], two_arm: bool) -> tuple[str, Any]:
 
 
 def _collect(cfg: EnvConfig, two_arm: bool) -> dict[str, Any]:
-    from roboscribe_mcp.sim.worker.envs import env_kwargs, make_env, quiet_robosuite, reset_with_seed
+    from roboscribe_mcp.sim.worker.envs import make_env, quiet_robosuite, reset_with_seed
 
     quiet_robosuite()
     import mujoco
@@ -155,19 +157,14 @@ def _collect(cfg: EnvConfig, two_arm: bool) -> dict[str, Any]:
 
     from roboscribe_mcp.sim import scene
 
-    if two_arm:
-        # Two single-arm robots in robosuite's default (opposed) configuration.
-        kwargs = env_kwargs(cfg)
-        kwargs["robots"] = [cfg.robot, cfg.robot]
-        env = robosuite.make(**kwargs)
-    else:
-        env = make_env(cfg)
+    env = make_env(cfg)
     try:
         obs = reset_with_seed(env, 0)
         return {
             "env": cfg.env,
             "robot": cfg.robot,
             "controller": cfg.controller,
+            "configuration": cfg.configuration,
             "horizon": cfg.horizon,
             "control_freq": cfg.control_freq,
             "robosuite_version": robosuite.__version__,

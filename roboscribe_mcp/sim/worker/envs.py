@@ -79,10 +79,11 @@ def env_kwargs(cfg: EnvConfig, cameras: tuple[str, ...] = (), size: int = 84, de
     With `cameras`, the env's observations hold those cameras' images (and depth), `size` pixels square: what a
     dataset recorded with them says to recreate its env.
     """
+    config = controller_config(cfg.robot, cfg.controller)
     kwargs = dict(
         env_name=cfg.env,
-        robots=cfg.robot,
-        controller_configs=controller_config(cfg.robot, cfg.controller),
+        robots=cfg.robots,
+        controller_configs=[config, copy.deepcopy(config)] if isinstance(cfg.robots, list) else config,
         has_renderer=False,
         has_offscreen_renderer=False,
         use_camera_obs=False,
@@ -96,6 +97,8 @@ def env_kwargs(cfg: EnvConfig, cameras: tuple[str, ...] = (), size: int = 84, de
         # the same in every worker, so a seed means one initial state everywhere.
         seed=0,
     )
+    if cfg.configuration is not None:
+        kwargs["env_configuration"] = cfg.configuration
     if cameras:
         kwargs.update(has_offscreen_renderer=True, use_camera_obs=True, camera_names=list(cameras),
                       camera_heights=size, camera_widths=size, camera_depths=depth)
