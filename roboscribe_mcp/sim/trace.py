@@ -13,6 +13,8 @@ from roboscribe_mcp.models.trace import ContactChange, EpisodeTrace, JointLimit,
 # Traces stored before the finger gap was recorded hold this in `gripper` instead.
 LEGACY_GRIPPER_UNIT = "sum of |finger joint positions|"
 ROBOT_SERIES = ("joint_pos", "joint_vel", "eef_cmd", "eef_achieved", "gripper_cmd", "contact_count")
+# The second end effector of a two-arm scene (robot1's, or a bimanual robot's left arm); absent with one arm.
+SECOND_EEF_SERIES = ("eef1_pos", "eef1_quat")
 
 
 @dataclass
@@ -24,6 +26,8 @@ class Trace:
     change the action commanded at step t (the OSC delta scaled to metres, base frame) and `eef_achieved` the
     eef's actual displacement over step t. Robot-scene contacts are stored where they change: at
     `contact_steps[i]` the first pairs were `contact_pairs[i]` (indices into `contact_geoms`, -1 for none).
+    In a two-arm scene `eef_pos`/`eef_quat` and the robot-side series are the first arm's (robot0, or a bimanual
+    robot's right arm) and `eef1_pos`/`eef1_quat` the second arm's end effector.
     """
 
     actions: np.ndarray
@@ -47,6 +51,8 @@ class Trace:
     contact_steps: np.ndarray | None = None
     contact_pairs: np.ndarray | None = None
     contact_geoms: list[str] = field(default_factory=list)
+    eef1_pos: np.ndarray | None = None
+    eef1_quat: np.ndarray | None = None
 
     @property
     def steps(self) -> int:
@@ -72,7 +78,7 @@ class Trace:
             f"{prefix}phase_ids": self.phase_ids,
             f"{prefix}phase_names": np.array(self.phase_names, dtype=str),
         }
-        for name in (*ROBOT_SERIES, "joint_range", "contact_steps", "contact_pairs"):
+        for name in (*ROBOT_SERIES, *SECOND_EEF_SERIES, "joint_range", "contact_steps", "contact_pairs"):
             value = getattr(self, name)
             if value is not None:
                 out[f"{prefix}{name}"] = value
@@ -108,7 +114,8 @@ class Trace:
             gripper_unit=str(unit) if unit is not None else LEGACY_GRIPPER_UNIT,
             joint_names=[str(n) for n in names] if names is not None else None,
             contact_geoms=[str(g) for g in geoms] if geoms is not None else [],
-            **{name: optional(name) for name in (*ROBOT_SERIES, "joint_range", "contact_steps", "contact_pairs")},
+            **{name: optional(name) for name in (*ROBOT_SERIES, *SECOND_EEF_SERIES, "joint_range", "contact_steps",
+                                                 "contact_pairs")},
         )
 
 
@@ -137,6 +144,8 @@ def _series(trace: Trace) -> dict[str, tuple[np.ndarray, str, list[str]]]:
         "joint_pos": (trace.joint_pos, "rad", joints),
         "joint_vel": (trace.joint_vel, "rad/s", joints),
         "contact_count": (trace.contact_count, "robot-scene geom pairs", []),
+        "eef1_pos": (trace.eef1_pos, "m", xyz),
+        "eef1_quat": (trace.eef1_quat, "", ["x", "y", "z", "w"]),
     }
     out.update({k: v for k, v in optional.items() if v[0] is not None})
     out.update({f"object.{k}": (v, "m", xyz) for k, v in trace.objects.items()})

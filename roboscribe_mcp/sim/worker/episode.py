@@ -99,10 +99,16 @@ CONTACT_PAIRS_KEPT = 4
 
 class Recorder:
     def __init__(self, horizon: int, adim: int, objects: list[tuple[str, str]], probes,
-                 tables: robot_signals.RobotTables) -> None:
+                 tables: robot_signals.RobotTables, eef_prefixes: list[str] | None = None) -> None:
+        prefixes = eef_prefixes or ["robot0_"]
+        # The first arm fills eef_pos/eef_quat (and the robot-side series); a second arm's eef is traced beside it.
+        self.eef_key = prefixes[0]
+        self.eef1_key = prefixes[1] if len(prefixes) > 1 else None
         self.actions = np.zeros((horizon, adim))
         self.eef_pos = np.zeros((horizon, 3))
         self.eef_quat = np.zeros((horizon, 4))
+        self.eef1_pos = np.zeros((horizon, 3)) if self.eef1_key else None
+        self.eef1_quat = np.zeros((horizon, 4)) if self.eef1_key else None
         self.gripper = np.zeros(horizon)
         self.reward = np.zeros(horizon)
         self.phase_ids = np.zeros(horizon, dtype=np.int16)
@@ -140,8 +146,11 @@ class Recorder:
     def record(self, t: int, obs: dict, action: np.ndarray, phase: str | None, env) -> None:
         tables = self.tables
         self.actions[t] = action
-        self.eef_pos[t] = obs["robot0_eef_pos"]
-        self.eef_quat[t] = obs["robot0_eef_quat"]
+        self.eef_pos[t] = obs[self.eef_key + "eef_pos"]
+        self.eef_quat[t] = obs[self.eef_key + "eef_quat"]
+        if self.eef1_key:
+            self.eef1_pos[t] = obs[self.eef1_key + "eef_pos"]
+            self.eef1_quat[t] = obs[self.eef1_key + "eef_quat"]
         self.phase_ids[t] = self.phase_id(phase)
         for name, key in self.object_keys:
             self.objects[name][t] = obs[key]
@@ -163,7 +172,7 @@ class Recorder:
 
     def record_after(self, t: int, env, obs: dict, reward: float) -> None:
         self.reward[t] = reward
-        self.eef_achieved[t] = obs["robot0_eef_pos"] - self.eef_pos[t]
+        self.eef_achieved[t] = obs[self.eef_key + "eef_pos"] - self.eef_pos[t]
         for probe in self.probe_fns:
             self.probes[probe.name][t] = probe.compute(env)
 
@@ -201,6 +210,8 @@ class Recorder:
             contact_steps=contact_steps,
             contact_pairs=contact_pairs,
             contact_geoms=contact_geoms,
+            eef1_pos=self.eef1_pos[:steps].copy() if self.eef1_pos is not None else None,
+            eef1_quat=self.eef1_quat[:steps].copy() if self.eef1_quat is not None else None,
         )
 
 
@@ -217,8 +228,9 @@ class Episode:
         self.init_state = env.sim.get_state().flatten()
         self.low, self.high = env.action_spec
         self.tables = robot_signals.build_tables(env)
+        self.arms = robot_signals.arm_slots(env)
         self.recorder = Recorder(task.config.horizon, self.low.size, trace_object_keys(task.config.env, self.obs),
-                                  scene.probes(task.config.env), self.tables)
+                                  scene.probes(task.config.env), self.tables, [s.prefix for s in self.arms])
         # MuJoCo resets the state itself on a bad qacc/qvel/qpos; any rise in these counts means the simulation
         # went unstable, so the rest of the episode is not physics any more.
         self.warnings_at_start = robot_signals.warning_counts(self.tables, env)
@@ -279,7 +291,7 @@ class Episode:
         return raw
 
     def _validate(self, t: int, raw: np.ndarray) -> np.ndarray:
-        problem = action_problem(raw, self.low.size)
+        problem = action_problem(raw, self.low.size, self.arms)
         if problem:
             self.recorder.record(t, self.obs, np.zeros(self.low.size), self.phase, self.env)
             self.steps = t + 1
@@ -355,9 +367,15 @@ class Episode:
         )
 
 
-def action_problem(raw: np.ndarray, expected: int) -> str | None:
+def action_problem(raw: np.ndarray, expected: int, arms: list[robot_signals.ArmSlot] | None = None) -> str | None:
     if raw.size != expected:
-        return f"get_action returned {raw.size} values; this controller expects {expected}"
+        problem = f"get_action returned {raw.size} values; this controller expects {expected}"
+        if arms and len(arms) > 1:
+            single = " (one arm's action)" if raw.size in {a.size for a in arms} else ""
+            problem = (f"get_action returned {raw.size} values{single}; this two-arm scene expects {expected}, every "
+                       f"arm's action in one vector: {robot_signals.action_layout(arms)}. Return "
+                       "np.concatenate([action_robot0, action_robot1])")
+        return problem
     bad = np.flatnonzero(~np.isfinite(raw))
     if bad.size:
         return f"get_action returned a non-finite value ({raw[bad[0]]}) at index {int(bad[0])}"

@@ -46,8 +46,9 @@ def probe_refusal(episode: Episode, actions: np.ndarray | None, fields: list[str
     adim = episode.low.size
     if actions is not None and (actions.ndim != 2 or actions.shape[1] != adim):
         shape = "x".join(str(d) for d in actions.shape)
-        return (f"actions must be a list of steps, each {adim} values for {cfg.robot} with {cfg.controller}; got an array "
-                f"of shape {shape}")
+        layout = f" ({robot_signals.action_layout(episode.arms)})" if len(episode.arms) > 1 else ""
+        return (f"actions must be a list of steps, each {adim} values for {cfg.robot} with {cfg.controller}{layout}; got "
+                f"an array of shape {shape}")
     keys = fields or [k for k in PROBE_DEFAULT_FIELDS if k in obs]
     n = len(episode.tables.joint_names)
     per_step = sum(int(np.size(obs[k])) for k in keys) + 1 + n + adim + 2 * PROBE_CONTACTS_KEPT + (6 * n if jacobian else 0)

@@ -21,7 +21,7 @@ from roboscribe_mcp.models.common import EnvConfig
 from roboscribe_mcp.models.eval import EpisodeResult
 from roboscribe_mcp.models.trace import ProbeStep
 from roboscribe_mcp.sim import scene
-from roboscribe_mcp.sim.worker import recording
+from roboscribe_mcp.sim.worker import recording, robot_signals
 from roboscribe_mcp.sim.sandbox.handle import PolicyFailed, Sandbox, SandboxDied, SandboxLimits, SandboxTimeout, level_from_report
 from roboscribe_mcp.sim.worker.episode import (Ending, Episode, EpisodeOver, EpisodeRun, EpisodeTask, ProgressFn,
                                                ending_fields, policy_ending, trace_object_keys)
@@ -229,7 +229,9 @@ class Worker:
         obs = reset_with_seed(env, seed)
         aim_key = None
         if focus is not None:
-            targets = {"gripper": "robot0_eef_pos"} | dict(trace_object_keys(cfg.env, obs))
+            arms = robot_signals.arm_slots(env)
+            grippers = {"gripper" if i == 0 else f"gripper{i}": a.prefix + "eef_pos" for i, a in enumerate(arms)}
+            targets = grippers | dict(trace_object_keys(cfg.env, obs))
             if focus not in targets:
                 return {"refused": f"focus {focus!r} is not in the {cfg.env} scene; choose one of {', '.join(targets)}"}
             if camera in MOVING_CAMERAS:

@@ -48,6 +48,51 @@ class RobotTables:
         return GAP_UNIT_M if self.left_pads.size and self.right_pads.size else GAP_UNIT_FRACTION
 
 
+@dataclass(frozen=True)
+class ArmSlot:
+    """One arm of the scene: its observation key prefix and its entries of the concatenated action."""
+
+    label: str
+    prefix: str
+    robot: str
+    parts: tuple[tuple[str, int, int], ...]
+
+    @property
+    def size(self) -> int:
+        return sum(end - start for _, start, end in self.parts)
+
+
+def arm_slots(env) -> list[ArmSlot]:
+    """Every arm in action order: robot0's arms, then robot1's; a bimanual robot's arms are 'right' then 'left'.
+
+    Observation prefixes are robosuite's: robot<i>_ for a one-arm robot, robot<i>_<arm>_ for a bimanual one.
+    """
+    slots, offset = [], 0
+    for i, robot in enumerate(env.robots):
+        split = robot.composite_controller._action_split_indexes
+        for arm in robot.arms:
+            parts = tuple((part, offset + a, offset + b) for part, (a, b) in split.items()
+                          if part in (arm, f"{arm}_gripper"))
+            one = len(robot.arms) == 1
+            slots.append(ArmSlot(label=f"robot{i}" if one else f"robot{i} {arm} arm",
+                                 prefix=f"robot{i}_" if one else f"robot{i}_{arm}_", robot=robot.name, parts=parts))
+        offset += robot.action_dim
+    return slots
+
+
+def action_layout(slots: list[ArmSlot]) -> str:
+    """The concatenated action entry by entry, e.g. 'robot0 (Panda): 0-5 arm, 6 gripper; robot1 (Panda): 7-12 arm, 13 gripper'."""
+
+    def span(a: int, b: int) -> str:
+        return str(a) if b - a == 1 else f"{a}-{b - 1}"
+
+    def name(part: str) -> str:
+        return "gripper" if part.endswith("gripper") else "arm"
+
+    return "; ".join(f"{s.label} ({s.robot}): " + ", ".join(f"{span(a, b)} {name(p)}" for p, a, b in sorted(s.parts, key=lambda x: x[1]))
+                     for s in slots)
+
+
 def build_tables(env) -> RobotTables:
     """The tables of `env` as its sim stands now."""
     import mujoco
