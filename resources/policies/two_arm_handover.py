@@ -38,6 +38,7 @@ PITCH1 = np.radians(50)  # robot1's tip: a gripper pointing straight down reache
 PITCH_STEPS = 60  # robot1 tips its gripper over this many steps from the start
 PRE = 0.08  # robot1 lines up this far back along its approach axis before moving onto the handle (m)
 YAW_RATE = 0.05  # rad per step robot0 turns the hammer
+Q7_LIMIT = 2.75  # keep Panda joint 7 inside this (its range is +-2.90 rad)
 XY_TOL, Z_TOL, POS_TOL, YAW_TOL = 0.01, 0.008, 0.012, 0.1
 CLOSE_STEPS = 15
 OPEN_STEPS = 10
@@ -98,16 +99,25 @@ def _arm(obs, i, target, Rd, grip):
 
 
 def _plan(obs):
-    """robot0's grasp yaw and the turn that brings the head to -y, chosen to keep the wrist near its reset yaw."""
+    """robot0's grasp yaw and its turn bringing the head to -y, with the wrist joint (joint 7) kept in its range.
+
+    With the gripper pointing down, turning the hand by +d in world yaw moves joint 7 by about -d (measured).
+    """
     a = _quat2mat(obs["hammer_quat"])[:, 2]  # handle axis, toward the head
     theta = np.arctan2(a[1], a[0])
     turn = _wrap(-np.pi / 2 - theta)
     yaw0 = _yaw(_quat2mat(obs["robot0_eef_quat"]))
+    q7 = float(obs["robot0_joint_pos"][6])
     options = []
     for psi in (theta, theta + np.pi):  # eef x along the handle: the fingers close across it
         d = _wrap(psi - yaw0)
-        options.append((max(abs(d), abs(d + turn)), yaw0 + d))
-    _, psi = min(options)
+        for t in (turn, turn - 2 * np.pi, turn + 2 * np.pi):
+            ends = (q7 - d, q7 - d - t)
+            if all(abs(q) < Q7_LIMIT for q in ends):
+                options.append((abs(d) + abs(t), yaw0 + d, t))
+    if not options:  # cannot happen with a 5.8 rad joint range; keep the shortest turn
+        options.append((0.0, yaw0 + _wrap(theta - yaw0), turn))
+    _, psi, turn = min(options)
     _s.update(psi=psi, turn=turn, done=0.0)
 
 
@@ -145,7 +155,7 @@ def get_action(obs):
 
     if PHASE == "lift":
         target = np.array([_s["g0"][0], _s["g0"][1], CARRY_Z])
-        if abs(target[2] - e0[2]) < 0.03:
+        if abs(target[2] - e0[2]) < 0.05:  # held off centre, the hand sags a few cm under the P-control
             PHASE = "carry"
         return np.concatenate([_arm(obs, 0, target, _down(psi), 1.0), hold1])
 
