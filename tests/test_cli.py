@@ -72,9 +72,23 @@ def test_inspect_of_an_unknown_env_names_the_closest_and_the_envs_command() -> N
 
 
 def test_inspect_refuses_an_unsupported_robot_naming_the_choices() -> None:
-    result = run("inspect", "Lift", "--robot", "Baxter")
+    result = run("inspect", "Lift", "--robot", "Fetch")
     assert result.exit_code == 2
-    assert "'Baxter' is not one of 'Panda', 'Sawyer'" in flat(result.stderr)
+    assert "'Fetch' is not one of 'Panda', 'Sawyer'" in flat(result.stderr)
+
+
+def test_inspect_refuses_a_bimanual_robot_in_a_single_arm_task_naming_the_robots_it_takes() -> None:
+    message = refused(run("inspect", "Lift", "--robot", "Baxter"))
+    assert message == ("error: Baxter is a bimanual robot, which robosuite puts only in the two-arm tasks; Lift takes "
+                       "one single-arm robot: Panda, Sawyer, IIWA, UR5e, Kinova3, Jaco")
+
+
+def test_test_refuses_a_configuration_the_task_does_not_take(tmp_path) -> None:
+    policy = tmp_path / "p.py"
+    policy.write_text("def reset():\n    pass\n\ndef get_action(obs):\n    return [0.0] * 14\n", encoding="utf-8")
+    message = refused(run("test", str(policy), "--env", "TwoArmLift", "--configuration", "single-robot"))
+    assert message == ("error: configuration 'single-robot' needs one bimanual robot (Baxter); Panda has one arm, so "
+                       "TwoArmLift takes two of it in 'opposed' (the default) or 'parallel'")
 
 
 def test_inspect_prints_the_observations_and_the_action_layout() -> None:
@@ -115,10 +129,11 @@ def test_source_errors_name_the_cli_command_as_the_next_step() -> None:
     assert "invalid regex '(unclosed'" in bad_regex and "search_robosuite_source" not in bad_regex
 
 
-def test_test_refuses_a_two_arm_env_before_any_simulation() -> None:
-    message = refused(run("test", str(IDLE), "--env", "TwoArmLift"))
-    assert message == ("error: TwoArmLift is a two-arm task, and the evaluation engine runs single-arm envs only for "
-                       "now. Run `roboscribe-mcp envs` and pick an env that is not two-arm.")
+def test_test_refuses_a_configuration_for_a_single_arm_env_before_any_simulation() -> None:
+    message = refused(run("test", str(IDLE), "--env", "Lift", "--configuration", "opposed"))
+    assert message == ("error: Lift is a single-arm task and takes no configuration (got 'opposed'); leave it out, or "
+                       "pick a two-arm task (TwoArm*) for 'opposed', 'parallel' or 'single-robot'. Run "
+                       "`roboscribe-mcp envs` for the two-arm tasks.")
 
 
 @pytest.mark.parametrize(("args", "expected"), [

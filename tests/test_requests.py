@@ -45,9 +45,9 @@ def test_env_config_resolves_the_name_and_takes_the_cards_horizon() -> None:
 
 def test_an_unsupported_robot_or_controller_is_a_config_error_naming_the_choices() -> None:
     with pytest.raises(ConfigError) as robot:
-        env_config("Lift", robot="Baxter")
-    assert str(robot.value) == ("unsupported robot 'Baxter'; use one of 'Panda', 'Sawyer', 'IIWA', 'UR5e', 'Kinova3' "
-                                "or 'Jaco'")
+        env_config("Lift", robot="Fetch")
+    assert str(robot.value) == ("unsupported robot 'Fetch'; use one of 'Panda', 'Sawyer', 'IIWA', 'UR5e', 'Kinova3', "
+                                "'Jaco' or 'Baxter'")
     with pytest.raises(ConfigError, match="unsupported controller 'OSC'; use one of 'OSC_POSE'"):
         env_config("Lift", controller="OSC")
     assert isinstance(robot.value.__cause__, ValidationError)
@@ -55,7 +55,9 @@ def test_an_unsupported_robot_or_controller_is_a_config_error_naming_the_choices
 
 def test_env_config_refuses_names_the_model_does_not_know() -> None:
     with pytest.raises(ValidationError):
-        EnvConfig(env="Lift", robot="Baxter")
+        EnvConfig(env="Lift", robot="Fetch")
+    with pytest.raises(ValidationError):
+        EnvConfig(env="TwoArmLift", configuration="sideways")
 
 
 def test_seeds_set_the_number_of_episodes() -> None:
@@ -80,11 +82,44 @@ def test_the_model_refuses_episodes_that_disagree_with_the_seeds() -> None:
         EvalRequest(config=EnvConfig(env="Lift"), seeds=[4], episodes=3)
 
 
-def test_a_two_arm_env_is_refused_with_the_next_step() -> None:
+def test_a_two_arm_env_takes_two_of_the_robot_opposed_by_default() -> None:
+    config = build_request("TwoArmLift").config
+    assert (config.configuration, config.robots) == ("opposed", ["Panda", "Panda"])
+    config = env_config("twoarmhandover", robot="Sawyer", configuration="parallel")
+    assert (config.configuration, config.robots) == ("parallel", ["Sawyer", "Sawyer"])
+
+
+def test_a_bimanual_robot_takes_the_single_robot_configuration() -> None:
+    config = env_config("TwoArmLift", robot="Baxter")
+    assert (config.configuration, config.robots) == ("single-robot", "Baxter")
+
+
+def test_a_single_arm_request_is_unchanged() -> None:
+    config = build_request("Lift", robot="UR5e").config
+    assert (config.configuration, config.robots) == (None, "UR5e")
+
+
+@pytest.mark.parametrize(("env", "robot", "configuration", "expected"), [
+    ("Lift", "Baxter", None, "Baxter is a bimanual robot, which robosuite puts only in the two-arm tasks; Lift takes "
+                             "one single-arm robot: Panda, Sawyer, IIWA, UR5e, Kinova3, Jaco"),
+    ("Lift", "Panda", "parallel", "Lift is a single-arm task and takes no configuration (got 'parallel'); leave it out, "
+                                  "or pick a two-arm task (TwoArm*) for 'opposed', 'parallel' or 'single-robot'. Call "
+                                  "list_envs for the two-arm tasks."),
+    ("TwoArmPegInHole", "Baxter", "opposed", "Baxter is one bimanual robot, so TwoArmPegInHole takes it only in "
+                                             "configuration 'single-robot', not 'opposed'; for 'opposed' use a "
+                                             "single-arm robot (Panda, Sawyer, IIWA, UR5e, Kinova3, Jaco), two of which "
+                                             "robosuite places"),
+    ("TwoArmHandover", "Jaco", "single-robot", "configuration 'single-robot' needs one bimanual robot (Baxter); Jaco has "
+                                               "one arm, so TwoArmHandover takes two of it in 'opposed' (the default) "
+                                               "or 'parallel'"),
+    ("TwoArmLift", "Panda", "sideways", "unsupported configuration 'sideways'; use one of 'opposed', 'parallel' or "
+                                        "'single-robot'"),
+])
+def test_a_robot_or_configuration_the_env_does_not_take_names_what_works(env: str, robot: str, configuration: str,
+                                                                         expected: str) -> None:
     with pytest.raises(ConfigError) as caught:
-        build_request("TwoArmLift")
-    assert caught.value.describe("mcp").endswith("single-arm envs only for now. Call list_envs and pick an env that "
-                                                 "is not two-arm.")
+        build_request(env, robot=robot, configuration=configuration)
+    assert caught.value.describe("mcp") == expected
 
 
 def test_the_episode_cap_is_the_callers_and_counts_seeds() -> None:

@@ -263,10 +263,13 @@ async def test_test_policy_with_an_unknown_env_runs_nothing(client: Client) -> N
     assert result.is_error and "did you mean 'Stack'?" in text_of(result)
 
 
-async def test_two_arm_envs_are_refused_before_any_simulation(client: Client) -> None:
-    result = await client.call_tool("test_policy", {"code": IDLE, "env": "TwoArmLift"})
+async def test_a_bimanual_robot_in_a_two_robot_configuration_is_refused_naming_what_works(client: Client) -> None:
+    result = await client.call_tool("test_policy", {"code": IDLE, "env": "TwoArmLift", "robot": "Baxter",
+                                                    "configuration": "parallel"})
     assert result.is_error
-    assert text_of(result).endswith("single-arm envs only for now. Call list_envs and pick an env that is not two-arm.")
+    assert text_of(result).endswith("Baxter is one bimanual robot, so TwoArmLift takes it only in configuration "
+                                    "'single-robot', not 'parallel'; for 'parallel' use a single-arm robot (Panda, "
+                                    "Sawyer, IIWA, UR5e, Kinova3, Jaco), two of which robosuite places")
 
 
 @pytest.mark.parametrize(("arguments", "expected"), [

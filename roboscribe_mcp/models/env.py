@@ -142,6 +142,19 @@ class RobotInfo(BaseModel):
     grippers: dict[str, str] = Field(description="arm -> gripper model class name")
 
 
+class ArmInfo(BaseModel):
+    """One arm of the scene: where its entries sit in the action and which observation keys are its own."""
+
+    name: str = Field(description="'robot0', 'robot1', or 'robot0 right arm' / 'robot0 left arm' for a bimanual robot")
+    robot: str
+    obs_prefix: str = Field(description="prefix of its observation keys: robot0_, robot1_, robot0_right_, robot0_left_")
+    action_indices: list[int] = Field(description="[first, last] index of its entries (arm, then its gripper if any)")
+    base_pos: list[float] = Field(description="world position of its robot's base")
+    base_yaw_deg: float = Field(description=(
+        "rotation of its arm's base frame about world z: its OSC position and rotation deltas are in that frame, so "
+        "a world-frame delta d is sent as Rz(-yaw) @ d"))
+
+
 class SourceSnippet(BaseModel):
     """The source of one env method, where the env defines it."""
 
@@ -171,6 +184,7 @@ class Introspection(BaseModel):
     robosuite_version: str
     mujoco_version: str
     robots: list[RobotInfo]
+    arms: list[ArmInfo] = Field(default_factory=list, description="two-arm scenes: each arm's action entries and obs prefix")
     observations: list[ObservationInfo]
     action: ActionInfo
     source: list[SourceSnippet] = Field(description="reward, _check_success and staged_rewards, where the env defines them")

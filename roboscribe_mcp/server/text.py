@@ -34,12 +34,20 @@ def detection(result: EnvDetection) -> str:
 
 def introspection(info: Introspection) -> str:
     lines = [
-        f"{info.env} with {info.robot} / {info.controller}, horizon {info.horizon}, {info.control_freq} Hz "
+        f"{info.env} with {info.robot}{' x2' if len(info.robots) > 1 else ''} / {info.controller}, horizon {info.horizon}, "
+        f"{info.control_freq} Hz "
         f"(robosuite {info.robosuite_version}, mujoco {info.mujoco_version}).",
         f"Action ({info.action.dim} values):",
     ]
     for c in info.action.components:
         lines.append(f"  [{c.index}] {c.name} in [{c.low:g}, {c.high:g}]: {c.meaning}")
+    if info.arms:
+        lines.append(f"Arms ({info.configuration} configuration): get_action returns every arm's entries in one vector, "
+                     "in this order:")
+        for arm in info.arms:
+            first, last = arm.action_indices
+            lines.append(f"  {arm.name} ({arm.robot}): action [{first}..{last}], observations {arm.obs_prefix}*, base at "
+                         f"{arm.base_pos} turned {arm.base_yaw_deg:g} deg about world z (its deltas are in that frame)")
     lines.append("Observations (after reset with seed 0):")
     for o in info.observations:
         shape = "scalar" if o.scalar else "x".join(map(str, o.shape))

@@ -23,6 +23,7 @@ from roboscribe_mcp.models.common import DEFAULT_CONTROLLER, DEFAULT_ROBOT, EnvC
 from roboscribe_mcp.models.env import (
     ActionComponent,
     ActionInfo,
+    ArmInfo,
     EnvCard,
     Introspection,
     ObservationInfo,
@@ -170,6 +171,7 @@ def _collect(cfg: EnvConfig, two_arm: bool) -> dict[str, Any]:
             "robosuite_version": robosuite.__version__,
             "mujoco_version": mujoco.__version__,
             "robots": [_robot_info(r) for r in env.robots],
+            "arms": _arms(env),
             "observations": [_obs_info(key, value) for key, value in obs.items()],
             "action": _action_info(env),
             "source": _sources(env),
@@ -206,6 +208,25 @@ def _scene_value(item, value) -> dict[str, Any]:
 def _robot_info(robot) -> dict[str, Any]:
     grippers = {arm: type(g).__name__ for arm, g in robot.gripper.items()}
     return RobotInfo(name=robot.name, arms=list(robot.arms), grippers=grippers).model_dump()
+
+
+def _arms(env) -> list[dict[str, Any]]:
+    """Each arm of a two-arm scene (none for one arm): its action entries, obs prefix and base frame."""
+    from roboscribe_mcp.sim.worker.robot_signals import arm_slots
+
+    slots = arm_slots(env)
+    if len(slots) < 2:
+        return []
+    out = []
+    for slot in slots:
+        robot = env.robots[int(slot.prefix[len("robot")])]
+        arm = slot.prefix.rstrip("_").split("_")[-1] if len(robot.arms) > 1 else robot.arms[0]
+        pos, rot = robot.composite_controller.get_controller_base_pose(arm)
+        indices = [i for _, a, b in slot.parts for i in range(a, b)]
+        out.append(ArmInfo(name=slot.label, robot=slot.robot, obs_prefix=slot.prefix,
+                           action_indices=[min(indices), max(indices)], base_pos=np.round(pos, 4).tolist(),
+                           base_yaw_deg=round(float(np.degrees(np.arctan2(rot[1, 0], rot[0, 0]))), 2)).model_dump())
+    return out
 
 
 def _frame_note(cc, part: str, frame: str) -> str:
@@ -282,6 +303,9 @@ def _action_info(env) -> dict[str, Any]:
                 joints = list(getattr(cc.part_controllers[part], "joint_names", []))
                 entries = _arm_components(cc, part, config, joints)[: end - start]
                 entries += [(f"{part}{i}", "command") for i in range(len(entries), end - start)]
+            if len(robot.arms) > 1:
+                # a bimanual robot: name each entry by its arm too (right_dx, left_gripper)
+                entries = [(part if part in cc.grippers else f"{part}_{short}", meaning) for short, meaning in entries]
             for i, (short, meaning) in enumerate(entries):
                 index = offset + start + i
                 components.append(ActionComponent(

@@ -371,12 +371,129 @@ def _tool_hang_probes() -> tuple[Probe, ...]:
     )
 
 
+def _arm_gripper(env, k: int):
+    """Gripper k of a two-arm scene as TwoArmEnv numbers them: robot k's, or a bimanual robot's right (0) / left (1)."""
+    if env.env_configuration == "single-robot":
+        return env.robots[0].gripper["right" if k == 0 else "left"]
+    return env.robots[k].gripper["right"]
+
+
+def _arm_grasping(k: int, geoms: Callable[[object], object], key: str) -> Callable[[object], float]:
+    """1.0 when both finger pads of arm k's gripper touch `geoms` (an object or a list of geom names)."""
+
+    def build(env):
+        g = _arm_gripper(env, k)
+        target = geoms(env)
+        names = target.contact_geoms if hasattr(target, "contact_geoms") else target
+        return (_geom_ids(env, names), _geom_ids(env, g.important_geoms["left_fingerpad"]),
+                _geom_ids(env, g.important_geoms["right_fingerpad"]))
+
+    def compute(env) -> float:
+        target, left, right = _cached(env, key, build)
+        touching = _touching(env, target)
+        return float(not touching.isdisjoint(left) and not touching.isdisjoint(right))
+
+    return compute
+
+
+def _arm_touching(k: int, geoms: Callable[[object], object], key: str) -> Callable[[object], float]:
+    """1.0 when any geom of arm k's gripper touches the object."""
+
+    def build(env):
+        return _geom_ids(env, geoms(env).contact_geoms), _geom_ids(env, _arm_gripper(env, k).contact_geoms)
+
+    def compute(env) -> float:
+        target, gripper = _cached(env, key, build)
+        return float(not _touching(env, target).isdisjoint(gripper))
+
+    return compute
+
+
+def _arm_eef_to(k: int, point: Callable[[object], np.ndarray]) -> Callable[[object], float]:
+    """Distance from arm k's grip site to a point of the scene."""
+
+    def compute(env) -> float:
+        site = env.robots[0].eef_site_id["right" if k == 0 else "left"] if env.env_configuration == "single-robot" \
+            else env.robots[k].eef_site_id["right"]
+        return float(np.linalg.norm(env.sim.data.site_xpos[site] - point(env)))
+
+    return compute
+
+
 def _two_arm_lift_probes() -> tuple[Probe, ...]:
     def pot_height(env) -> float:
         s = env.sim.data.site_xpos
         return float(s[env.pot_center_id][2] - env.pot.top_offset[2] - s[env.table_top_id][2])
 
-    return (Probe("pot_bottom_height", "m", "pot bottom above the table surface; success needs > 0.10", pot_height),)
+    def tilt(env) -> float:
+        # the angle between the pot's up axis and world up; the shaped reward is zero beyond 30 deg
+        z = env.sim.data.body_xmat[env.pot_body_id].reshape(3, 3)[:, 2]
+        return float(np.degrees(np.arccos(np.clip(z[2], -1.0, 1.0))))
+
+    def handle(k: int) -> Callable[[object], np.ndarray]:
+        return lambda env: np.array(env.sim.data.site_xpos[env.handle0_site_id if k == 0 else env.handle1_site_id])
+
+    return (
+        Probe("pot_bottom_height", "m", "pot bottom above the table surface; success needs > 0.10", pot_height),
+        Probe("pot_tilt", "deg", "angle between the pot's up axis and world up (the shaped reward is 0 beyond 30)", tilt),
+        Probe("gripper0_to_handle0", "m", "arm 0's grip site to handle0 (its handle)", _arm_eef_to(0, handle(0))),
+        Probe("gripper1_to_handle1", "m", "arm 1's grip site to handle1 (its handle)", _arm_eef_to(1, handle(1))),
+        Probe("handle0_grasped", "bool", "1 when both of arm 0's finger pads touch handle0",
+              _arm_grasping(0, lambda e: e.pot.handle0_geoms, "grasp_handle0")),
+        Probe("handle1_grasped", "bool", "1 when both of arm 1's finger pads touch handle1",
+              _arm_grasping(1, lambda e: e.pot.handle1_geoms, "grasp_handle1")),
+    )
+
+
+def _two_arm_handover_probes() -> tuple[Probe, ...]:
+    def height(env) -> float:
+        _, _, hammer, table = env._get_task_info()
+        return float(hammer - table)
+
+    def handle(env) -> np.ndarray:
+        return np.array(env.sim.data.geom_xpos[env.hammer_handle_geom_id])
+
+    return (
+        Probe("hammer_height", "m", "hammer height above the table as _check_success measures it (tilt included); "
+                                    "success needs > 0.10", height),
+        Probe("gripper0_to_handle", "m", "arm 0's grip site to the handle's middle", _arm_eef_to(0, handle)),
+        Probe("gripper1_to_handle", "m", "arm 1's grip site to the handle's middle", _arm_eef_to(1, handle)),
+        Probe("arm0_touches_hammer", "bool", "1 while any part of arm 0's gripper touches the hammer (must be 0 for success)",
+              _arm_touching(0, lambda e: e.hammer, "touch0_hammer")),
+        Probe("arm0_grasps_hammer", "bool", "1 when both of arm 0's finger pads touch the hammer",
+              _arm_grasping(0, lambda e: e.hammer, "grasp0_hammer")),
+        Probe("arm1_grasps_handle", "bool", "1 when both of arm 1's finger pads touch the handle (needed for success)",
+              _arm_grasping(1, lambda e: e.hammer.handle_geoms, "grasp1_handle")),
+    )
+
+
+def _two_arm_peg_probes() -> tuple[Probe, ...]:
+    # The peg is fixed to arm 0's hand and the hole to arm 1's: what matters is how they meet.
+    def part(i: int) -> Callable[[object], float]:
+        return lambda env: float(env._compute_orientation()[i])
+
+    return (
+        Probe("peg_t", "m", "peg position along its axis relative to the hole's centre; success needs -0.12 to 0.14", part(0)),
+        Probe("peg_d", "m", "distance from the hole's centre to the peg's axis; success needs < 0.06", part(1)),
+        Probe("peg_cos", "", "|cos| of the angle between the peg's axis and the hole's normal; success needs > 0.95", part(2)),
+    )
+
+
+def _two_arm_transport_probes() -> tuple[Probe, ...]:
+    def flag(name: str) -> Callable[[object], float]:
+        return lambda env: float(getattr(env.transport, name))
+
+    def body(attr: str) -> Callable[[object], np.ndarray]:
+        return lambda env: np.array(getattr(env.transport, f"{attr}_pos"))
+
+    return (
+        Probe("payload_in_target_bin", "bool", "1 when the payload touches the target bin's base (half of success)",
+              flag("payload_in_target_bin")),
+        Probe("trash_in_trash_bin", "bool", "1 when the trash touches the trash bin's base (the other half)",
+              flag("trash_in_trash_bin")),
+        Probe("gripper0_to_payload", "m", "arm 0's grip site to the payload", _arm_eef_to(0, body("payload"))),
+        Probe("gripper1_to_trash", "m", "arm 1's grip site to the trash", _arm_eef_to(1, body("trash"))),
+    )
 
 
 PROBES: dict[str, tuple[Probe, ...]] = {
@@ -394,6 +511,9 @@ PROBES: dict[str, tuple[Probe, ...]] = {
     "Wipe": _wipe_probes(),
     "ToolHang": _tool_hang_probes(),
     "TwoArmLift": _two_arm_lift_probes(),
+    "TwoArmHandover": _two_arm_handover_probes(),
+    "TwoArmPegInHole": _two_arm_peg_probes(),
+    "TwoArmTransport": _two_arm_transport_probes(),
 }
 
 
