@@ -28,7 +28,8 @@ def engine(tmp_path_factory):
 def test_every_env_with_a_card_and_a_reference_policy_is_covered():
     stems = {p.stem for p in FILES}
     for required in ("lift", "stack", "pick_place_can", "pick_place_milk", "pick_place_bread", "pick_place_cereal",
-                     "nut_assembly_square", "nut_assembly_round", "nut_assembly", "door", "wipe"):
+                     "nut_assembly_square", "nut_assembly_round", "nut_assembly", "door", "wipe", "two_arm_lift",
+                     "two_arm_handover"):
         assert required in stems
 
 
@@ -41,7 +42,7 @@ def test_shipped_policy_states_its_measured_success_and_succeeds_on_fixed_seeds(
         assert "Measured:" in (ast.get_docstring(ast.parse(path.read_text(encoding="utf-8"))) or "")
     seeds = SEEDS if path.parent.name == "policies" else SEEDS[:1]
     cfg = EnvConfig(env=card.name, robot=str(consts.get("ROBOT", "Panda")), controller=str(consts.get("CONTROLLER", "OSC_POSE")),
-                    horizon=int(consts.get("HORIZON", card.default_horizon)))
+                    horizon=int(consts.get("HORIZON", card.default_horizon)), configuration=consts.get("CONFIGURATION"))
     report = engine.evaluate(load_policy_file(path), EvalRequest(config=cfg, seeds=seeds, episodes=len(seeds)))
     assert report.succeeded == len(seeds), report.diagnosis
     if "EXTRA_OBS" in consts:  # a literal list; templates may build theirs from named tunables

@@ -95,7 +95,7 @@ def _needs_lines(name: str, report: EvalReport, code: str) -> list[str]:
             "in your own robosuite loop, add them to every observation:",
             f"#   {load}",
             "#   from roboscribe_mcp import with_scene_facts",
-            f"#   env = with_scene_facts(robosuite.make({cfg.env!r}, robots={cfg.robot!r}, ...), {module})",
+            f"#   env = with_scene_facts(robosuite.make({cfg.env!r}, robots={cfg.robots!r}, ...), {module})",
         ]
     return lines
 
@@ -109,7 +109,9 @@ def submission_header(name: str, task: str, report: EvalReport, written_at: date
     lines = [
         f"# roboscribe-mcp submitted policy {name!r}",
         f"# Task: {' '.join(task.split())}",
-        f"# Env: {cfg.env}; robot: {cfg.robot}; controller: {cfg.controller} arm in robosuite's BASIC composite; "
+        f"# Env: {cfg.env}; robot: {cfg.robot}"
+        + (f" (robots={cfg.robots!r}, env_configuration={cfg.configuration!r})" if cfg.configuration else "")
+        + f"; controller: {cfg.controller} arm in robosuite's BASIC composite; "
         f"horizon {cfg.horizon}; control_freq {cfg.control_freq} Hz",
         f"# Measured success: {report.succeeded}/{report.requested} = {report.success_rate:.0%} "
         f"(95% Wilson interval {report.wilson_low:.0%}-{report.wilson_high:.0%}) on seeds {_seed_text(report.seeds)}",

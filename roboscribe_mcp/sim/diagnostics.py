@@ -221,6 +221,14 @@ def _progress_note(trace: Trace, spec: TraceObject, start: int) -> str:
     return "; ".join(parts)
 
 
+def _nearest_hand_gaps(trace: Trace, positions: np.ndarray, spec) -> np.ndarray:
+    """grasp_gaps of the nearer hand at each step: a two-arm trace has a second end effector (eef1_pos)."""
+    gaps = grasp_gaps(trace.eef_pos, positions, spec)
+    if trace.eef1_pos is not None:
+        gaps = np.minimum(gaps, grasp_gaps(trace.eef1_pos, positions, spec))
+    return gaps
+
+
 def _eef_stall_note(trace: Trace, start: int) -> str:
     eef = trace.eef_pos
     if eef.shape[0] <= start:
@@ -338,7 +346,7 @@ def _classify_trace(trace: Trace, horizon: int, card: EnvCard | None) -> tuple[s
     name = spec.name
     positions = trace.objects[name]
     focus = _Focus(spec=spec, about=f"{name} ({why})" if why else name, positions=positions,
-                   gaps=grasp_gaps(trace.eef_pos, positions, spec),
+                   gaps=_nearest_hand_gaps(trace, positions, spec),
                    held=trace.probes.get(spec.grasped_probe) if spec.grasped_probe else None)
     gaps, held = focus.gaps, focus.held
     closest = since + int(np.argmin(gaps[since:]))
