@@ -44,7 +44,8 @@ def main() -> None:
             if "ENV" not in consts:
                 continue
             cfg = EnvConfig(env=str(consts["ENV"]), robot=str(consts.get("ROBOT", "Panda")),
-                            controller=str(consts.get("CONTROLLER", "OSC_POSE")), horizon=int(consts.get("HORIZON", 500)))
+                            controller=str(consts.get("CONTROLLER", "OSC_POSE")), horizon=int(consts.get("HORIZON", 500)),
+                            configuration=consts.get("CONFIGURATION"))
             request = EvalRequest(config=cfg, episodes=args.seeds, seed_start=args.seed_start)
             started = time.perf_counter()
             report = engine.evaluate(load_policy_file(path), request)
