@@ -96,3 +96,20 @@ def test_a_bimanual_robot_runs_and_both_of_its_hands_are_traced(engine) -> None:
     right, left = (np.array(c.values[0]) for c in trace.columns)
     # Baxter's two hands start on either side of the pot, apart in world y
     assert abs(right[1] - left[1]) > 0.2
+
+
+@pytest.mark.slow
+def test_inspect_describes_both_arms_action_entries_prefixes_and_base_frames(tmp_path, monkeypatch) -> None:
+    from roboscribe_mcp.server import text
+    from roboscribe_mcp.sim.introspect import introspect
+
+    monkeypatch.setenv("ROBOSCRIBE_CACHE_DIR", str(tmp_path))
+    info = introspect("TwoArmLift")
+    assert info.configuration == "opposed" and len(info.robots) == 2
+    assert [(a.name, a.obs_prefix, a.action_indices, a.base_yaw_deg) for a in info.arms] == [
+        ("robot0", "robot0_", [0, 6], 90.0), ("robot1", "robot1_", [7, 13], -90.0)]
+    assert [c.name for c in info.action.components][6:8] == ["robot0_gripper", "robot1_dx"]
+    assert "robot1 (Panda): action [7..13], observations robot1_*" in text.introspection(info)
+    baxter = introspect("TwoArmLift", robot="Baxter")
+    assert [a.obs_prefix for a in baxter.arms] == ["robot0_right_", "robot0_left_"]
+    assert [c.name for c in baxter.action.components][12:] == ["right_gripper", "left_gripper"]

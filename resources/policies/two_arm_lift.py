@@ -1,6 +1,8 @@
 """Reference policy: TwoArmLift (two Pandas, configuration 'opposed', OSC_POSE, control_freq 20, horizon 400).
 
-Measured: see the header update below (filled in from `roboscribe-mcp test`).
+Measured: 50/50 seeds 0-49 succeeded (100%, Wilson 95% CI 93-100%) through `roboscribe-mcp test --env TwoArmLift
+-n 50`, mean 92 steps to success (83-106), 4624 steps in 398 s on 2 workers on this shared 2-core machine under load
+(load average 5-6), 2026-12-19, robosuite 1.5.2, mujoco 3.9.0.
 
 Phases: reach -> descend -> grasp -> lift -> hold.
 Strategy: each arm takes its own handle (robot0 handle0, robot1 handle1). Targets are worked out in world
