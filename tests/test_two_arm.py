@@ -113,3 +113,21 @@ def test_inspect_describes_both_arms_action_entries_prefixes_and_base_frames(tmp
     baxter = introspect("TwoArmLift", robot="Baxter")
     assert [a.obs_prefix for a in baxter.arms] == ["robot0_right_", "robot0_left_"]
     assert [c.name for c in baxter.action.components][12:] == ["right_gripper", "left_gripper"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("env", TWO_ARM_ENVS)
+def test_two_arm_card_keys_exist_live_and_probes_are_finite_for_a_pair_and_for_baxter(env: str) -> None:
+    from roboscribe_mcp.sim.worker.envs import make_env, reset_with_seed
+
+    for robot in ("Panda", "Baxter"):
+        made = make_env(env_config(env, robot=robot))
+        try:
+            obs = reset_with_seed(made, 0)
+            if robot == "Panda":
+                for spec in get_card(env).obs_keys:
+                    assert list(np.shape(obs[spec.key])) == spec.shape, spec.key
+            for probe in scene.probes(env):
+                assert np.isfinite(probe.compute(made)), (robot, probe.name)
+        finally:
+            made.close()
