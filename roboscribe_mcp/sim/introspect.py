@@ -65,7 +65,8 @@ def introspect(
     # Validated here (UnknownEnv, ConfigError), so a typo costs no simulation.
     cfg = env_config(env, robot, controller, horizon, control_freq, configuration)
     card = get_card(cfg.env)
-    path = cache_dir() / "introspect" / f"{cfg.env}-{cfg.robot}-{cfg.configuration or 'one'}-{cfg.controller}-{cache_key(cfg, card)}.json"
+    layout = f"{cfg.configuration}-" if cfg.configuration else ""
+    path = cache_dir() / "introspect" / f"{cfg.env}-{cfg.robot}-{cfg.controller}-{layout}{cache_key(cfg, card)}.json"
     if path.is_file():
         try:
             return Introspection.model_validate_json(path.read_text(encoding="utf-8"))
