@@ -146,6 +146,14 @@ def _print_introspection(info) -> None:
     for c in action.get("components", []):
         table.add_row(str(c["index"]), c["name"], f"[{c['low']:g}, {c['high']:g}]", c["meaning"][:90])
     out.print(table)
+    arms = data.get("arms") or []
+    if arms:
+        table = Table(f"arm ({data.get('configuration')})", "robot", "action", "obs prefix", "base", "base yaw")
+        for a in arms:
+            first, last = a["action_indices"]
+            table.add_row(a["name"], a["robot"], f"{first}-{last}", a["obs_prefix"], json.dumps(a["base_pos"]),
+                          f"{a['base_yaw_deg']:g} deg")
+        out.print(table)
     facts = data.get("scene_facts") or []
     if facts:
         table = Table("scene fact (EXTRA_OBS)", "unit", "value at seed 0", "meaning")
