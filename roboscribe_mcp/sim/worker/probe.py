@@ -9,11 +9,15 @@ from roboscribe_mcp.models.trace import JointLimit, ProbeResult, ProbeStep
 from roboscribe_mcp.sim.worker import robot_signals
 from roboscribe_mcp.sim.worker.episode import Ending, Episode
 
-# A probe returns these observations unless asked for others.
-PROBE_DEFAULT_FIELDS = ("robot0_eef_pos", "robot0_gripper_qpos")
 PROBE_CONTACTS_KEPT = 8
 # A probe's reply holds at most this many numbers.
 MAX_PROBE_VALUES = 50_000
+
+
+def default_fields(episode: Episode) -> list[str]:
+    """The eef position and finger joints of every arm (robot0_, robot1_ or robot0_right_, robot0_left_)."""
+    keys = [a.prefix + k for a in episode.arms for k in ("eef_pos", "gripper_qpos")]
+    return [k for k in keys if k in episode.obs]
 
 
 class ScriptedActions:
@@ -49,7 +53,7 @@ def probe_refusal(episode: Episode, actions: np.ndarray | None, fields: list[str
         layout = f" ({robot_signals.action_layout(episode.arms)})" if len(episode.arms) > 1 else ""
         return (f"actions must be a list of steps, each {adim} values for {cfg.robot} with {cfg.controller}{layout}; got "
                 f"an array of shape {shape}")
-    keys = fields or [k for k in PROBE_DEFAULT_FIELDS if k in obs]
+    keys = fields or default_fields(episode)
     n = len(episode.tables.joint_names)
     per_step = sum(int(np.size(obs[k])) for k in keys) + 1 + n + adim + 2 * PROBE_CONTACTS_KEPT + (6 * n if jacobian else 0)
     total = per_step * (cfg.horizon + 1)

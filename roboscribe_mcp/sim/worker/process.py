@@ -25,7 +25,7 @@ from roboscribe_mcp.sim.worker import recording, robot_signals
 from roboscribe_mcp.sim.sandbox.handle import PolicyFailed, Sandbox, SandboxDied, SandboxLimits, SandboxTimeout, level_from_report
 from roboscribe_mcp.sim.worker.episode import (Ending, Episode, EpisodeOver, EpisodeRun, EpisodeTask, ProgressFn,
                                                ending_fields, policy_ending, trace_object_keys)
-from roboscribe_mcp.sim.worker.probe import (PROBE_DEFAULT_FIELDS, ScriptedActions, ended_text, probe_refusal,
+from roboscribe_mcp.sim.worker.probe import (ScriptedActions, default_fields, ended_text, probe_refusal,
                                              probe_result, probe_step)
 from roboscribe_mcp.sim.worker.render import MOVING_CAMERAS, aim, close_env, release_renderer
 
@@ -186,7 +186,7 @@ class Worker:
             refused = probe_refusal(episode, actions, fields, jacobian, cfg)
             if refused:
                 return {"refused": refused}
-            keys = fields or [k for k in PROBE_DEFAULT_FIELDS if k in episode.obs]
+            keys = fields or default_fields(episode)
             steps: list[ProbeStep] = []
 
             def observe(t: int, obs: dict) -> None:
