@@ -1,6 +1,8 @@
 """Reference policy: TwoArmHandover (two Pandas, configuration 'opposed', OSC_POSE, control_freq 20, horizon 500).
 
-Measured: see the header update below (filled in from `roboscribe-mcp test`).
+Measured: 50/50 seeds 0-49 succeeded (100%, Wilson 95% CI 93-100%) through `roboscribe-mcp test --env
+TwoArmHandover -n 50`, mean 188 steps to success (161-279), 9387 steps in 786 s on 2 workers on this shared 2-core
+machine under load, 2026-12-19, robosuite 1.5.2, mujoco 3.9.0.
 
 Phases: reach -> descend -> grasp -> lift -> carry -> approach -> insert -> handoff -> release -> retreat.
 Strategy: robot0 (the -y side) grasps the hammer's handle top-down, 3.5 cm from its middle toward the head,
