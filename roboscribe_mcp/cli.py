@@ -150,8 +150,7 @@ def _print_introspection(info) -> None:
     if arms:
         table = Table(f"arm ({data.get('configuration')})", "robot", "action", "obs prefix", "base", "base yaw")
         for a in arms:
-            first, last = a["action_indices"]
-            table.add_row(a["name"], a["robot"], f"{first}-{last}", a["obs_prefix"], json.dumps(a["base_pos"]),
+            table.add_row(a["name"], a["robot"], a["action_layout"], a["obs_prefix"], json.dumps(a["base_pos"]),
                           f"{a['base_yaw_deg']:g} deg")
         out.print(table)
     facts = data.get("scene_facts") or []

@@ -107,11 +107,12 @@ def test_inspect_describes_both_arms_action_entries_prefixes_and_base_frames(tmp
     info = introspect("TwoArmLift")
     assert info.configuration == "opposed" and len(info.robots) == 2
     assert [(a.name, a.obs_prefix, a.action_indices, a.base_yaw_deg) for a in info.arms] == [
-        ("robot0", "robot0_", [0, 6], 90.0), ("robot1", "robot1_", [7, 13], -90.0)]
+        ("robot0", "robot0_", list(range(7)), 90.0), ("robot1", "robot1_", list(range(7, 14)), -90.0)]
     assert [c.name for c in info.action.components][6:8] == ["robot0_gripper", "robot1_dx"]
-    assert "robot1 (Panda): action [7..13], observations robot1_*" in text.introspection(info)
+    assert "robot1 (Panda): action 7-12 arm, 13 gripper, observations robot1_*" in text.introspection(info)
     baxter = introspect("TwoArmLift", robot="Baxter")
-    assert [a.obs_prefix for a in baxter.arms] == ["robot0_right_", "robot0_left_"]
+    assert [(a.obs_prefix, a.action_layout) for a in baxter.arms] == [("robot0_right_", "0-5 arm, 12 gripper"),
+                                                                      ("robot0_left_", "6-11 arm, 13 gripper")]
     assert [c.name for c in baxter.action.components][12:] == ["right_gripper", "left_gripper"]
 
 

@@ -148,7 +148,8 @@ class ArmInfo(BaseModel):
     name: str = Field(description="'robot0', 'robot1', or 'robot0 right arm' / 'robot0 left arm' for a bimanual robot")
     robot: str
     obs_prefix: str = Field(description="prefix of its observation keys: robot0_, robot1_, robot0_right_, robot0_left_")
-    action_indices: list[int] = Field(description="[first, last] index of its entries (arm, then its gripper if any)")
+    action_indices: list[int] = Field(description="every index of its entries in the action, in order")
+    action_layout: str = Field(description="its entries as spans, e.g. '0-5 arm, 6 gripper' (Baxter: '0-5 arm, 12 gripper')")
     base_pos: list[float] = Field(description="world position of its robot's base")
     base_yaw_deg: float = Field(description=(
         "rotation of its arm's base frame about world z: its OSC position and rotation deltas are in that frame, so "

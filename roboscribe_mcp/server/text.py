@@ -45,8 +45,7 @@ def introspection(info: Introspection) -> str:
         lines.append(f"Arms ({info.configuration} configuration): get_action returns every arm's entries in one vector, "
                      "in this order:")
         for arm in info.arms:
-            first, last = arm.action_indices
-            lines.append(f"  {arm.name} ({arm.robot}): action [{first}..{last}], observations {arm.obs_prefix}*, base at "
+            lines.append(f"  {arm.name} ({arm.robot}): action {arm.action_layout}, observations {arm.obs_prefix}*, base at "
                          f"{arm.base_pos} turned {arm.base_yaw_deg:g} deg about world z (its deltas are in that frame)")
     lines.append("Observations (after reset with seed 0):")
     for o in info.observations:

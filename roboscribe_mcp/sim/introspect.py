@@ -40,7 +40,7 @@ from roboscribe_mcp.sim.runs import write_atomic
 from roboscribe_mcp.sim.sandbox.handle import SandboxLimits
 
 # Bump when the Introspection model or what the child collects changes, so old cache files are ignored.
-CACHE_FORMAT = 2
+CACHE_FORMAT = 3
 WORKER_TIMEOUT_S = 300.0
 SAMPLE_LEN = 8
 SOURCE_METHODS = ("reward", "_check_success", "staged_rewards")
@@ -213,7 +213,7 @@ def _robot_info(robot) -> dict[str, Any]:
 
 def _arms(env) -> list[dict[str, Any]]:
     """Each arm of a two-arm scene (none for one arm): its action entries, obs prefix and base frame."""
-    from roboscribe_mcp.sim.worker.robot_signals import arm_slots
+    from roboscribe_mcp.sim.worker.robot_signals import arm_slots, slot_layout
 
     slots = arm_slots(env)
     if len(slots) < 2:
@@ -223,9 +223,9 @@ def _arms(env) -> list[dict[str, Any]]:
         robot = env.robots[int(slot.prefix[len("robot")])]
         arm = slot.prefix.rstrip("_").split("_")[-1] if len(robot.arms) > 1 else robot.arms[0]
         pos, rot = robot.composite_controller.get_controller_base_pose(arm)
-        indices = [i for _, a, b in slot.parts for i in range(a, b)]
-        out.append(ArmInfo(name=slot.label, robot=slot.robot, obs_prefix=slot.prefix,
-                           action_indices=[min(indices), max(indices)], base_pos=np.round(pos, 4).tolist(),
+        indices = sorted(i for _, a, b in slot.parts for i in range(a, b))
+        out.append(ArmInfo(name=slot.label, robot=slot.robot, obs_prefix=slot.prefix, action_indices=indices,
+                           action_layout=slot_layout(slot), base_pos=np.round(pos, 4).tolist(),
                            base_yaw_deg=round(float(np.degrees(np.arctan2(rot[1, 0], rot[0, 0]))), 2)).model_dump())
     return out
 

@@ -80,17 +80,18 @@ def arm_slots(env) -> list[ArmSlot]:
     return slots
 
 
+def slot_layout(slot: ArmSlot) -> str:
+    """One arm's entries of the action, e.g. '0-5 arm, 6 gripper' (a bimanual robot's grippers come after both arms)."""
+    spans = []
+    for part, a, b in sorted(slot.parts, key=lambda p: p[1]):
+        where = str(a) if b - a == 1 else f"{a}-{b - 1}"
+        spans.append(f"{where} {'gripper' if part.endswith('gripper') else 'arm'}")
+    return ", ".join(spans)
+
+
 def action_layout(slots: list[ArmSlot]) -> str:
     """The concatenated action entry by entry, e.g. 'robot0 (Panda): 0-5 arm, 6 gripper; robot1 (Panda): 7-12 arm, 13 gripper'."""
-
-    def span(a: int, b: int) -> str:
-        return str(a) if b - a == 1 else f"{a}-{b - 1}"
-
-    def name(part: str) -> str:
-        return "gripper" if part.endswith("gripper") else "arm"
-
-    return "; ".join(f"{s.label} ({s.robot}): " + ", ".join(f"{span(a, b)} {name(p)}" for p, a, b in sorted(s.parts, key=lambda x: x[1]))
-                     for s in slots)
+    return "; ".join(f"{s.label} ({s.robot}): {slot_layout(s)}" for s in slots)
 
 
 def build_tables(env) -> RobotTables:
