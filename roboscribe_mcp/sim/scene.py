@@ -426,7 +426,7 @@ def _two_arm_lift_probes() -> tuple[Probe, ...]:
         return float(s[env.pot_center_id][2] - env.pot.top_offset[2] - s[env.table_top_id][2])
 
     def tilt(env) -> float:
-        # the angle between the pot's up axis and world up; the shaped reward is zero beyond 30 deg
+        # robosuite pays the lifting reward only while this stays within 30 deg
         z = env.sim.data.body_xmat[env.pot_body_id].reshape(3, 3)[:, 2]
         return float(np.degrees(np.arccos(np.clip(z[2], -1.0, 1.0))))
 
@@ -435,7 +435,7 @@ def _two_arm_lift_probes() -> tuple[Probe, ...]:
 
     return (
         Probe("pot_bottom_height", "m", "pot bottom above the table surface; success needs > 0.10", pot_height),
-        Probe("pot_tilt", "deg", "angle between the pot's up axis and world up (the shaped reward is 0 beyond 30)", tilt),
+        Probe("pot_tilt", "deg", "angle between the pot's up axis and world up (the lifting reward is 0 beyond 30)", tilt),
         Probe("gripper0_to_handle0", "m", "arm 0's grip site to handle0 (its handle)", _arm_eef_to(0, handle(0))),
         Probe("gripper1_to_handle1", "m", "arm 1's grip site to handle1 (its handle)", _arm_eef_to(1, handle(1))),
         Probe("handle0_grasped", "bool", "1 when both of arm 0's finger pads touch handle0",
