@@ -261,35 +261,22 @@ def _outside_uid() -> int | None:
     return int(outside) + os.getuid() - int(inside)
 
 
-def process_cap(initial_user_ns: str) -> dict:
-    """The cap on this sandbox's processes that the kernel enforces, read back from the kernel's own state."""
+def process_cap(initial_user_ns: str, cgroup: str | None) -> dict:
+    """The cap on this sandbox's processes that the kernel enforces, read back from the kernel's own state.
+
+    The trusted side found and made the pids cgroup (`cgroup`); here it is only verified: this process is in it,
+    and its pids.max is a number.
+    """
     caps = {}
-    try:
-        with open("/proc/self/cgroup", encoding="utf-8") as handle:
-            own = [line.rstrip("\n").split(":", 2) for line in handle]
-        with open("/proc/self/mountinfo", encoding="utf-8") as handle:
-            mounts = [line.split() for line in handle]
-    except OSError:
-        own, mounts = [], []
-    for fields in mounts:
-        fstype, options = fields[fields.index("-") + 1], fields[-1].split(",")
-        if fstype == "cgroup" and "pids" in options:
-            path = next((p for _, ctl, p in own if "pids" in ctl.split(",")), None)
-        elif fstype == "cgroup2":
-            path = next((p for hid, ctl, p in own if hid == "0" and not ctl), None)
-        else:
-            continue
-        if path in (None, "/"):
-            continue
-        root = fields[3]
-        if root != "/" and path.startswith(root + "/"):
-            path = path[len(root):]
+    if cgroup:
         try:
-            with open(os.path.join(fields[4], path.lstrip("/"), "pids.max"), encoding="utf-8") as handle:
+            with open(os.path.join(cgroup, "cgroup.procs"), encoding="utf-8") as handle:
+                members = handle.read().split()
+            with open(os.path.join(cgroup, "pids.max"), encoding="utf-8") as handle:
                 value = handle.read().strip()
         except OSError:
-            continue
-        if value.isdigit():
+            members, value = [], ""
+        if str(os.getpid()) in members and value.isdigit():
             caps["pids-cgroup"] = int(value)
     # RLIMIT_NPROC binds only a uid other than the initial root, and counts only this sandbox's processes
     # when it is applied inside the sandbox's own user namespace.
@@ -553,7 +540,7 @@ def main() -> None:
     if "pid" in namespaces:
         become_pid_one()
     os.chdir(config["workdir"])
-    processes = process_cap(entered.get("user", ""))
+    processes = process_cap(entered.get("user", ""), config.get("cgroup"))
     PROCESS_CAP = processes["cap"]
     landlock = enter_landlock(config["workdir"], read_roots)
     levels = check_own_state(config, rlimits, entered, landlock, processes)
