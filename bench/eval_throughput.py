@@ -1,9 +1,11 @@
 """Evaluation throughput against a bare robosuite loop measured in the same run.
 
 (a) bare loop: the policy imported in this process, one env, reset_with_seed, step, _check_success;
-(b) the engine with 1 worker; (c) the engine with 2 workers: same policy, same seeds, warm.
-The three run interleaved, --rounds times (default 5), and the ratios are the medians over the rounds:
-b/a (goal >= 1.0: per worker at least parity with the bare loop) and c/a (goal >= 1.9 on 2 cores).
+(b) the engine with 1 worker; (c) the engine with 2 workers: same policy, same seeds, warm;
+(a2) two bare loops in two processes at once, each on half the seeds: what this machine's cores give in parallel.
+The four run interleaved, --rounds times (default 5), and the ratios are the medians over the rounds:
+b/a (goal >= 1.0: per worker at least parity with the bare loop), c/a (goal >= 1.9 on 2 cores), and a2/a, the
+ceiling that c/a is held to on this machine (two vCPUs that share a physical core give much less than 2).
 Then the overhead of an evaluation beyond its episodes: warm (one episode on a warm engine, goal <= 0.2 s)
 and cold (the first evaluation of a fresh engine in a fresh process, goal <= 2 s).
 Timings are wall clock: on a machine that others load, run it several times and read the spread.
@@ -18,6 +20,8 @@ import importlib.util
 import os
 import platform
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -65,6 +69,47 @@ class BareLoop:
         return steps, time.perf_counter() - started, successes
 
 
+class BareTwin:
+    """A second bare loop in its own process, its env made beforehand, started on a line of seeds from stdin."""
+
+    def __init__(self, policy_path: Path, cfg: EnvConfig) -> None:
+        self.process = subprocess.Popen(
+            [sys.executable, __file__, "--twin", "--env", cfg.env, "--horizon", str(cfg.horizon), "--policy", str(policy_path)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        if self.process.stdout.readline().strip() != "ready":
+            raise RuntimeError("the second bare loop did not start")
+
+    def start(self, seeds: list[int]) -> None:
+        self.process.stdin.write(" ".join(map(str, seeds)) + "\n")
+        self.process.stdin.flush()
+
+    def result(self) -> tuple[int, float, int]:
+        steps, seconds, successes = self.process.stdout.readline().split()
+        return int(steps), float(seconds), int(successes)
+
+    def close(self) -> None:
+        self.process.stdin.close()
+        self.process.wait(timeout=30)
+
+
+def twin_main(policy_path: Path, cfg: EnvConfig) -> None:
+    bare = BareLoop(policy_path, cfg)
+    bare.run([0])
+    print("ready", flush=True)
+    for line in sys.stdin:
+        steps, seconds, successes = bare.run([int(seed) for seed in line.split()])
+        print(steps, seconds, successes, flush=True)
+
+
+def parallel_bare(bare: BareLoop, twin: BareTwin, seeds: list[int]) -> tuple[int, float]:
+    """(steps, seconds) of two bare loops run at once on the two halves of `seeds`: seconds is the slower one's."""
+    half = len(seeds) // 2
+    twin.start(seeds[half:])
+    steps, seconds, _ = bare.run(seeds[:half])
+    twin_steps, twin_seconds, _ = twin.result()
+    return steps + twin_steps, max(seconds, twin_seconds)
+
+
 def engine_run(engine: Engine, source, request: EvalRequest) -> tuple[int, float, int]:
     started = time.perf_counter()
     report = engine.evaluate(source, request)
@@ -78,9 +123,12 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--env", default="Lift")
     parser.add_argument("--policy", type=Path, default=None)
+    parser.add_argument("--twin", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     policy_path = args.policy or default_policy()
     cfg = EnvConfig(env=args.env, horizon=args.horizon)
+    if args.twin:
+        return twin_main(policy_path, cfg)
     seeds = list(range(args.episodes))
     source = load_policy_file(policy_path)
     request = EvalRequest(config=cfg, seeds=seeds, episodes=len(seeds))
@@ -97,33 +145,39 @@ def main() -> None:
 
     bare = BareLoop(policy_path, cfg)
     bare.run(seeds[:1])
+    twin = BareTwin(policy_path, cfg)
     engine_2 = Engine(workers=2, runs_dir=runs / "2")
     engine_run(engine_2, source, one)
-    rates: dict[str, list[float]] = {"a": [], "b": [], "c": []}
+    rates: dict[str, list[float]] = {"a": [], "b": [], "c": [], "a2": []}
     warm: list[float] = []
     try:
         for round_index in range(args.rounds):
             a_steps, a_time, a_ok = bare.run(seeds)
             b_steps, b_time, b_ok = engine_run(engine_1, source, request)
             c_steps, c_time, c_ok = engine_run(engine_2, source, request)
+            a2_steps, a2_time = parallel_bare(bare, twin, seeds)
             one_steps, one_time, _ = engine_run(engine_1, source, one)
             warm.append(one_time - one_steps * a_time / a_steps)
-            for key, steps, seconds in (("a", a_steps, a_time), ("b", b_steps, b_time), ("c", c_steps, c_time)):
+            for key, steps, seconds in (("a", a_steps, a_time), ("b", b_steps, b_time), ("c", c_steps, c_time), ("a2", a2_steps, a2_time)):
                 rates[key].append(steps / seconds)
             print(f"round {round_index + 1}: (a) {a_steps / a_time:7.1f} steps/s {a_ok}/{len(seeds)} ok   "
                   f"(b) {b_steps / b_time:7.1f} {b_ok}/{len(seeds)}   (c) {c_steps / c_time:7.1f} {c_ok}/{len(seeds)}   "
-                  f"b/a {b_steps / b_time / (a_steps / a_time):.3f}  c/a {c_steps / c_time / (a_steps / a_time):.3f}   "
+                  f"b/a {b_steps / b_time / (a_steps / a_time):.3f}  c/a {c_steps / c_time / (a_steps / a_time):.3f}  "
+                  f"a2/a {a2_steps / a2_time / (a_steps / a_time):.3f}   "
                   f"load {os.getloadavg()[0]:.1f}")
     finally:
         engine_1.close()
         engine_2.close()
+        twin.close()
         bare.env.close()
 
     b_over_a = statistics.median(b / a for a, b in zip(rates["a"], rates["b"]))
     c_over_a = statistics.median(c / a for a, c in zip(rates["a"], rates["c"]))
     a_rate = statistics.median(rates["a"])
     print(f"b/a = {b_over_a:.3f}   (median of {args.rounds}; goal >= 1.0)")
+    a2_over_a = statistics.median(a2 / a for a, a2 in zip(rates["a"], rates["a2"]))
     print(f"c/a = {c_over_a:.3f}   (median of {args.rounds}; goal >= 1.9 on 2 cores)")
+    print(f"a2/a = {a2_over_a:.3f}  (two bare loops at once: the most 2 workers can reach here; c/a2 = {c_over_a / a2_over_a:.3f})")
     print(f"overhead beyond the episodes, 1 worker: warm {statistics.median(warm):.3f} s (goal <= 0.2 s), "
           f"cold {cold_wall - cold_steps / a_rate:.2f} s (first evaluation of this process; goal <= 2 s)")
 
