@@ -11,24 +11,27 @@ from dataclasses import dataclass
 
 from pydantic import ValidationError
 
+from roboscribe_mcp.models.common import DEFAULT_ROBOT
 from roboscribe_mcp.models.env import EnvCandidate, EnvCard, EnvSummary
 from roboscribe_mcp.paths import resources_dir
 from roboscribe_mcp.errors import UnknownEnv, EnvCardError
+from roboscribe_mcp.sim import robot_text
+from roboscribe_mcp.sim.robot_cards import resolve_robot
 
 
 @functools.cache
-def _cards() -> dict[str, EnvCard]:
-    # Cards are read-only files shipped with the package, so reading them once per process is safe.
+def _cards(robot: str = DEFAULT_ROBOT) -> dict[str, EnvCard]:
+    """Every shipped card, its robot wording filled in for `robot` (cards are read-only files: once per process)."""
     folder = resources_dir() / "envs"
     cards: dict[str, EnvCard] = {}
     for path in sorted(folder.glob("*.json")):
         try:
-            card = EnvCard.model_validate_json(path.read_text(encoding="utf-8"))
+            card = EnvCard.model_validate_json(robot_text.fill_json(path.read_text(encoding="utf-8"), robot))
         except ValidationError as exc:
             raise EnvCardError(f"env card {path} is invalid; fix the file: {exc}") from exc
         if card.name != path.stem:
             raise EnvCardError(f"env card {path} names env {card.name!r}; rename the file or the card so they agree")
-        cards[card.name] = card
+        cards[card.name] = robot_text.with_robot_shapes(card, robot)
     if not cards:
         raise EnvCardError(f"no env cards found in {folder}; is the resources/ tree installed?")
     return cards
@@ -58,9 +61,9 @@ def resolve_env(name: str) -> str:
     raise UnknownEnv(f"unknown env {name!r}{hint}")
 
 
-def get_card(name: str) -> EnvCard:
-    """The env card for `name` (any case)."""
-    return _cards()[resolve_env(name)]
+def get_card(name: str, robot: str | None = None) -> EnvCard:
+    """The env card for `name` (any case), worded for `robot` (default: the default robot; any case)."""
+    return _cards(resolve_robot(robot) if robot else DEFAULT_ROBOT)[resolve_env(name)]
 
 
 # --- detect_env: bag-of-words matching against each card's keywords, object names and phrasings ---
