@@ -94,6 +94,10 @@ class UnknownRobot(ConfigError):
     """Raised when a robot name matches none of SUPPORTED_ROBOTS (the message lists them)."""
 
 
+class UnknownConstraintSection(ConfigError):
+    """Raised when a constraints section is not one of the shipped sections (the message lists them)."""
+
+
 class RobotCardError(ConfigError):
     """Raised when a shipped robot card is missing or does not parse (a broken install or an ungenerated card)."""
 

@@ -85,7 +85,8 @@ def test_lift_action_has_seven_components_with_their_meanings(lift):
     dx = action.components[0].meaning
     assert "0.05" in dx and "base frame" in dx
     assert "0.5" in action.components[3].meaning
-    assert "-1 opens, +1 closes" in action.components[6].meaning
+    assert action.components[6].meaning.startswith("The gripper action is -1 open, +1 close for the PandaGripper; only the sign")
+    assert "A close on nothing takes 13 steps" in action.components[6].meaning
 
 
 def test_lift_introspection_includes_the_success_source(lift):

@@ -475,14 +475,23 @@ async def test_traversal_in_a_resource_name_is_refused(client: Client) -> None:
         await client.read_resource("roboscribe://reference/..%2F..%2Fpyproject")
 
 
-async def test_constraints_resource_serves_the_file_or_says_it_is_missing(client: Client) -> None:
-    path = REPO / "resources" / "constraints.md"
-    if path.is_file():
-        read = await client.read_resource("roboscribe://constraints")
-        assert read.contents[0].text == path.read_text(encoding="utf-8")
-    else:
-        with pytest.raises(MCPError, match="inspect_env"):
-            await client.read_resource("roboscribe://constraints")
+async def test_constraints_resource_serves_every_section_for_the_default_robot(client: Client) -> None:
+    whole = (await client.read_resource("roboscribe://constraints")).contents[0].text
+    assert whole.startswith("# Domain constraints for robosuite policies")
+    assert "## The Panda with its PandaGripper" in whole and "## Door" in whole and "## Wipe" in whole
+
+
+async def test_a_constraints_section_is_served_for_the_robot_it_names(client: Client) -> None:
+    door = (await client.read_resource("roboscribe://constraints/door/Jaco")).contents[0].text
+    assert door.startswith("## Door") and "robot0_j2s7s300_joint_7" in door
+    assert "Panda" not in door and "## Wipe" not in door
+
+
+async def test_an_unknown_constraints_section_names_the_sections(client: Client) -> None:
+    with pytest.raises(MCPError) as caught:
+        await client.read_resource("roboscribe://constraints/doors")
+    assert caught.value.error.message == ("no constraints section 'doors'; sections: general, robot, lift, stack, "
+                                          "pick_place, nut, door, wipe, tool_hang, two_arm, all.")
 
 
 @pytest.mark.slow
@@ -535,8 +544,9 @@ async def test_prompt_with_an_unknown_env_is_an_error_naming_the_closest(client:
 
 async def test_a_prompt_argument_it_does_not_take_is_named_with_the_ones_it_does(client: Client) -> None:
     with pytest.raises(MCPError) as caught:
-        await client.get_prompt("design_phases", {"task": "lift the cube", "robot": "Panda"})
-    assert caught.value.error.message == "design_phases takes no argument 'robot'; its arguments are: task (required), env"
+        await client.get_prompt("design_phases", {"task": "lift the cube", "controller": "OSC_POSE"})
+    assert caught.value.error.message == ("design_phases takes no argument 'controller'; its arguments are: "
+                                          "task (required), env, robot")
 
 
 async def test_a_prompt_without_its_required_argument_says_which(client: Client) -> None:
@@ -546,10 +556,20 @@ async def test_a_prompt_without_its_required_argument_says_which(client: Client)
                                           "plan, robot, controller")
 
 
-async def test_a_prompt_with_an_unsupported_robot_names_the_choices(client: Client) -> None:
+@pytest.mark.parametrize("prompt", ["design_phases", "write_policy"])
+async def test_a_prompt_with_an_unsupported_robot_names_the_six(client: Client, prompt: str) -> None:
     with pytest.raises(MCPError) as caught:
-        await client.get_prompt("write_policy", {"task": "lift", "env": "Lift", "robot": "Baxter"})
-    assert caught.value.error.message.startswith("write_policy: unsupported robot 'Baxter'; use one of 'Panda'")
+        await client.get_prompt(prompt, {"task": "lift", "env": "Lift", "robot": "Baxter"})
+    message = caught.value.error.message
+    assert message.startswith(f"{prompt}: unsupported robot 'Baxter'; use one of 'Panda'")
+    assert all(f"'{robot}'" in message for robot in ("Panda", "Sawyer", "IIWA", "UR5e", "Kinova3", "Jaco"))
+
+
+async def test_design_phases_for_a_robot_speaks_of_its_gripper(client: Client) -> None:
+    prompt = await client.get_prompt("design_phases", {"task": "stack the cubes", "env": "Stack", "robot": "UR5e"})
+    body = prompt.messages[0].content.text
+    assert "Robot: UR5e" in body and "Robotiq85Gripper" in body and "A close on nothing takes 42 steps" in body
+    assert "## Stack" in body and "## Door" not in body and "roboscribe://constraints/door/UR5e" in body
 
 
 async def test_revise_policy_of_an_unknown_run_says_where_run_ids_come_from(client: Client) -> None:

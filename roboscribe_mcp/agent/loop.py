@@ -96,7 +96,7 @@ class Session:
             env = choose_env(candidates, self.human) if candidates else None
             self.transcript.record({"type": "env", "env": env})
         if not st.messages["plan"]:
-            args = {"task": cfg.task, **({"env": st.env} if st.env else {})}
+            args = {"task": cfg.task, "robot": cfg.robot, **({"env": st.env} if st.env else {})}
             self.say("plan", render("plan_stage", design_prompt=await self._prompt("design_phases", args)))
         while not st.plan_approved:
             if not st.plan_review_due:

@@ -18,7 +18,15 @@ from mcp.types import INVALID_PARAMS
 from mcp.types import Resource as MCPResource
 from pydantic import Field, ValidationError
 
-from roboscribe_mcp.errors import PolicyFileError, RoboscribeError, UnknownEnv, UnknownEpisode, UnknownRobot, UnknownRun
+from roboscribe_mcp.errors import (
+    PolicyFileError,
+    RoboscribeError,
+    UnknownConstraintSection,
+    UnknownEnv,
+    UnknownEpisode,
+    UnknownRobot,
+    UnknownRun,
+)
 from roboscribe_mcp.models.common import DEFAULT_CONTROLLER, DEFAULT_ROBOT, SUPPORTED_ROBOTS, ControllerName, RobotName
 from roboscribe_mcp.models.env import EnvCard
 from roboscribe_mcp.models.server import EnvList
@@ -32,7 +40,7 @@ from roboscribe_mcp.sim.requests import explain
 PYTHON = "text/x-python"
 _RUN_ID_RE = re.compile(r"^\d{8}-\d{6}-[0-9a-f]{6}$")
 # Errors that mean "no such resource" (-32602); any other deliberate error is a resource error (-32603).
-_NOT_FOUND = (UnknownEnv, UnknownRobot, UnknownRun, UnknownEpisode, PolicyFileError)
+_NOT_FOUND = (UnknownEnv, UnknownRobot, UnknownConstraintSection, UnknownRun, UnknownEpisode, PolicyFileError)
 
 
 def _resource(fn: Callable[..., Any]) -> Callable[..., Any]:
@@ -57,8 +65,14 @@ def envs() -> str:
 
 
 def env_card(env: str) -> str:
-    """The env card: goal, success criterion, observation keys with units, fixed geometry and pitfalls (JSON)."""
+    """The env card for the default robot: goal, success criterion, observation keys with units, fixed geometry and
+    pitfalls (JSON). roboscribe://envs/{env}/{robot} words it for another robot."""
     return registry.get_card(env).model_dump_json(indent=1)
+
+
+def env_card_for_robot(env: str, robot: str) -> str:
+    """The env card worded for one robot: its gripper's keys, command signs and timing (JSON)."""
+    return registry.get_card(env, robot).model_dump_json(indent=1)
 
 
 def robot_card(robot: str) -> str:
@@ -67,10 +81,27 @@ def robot_card(robot: str) -> str:
 
 
 def constraints() -> str:
-    """Domain constraints for policy writers: action format and frame, delta scaling, gripper sign and timing."""
-    text = prompting.constraints_text()
+    """Domain constraints for policy writers, all sections, for the default robot: action format and frame, delta
+    scaling, gripper sign and timing, each env family's geometry. One section for one robot:
+    roboscribe://constraints/{section}/{robot}."""
+    return _constraints(prompting.ALL_SECTIONS, DEFAULT_ROBOT)
+
+
+def constraints_section(section: str) -> str:
+    """One section of the domain constraints (general, robot, lift, stack, pick_place, nut, door, wipe, tool_hang,
+    two_arm, or all), worded for the default robot."""
+    return _constraints(section, DEFAULT_ROBOT)
+
+
+def constraints_section_for_robot(section: str, robot: str) -> str:
+    """One section of the domain constraints worded for one robot: its gripper, hand, wrist and measured figures."""
+    return _constraints(section, robot)
+
+
+def _constraints(section: str, robot: str) -> str:
+    text = prompting.constraint_section(section, robot_cards.resolve_robot(robot))
     if text is None:
-        raise ResourceNotFoundError("constraints.md is not installed with this server; use inspect_env for the action format")
+        raise ResourceNotFoundError("the constraints are not installed with this server; use inspect_env for the action format")
     return text
 
 
@@ -123,8 +154,11 @@ async def episode_video(run_id: str, episode: str, ctx: Context) -> bytes:
 _RESOURCES = (
     ("roboscribe://envs", envs, "application/json"),
     ("roboscribe://envs/{env}", env_card, "application/json"),
+    ("roboscribe://envs/{env}/{robot}", env_card_for_robot, "application/json"),
     ("roboscribe://robots/{robot}", robot_card, "application/json"),
     ("roboscribe://constraints", constraints, "text/markdown"),
+    ("roboscribe://constraints/{section}", constraints_section, "text/markdown"),
+    ("roboscribe://constraints/{section}/{robot}", constraints_section_for_robot, "text/markdown"),
     ("roboscribe://reference/{name}", reference_policy, PYTHON),
     ("roboscribe://templates/{name}", policy_template, PYTHON),
     ("roboscribe://policies/{name}", submitted_policy, PYTHON),
@@ -206,9 +240,10 @@ class _Prompt(Prompt):
 def design_phases(
     task: Annotated[str, Field(description="the manipulation task in plain language")],
     env: Annotated[str | None, Field(description="robosuite env name, when already chosen (detect_env finds it)")] = None,
+    robot: Annotated[RobotName, Field(description="robot model")] = DEFAULT_ROBOT,
 ) -> str:
     """Draft a phase plan for a task (name, goal, control strategy and exit condition per phase) for a human to review."""
-    return prompting.design_phases(task, registry.get_card(env) if env else None)
+    return prompting.design_phases(task, registry.get_card(env, robot) if env else None, robot)
 
 
 def write_policy(
@@ -219,7 +254,7 @@ def write_policy(
     controller: Annotated[ControllerName, Field(description="arm controller")] = DEFAULT_CONTROLLER,
 ) -> str:
     """Write a policy file for a task and env, following a phase plan, with the env card and constraints attached."""
-    return prompting.write_policy(task, registry.get_card(env), robot, controller, plan)
+    return prompting.write_policy(task, registry.get_card(env, robot), robot, controller, plan)
 
 
 async def revise_policy(
@@ -230,17 +265,19 @@ async def revise_policy(
 ) -> str:
     """Revise a policy from its evaluation report with minimal patch-style edits that keep the working phases."""
     card: EnvCard | None = None
+    robot = DEFAULT_ROBOT
     diagnosis = report
     if _RUN_ID_RE.fullmatch(report.strip()):
         engine = state(ctx).engine
         run_id = report.strip()
         loaded = await anyio.to_thread.run_sync(engine.load_report, run_id)
         diagnosis = loaded.diagnosis
-        card = registry.get_card(loaded.config.env)
+        robot = loaded.config.robot
+        card = registry.get_card(loaded.config.env, robot)
         if code is None:
             tested = engine.runs_dir / run_id / "policy.py"
             code = tested.read_text(encoding="utf-8") if tested.is_file() else None
-    return prompting.revise_policy(diagnosis, code, card)
+    return prompting.revise_policy(diagnosis, code, card, robot)
 
 
 def register_prompts(server: MCPServer) -> None:

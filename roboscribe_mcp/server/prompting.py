@@ -1,4 +1,4 @@
-"""Prompt texts: templates in prompts/*.md filled with the env card, the constraints and the report.
+"""Prompt texts: templates in prompts/*.md filled with the env card, the robot card, the constraints and the report.
 
 Plain functions with no MCP in them, so the agent layer and tests can render the same texts.
 """
@@ -11,9 +11,11 @@ import re
 from pathlib import Path
 from string import Template
 
+from roboscribe_mcp.errors import UnknownConstraintSection
+from roboscribe_mcp.models.common import DEFAULT_ROBOT
 from roboscribe_mcp.models.env import EnvCard
 from roboscribe_mcp.paths import resources_dir
-from roboscribe_mcp.sim import robot_cards
+from roboscribe_mcp.sim import robot_cards, robot_text
 from roboscribe_mcp.sim.policy_files import policy_constants
 
 PROMPTS_DIR = Path(__file__).resolve().parent / "prompts"
@@ -47,13 +49,42 @@ def py_files(kind: str) -> dict[str, Path]:
     return {p.stem: p for p in sorted(folder.glob("*.py")) if p.is_file() and not p.name.startswith(("_", "."))}
 
 
-def constraints_path() -> Path:
-    return resources_dir() / "constraints.md"
+# The constraints in sections (resources/constraints/<section>.md), in the order the whole file reads.
+CONSTRAINT_SECTIONS = ("general", "robot", "lift", "stack", "pick_place", "nut", "door", "wipe", "tool_hang", "two_arm")
+# Which section an env's family reads, by the env name's prefix; the first match wins.
+_FAMILY_SECTIONS = (("TwoArm", "two_arm"), ("PickPlace", "pick_place"), ("NutAssembly", "nut"), ("Lift", "lift"),
+                    ("Stack", "stack"), ("Door", "door"), ("Wipe", "wipe"), ("ToolHang", "tool_hang"))
+ALL_SECTIONS = "all"
 
 
-def constraints_text() -> str | None:
-    path = constraints_path()
-    return path.read_text(encoding="utf-8") if path.is_file() else None
+def constraints_dir() -> Path:
+    return resources_dir() / "constraints"
+
+
+def family_section(env: str) -> str | None:
+    """The constraints section of an env's family ('pick_place' for PickPlaceCan), None when it has none."""
+    return next((section for prefix, section in _FAMILY_SECTIONS if env.startswith(prefix)), None)
+
+
+def constraint_section(section: str, robot: str = DEFAULT_ROBOT) -> str | None:
+    """One section of the constraints worded for `robot` (ALL_SECTIONS: the whole), None when not installed.
+
+    An unknown section is UnknownConstraintSection naming the sections there are.
+    """
+    if section == ALL_SECTIONS:
+        parts = [constraint_section(name, robot) for name in CONSTRAINT_SECTIONS]
+        present = [p.strip() for p in parts if p is not None]
+        return "\n\n".join(present) + "\n" if present else None
+    if section not in CONSTRAINT_SECTIONS:
+        raise UnknownConstraintSection(
+            f"no constraints section {section!r}; sections: {', '.join((*CONSTRAINT_SECTIONS, ALL_SECTIONS))}.")
+    path = constraints_dir() / f"{section}.md"
+    return robot_text.fill(path.read_text(encoding="utf-8"), robot) if path.is_file() else None
+
+
+def constraints_text(robot: str = DEFAULT_ROBOT) -> str | None:
+    """The whole constraints, worded for `robot`."""
+    return constraint_section(ALL_SECTIONS, robot)
 
 
 def card_text(card: EnvCard) -> str:
@@ -89,12 +120,18 @@ def robot_section(robot: str, env: str | None) -> str:
     return f"Robot card (roboscribe://robots/{card.robot}, measured in the simulator):\n{robot_cards.summary(card, env)}"
 
 
-def constraints_section() -> str:
-    text = constraints_text()
-    if text is None:
+def constraints_section(env: str | None, robot: str) -> str:
+    """The general and robot constraints, the env family's section, and where to read the others."""
+    inline = ["general", "robot"] + ([family_section(env)] if env and family_section(env) else [])
+    texts = [constraint_section(name, robot) for name in inline]
+    if any(t is None for t in texts):
         return ("The domain constraints (roboscribe://constraints) are not available on this server yet; "
                 "take the action format, frames and gripper sign from inspect_env.")
-    return f"Domain constraints (roboscribe://constraints):\n{text.strip()}"
+    others = [name for name in CONSTRAINT_SECTIONS if name not in inline]
+    pointer = ("Other sections (other env families): " + ", ".join(f"roboscribe://constraints/{n}/{robot}" for n in others)
+               + f"; all of them: roboscribe://constraints/{ALL_SECTIONS}/{robot}.")
+    body = "\n\n".join(t.strip() for t in texts if t is not None)
+    return f"Domain constraints for the {robot} (roboscribe://constraints/<section>/{robot}):\n{body}\n\n{pointer}"
 
 
 def _declared_envs(path: Path) -> set[str]:
@@ -118,7 +155,12 @@ def templates_for(env: str) -> list[Path]:
     return [path for path in py_files("templates").values() if env in _declared_envs(path)]
 
 
-def reference_section(env: str) -> str:
+def template_for(name: str, robot: str) -> str:
+    """The text of template `name` as a policy for `robot` starts from (for now the shipped file as it is)."""
+    return py_files("templates")[name].read_text(encoding="utf-8")
+
+
+def reference_section(env: str, robot: str) -> str:
     """Point to the env's reference policy, and inline the template with the critical math for it."""
     parts = []
     reference = py_files("policies").get(snake(env))
@@ -127,7 +169,7 @@ def reference_section(env: str) -> str:
                      "success). Read it when the task is this env's standard task; adapt it when the task differs.")
     templates = templates_for(env)
     for template in templates[:1]:
-        code = template.read_text(encoding="utf-8").rstrip()
+        code = template_for(template.stem, robot).rstrip()
         parts.append(f"Start from this template (roboscribe://templates/{template.stem}): the geometry is already right; "
                      f"tune only the lines marked TUNE unless the task needs more.\n```python\n{code}\n```")
     others = [f"roboscribe://templates/{t.stem}" for t in templates[1:]]
@@ -138,8 +180,11 @@ def reference_section(env: str) -> str:
     return "\n\n".join(parts)
 
 
-def design_phases(task: str, card: EnvCard | None) -> str:
-    return render("design_phases", task=task, env_section=env_section(card), constraints_section=constraints_section())
+def design_phases(task: str, card: EnvCard | None, robot: str = DEFAULT_ROBOT) -> str:
+    """`card` should be worded for `robot` (registry.get_card(env, robot))."""
+    env = env_section(card) + "\n\n" + robot_section(robot, card.name if card else None)
+    return render("design_phases", task=task, robot=robot, env_section=env,
+                  constraints_section=constraints_section(card.name if card else None, robot))
 
 
 def write_policy(task: str, card: EnvCard, robot: str, controller: str, plan: str | None) -> str:
@@ -153,12 +198,12 @@ def write_policy(task: str, card: EnvCard, robot: str, controller: str, plan: st
         controller=controller,
         plan_section=plan_section,
         env_section=env_section(card) + "\n\n" + robot_section(robot, card.name),
-        constraints_section=constraints_section(),
-        reference_section=reference_section(card.name),
+        constraints_section=constraints_section(card.name, robot),
+        reference_section=reference_section(card.name, robot),
     )
 
 
-def revise_policy(diagnosis: str, code: str | None, card: EnvCard | None) -> str:
+def revise_policy(diagnosis: str, code: str | None, card: EnvCard | None, robot: str = DEFAULT_ROBOT) -> str:
     report_section = f"The evaluation report:\n{diagnosis.strip()}"
     code_section = (f"The policy as tested:\n```python\n{code.rstrip()}\n```" if code
                     else "The policy code is not attached: work from the version you tested.")
@@ -166,6 +211,6 @@ def revise_policy(diagnosis: str, code: str | None, card: EnvCard | None) -> str
         "revise_policy",
         report_section=report_section,
         code_section=code_section,
-        env_section=env_section(card) if card is not None else "",
-        constraints_section=constraints_section(),
+        env_section=(env_section(card) + "\n\n" + robot_section(robot, card.name)) if card is not None else "",
+        constraints_section=constraints_section(card.name if card else None, robot),
     )

@@ -350,7 +350,7 @@ async def probe_env(
     seed: Annotated[int, Field(ge=0, le=2**31 - 1, description="scene seed, as in test_policy: the same seed, the same start")] = 0,
     actions: Annotated[list[list[float]] | None, Field(max_length=MAX_PROBE_STEPS, description=(
         f"action vectors to apply in order, at most {MAX_PROBE_STEPS}, each as long as inspect_env's action layout "
-        "(Panda with OSC_POSE: dx, dy, dz, dax, day, daz, gripper); give actions or code"))] = None,
+        "(OSC_POSE with a gripper: dx, dy, dz, dax, day, daz, gripper); give actions or code"))] = None,
     code: PolicyCode = None,
     steps: Annotated[int | None, Field(ge=1, le=MAX_PROBE_STEPS, description=(
         f"steps to run the policy given as code (default {MAX_PROBE_STEPS}); with actions, their count"))] = None,

@@ -33,13 +33,15 @@ from roboscribe_mcp.models.env import (
 from roboscribe_mcp.paths import cache_dir
 from roboscribe_mcp.errors import ConfigError, IntrospectionError, WorkerFailed
 from roboscribe_mcp.sim.pool import WorkerPool
+from roboscribe_mcp.sim import robot_text
 from roboscribe_mcp.sim.registry import get_card
+from roboscribe_mcp.sim.robot_cards import load_robot_card
 from roboscribe_mcp.sim.requests import env_config
 from roboscribe_mcp.sim.runs import write_atomic
 from roboscribe_mcp.sim.sandbox.handle import SandboxLimits
 
 # Bump when the Introspection model or what the child collects changes, so old cache files are ignored.
-CACHE_FORMAT = 1
+CACHE_FORMAT = 2
 WORKER_TIMEOUT_S = 300.0
 SAMPLE_LEN = 8
 SOURCE_METHODS = ("reward", "_check_success", "staged_rewards")
@@ -62,7 +64,7 @@ def introspect(
     """
     # Validated here (UnknownEnv, ConfigError), so a typo costs no simulation.
     cfg = env_config(env, robot, controller, horizon, control_freq)
-    card = get_card(cfg.env)
+    card = get_card(cfg.env, cfg.robot)
     path = cache_dir() / "introspect" / f"{cfg.env}-{cfg.robot}-{cfg.controller}-{cache_key(cfg, card)}.json"
     if path.is_file():
         try:
@@ -99,16 +101,24 @@ def cache_key(cfg: EnvConfig, card: EnvCard) -> str:
         "control_freq": cfg.control_freq,
         # The result embeds the card's geometry and key meanings, so a card edit must invalidate it.
         "card": hashlib.sha256(card.model_dump_json().encode("utf-8")).hexdigest(),
+        # and words the gripper entry from the robot card.
+        "robot_card": hashlib.sha256(load_robot_card(cfg.robot).model_dump_json().encode("utf-8")).hexdigest(),
     }
     return hashlib.sha256(json.dumps(parts, sort_keys=True).encode("utf-8")).hexdigest()[:16]
 
 
 def _with_card(raw: dict[str, Any], card: EnvCard) -> Introspection:
+    """The live env's description with the card's meanings, and the gripper entry worded from the robot card."""
     specs = {spec.key: spec for spec in card.obs_keys}
     for obs in raw["observations"]:
         spec = specs.get(obs["key"])
         if spec is not None:
             obs["unit"], obs["meaning"] = spec.unit, spec.meaning
+    robot = load_robot_card(raw["robot"])
+    for component in raw["action"]["components"]:
+        if component["name"].endswith("gripper"):
+            component["meaning"] = (f"{robot_text.gripper_command(robot)}; {component['meaning']}. "
+                                    f"{robot_text.close_timing(robot)}")
     return Introspection.model_validate({**raw, "geometry": [g.model_dump() for g in card.geometry]})
 
 
@@ -275,10 +285,9 @@ def _action_info(env) -> dict[str, Any]:
         for part, (start, end) in cc._action_split_indexes.items():
             if part in cc.grippers:
                 gripper = cc.grippers[part]
-                note = "-1 opens, +1 closes"
+                note = "only the sign is used"
                 if hasattr(gripper, "speed"):
-                    note += (f"; only the sign is used: each control step moves the finger command {gripper.speed} "
-                             "toward closed (+) or open (-), so a full close takes several steps")
+                    note += f": each control step moves the finger command {gripper.speed} toward the sign's end"
                 entries = [("gripper", note)] * (end - start)
             else:
                 config = robot.part_controller_config.get(part, {})

@@ -21,7 +21,7 @@ from collections.abc import Callable
 from roboscribe_mcp.errors import EnvCardError
 from roboscribe_mcp.models.env import EnvCard
 from roboscribe_mcp.models.robot import RobotCard
-from roboscribe_mcp.sim.robot_cards import _axis_name, load_robot_card
+from roboscribe_mcp.sim.robot_cards import _axis_name, _below, load_robot_card
 
 _BLOCK = re.compile(r"\{\{([?!])([A-Za-z0-9_,]+)\}\}(.*?)\{\{/\}\}", re.DOTALL)
 _FIELD = re.compile(r"\{\{([a-z_]+)\}\}")
@@ -58,7 +58,7 @@ def gripper_qpos_meaning(card: RobotCard) -> str:
 def close_timing(card: RobotCard) -> str:
     """How long a close takes and how long to hold it, with the gripper's known failure after a long close."""
     g = card.gripper
-    text = (f"a close on nothing takes {g.steps_to_close} steps; keep sending {g.close_command:+g} "
+    text = (f"A close on nothing takes {g.steps_to_close} steps; keep sending {g.close_command:+g} "
             f"and hold still {grasp_settle_steps(card)} steps before lifting, and keep sending it while carrying")
     if g.leaves_joint_range_after_steps is not None:
         text += (f" (holding it on nothing, the finger joints leave their range after {g.leaves_joint_range_after_steps} "
@@ -119,9 +119,8 @@ def facts(card: RobotCard) -> dict[str, str]:
         "gripper_unit": "m" if g.joint_kind == "slide" else "rad",
         "finger_axis": _axis_name(g.finger_axis_in_hand, False),
         "palm": cm(g.hand_underside_above_grip_site_m),
-        "pad_top": cm(-g.pad_span_below_grip_site_m[0]),
-        "pad_bottom": cm(g.pad_span_below_grip_site_m[1]),
-        "fingertip": cm(g.fingertip_below_grip_site_m),
+        "pad_span": f"from {_below(g.pad_span_below_grip_site_m[0])} to {_below(g.pad_span_below_grip_site_m[1])}",
+        "fingertip": _below(g.fingertip_below_grip_site_m),
         "hand_length": cm(g.hand_length_m),
         "hand_width": cm(g.hand_width_m),
         "base_positions": _base_positions(card),
