@@ -1,0 +1,120 @@
+"""What a user of one robot reads names that robot and its measured figures, never another robot's."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from roboscribe_mcp.errors import EnvCardError
+from roboscribe_mcp.models.common import SUPPORTED_ROBOTS
+from roboscribe_mcp.models.robot import RobotCard
+from roboscribe_mcp.server import prompting
+from roboscribe_mcp.sim import registry, robot_text
+from roboscribe_mcp.sim.robot_cards import load_robot_card
+
+# Two-arm cards are another part of the issue (their robot configurations are not single robot cards yet).
+SINGLE_ARM_ENVS = [e.name for e in registry.list_envs() if not e.two_arm]
+
+
+def tokens(card: RobotCard) -> set[str]:
+    """Names and figures of this robot, in the phrases the texts state them with (a bare "6.0 cm" is also a nut's size)."""
+    g = card.gripper
+    f = robot_text.facts(card)
+    found = {card.robot, g.model, card.joints[-1].name, f["wrist_range"],
+             f"takes {g.steps_to_close} steps", f"in {g.steps_to_close} steps",
+             f"{f['gap_reset']} apart at reset", f"{f['gap_reset']} at reset", f"{f['gap_open']} when held open",
+             f"{f['gap_open']} after holding", f"opens to {f['gap_open']}", f"pads {f['gap_open']} apart",
+             f"underside is {f['palm']}", f"palm {f['palm']} above", f"{f['hand_length']} long", f"hand {f['hand_length']}"}
+    if card.robot == "Panda":
+        # How the texts used to state Panda figures for every robot.
+        found |= {"joint 7", "q7", "0.0208 at", "0.04 (open)", "open to 8 cm", "0.2 of their range", "20 cm long",
+                  "3.1 cm above"}
+    return found
+
+
+def forbidden_for(robot: str) -> set[str]:
+    own = tokens(load_robot_card(robot))
+    return {t for other in SUPPORTED_ROBOTS if other != robot for t in tokens(load_robot_card(other))} - own
+
+
+def found_in(text: str, token: str) -> bool:
+    # A figure must stand alone: "8 cm" is not in "0.8 cm", "13 steps" is not in "113 steps".
+    return re.search(rf"(?<![\w.]){re.escape(token)}(?![\w])", text) is not None
+
+
+def what_a_user_reads(robot: str) -> dict[str, str]:
+    """Every text a user of `robot` reads: env cards, inspect_env's descriptions, the constraints, every prompt."""
+    card = load_robot_card(robot)
+    texts = {"constraints": prompting.constraints_text(robot),
+             "inspect_env gripper entry": robot_text.gripper_command(card) + robot_text.close_timing(card)}
+    for env in SINGLE_ARM_ENVS:
+        env_card = registry.get_card(env, robot)
+        texts[f"env card {env}"] = env_card.model_dump_json()
+        texts[f"design_phases {env}"] = prompting.design_phases("do the task", env_card, robot)
+        write = prompting.write_policy("do the task", env_card, robot, "OSC_POSE", "1. reach")
+        for template in prompting.templates_for(env):
+            # The templates become robot-generic in another part of this issue (their constants block generated
+            # from the card); what this checks is everything around them.
+            write = write.replace(prompting.template_for(template.stem, robot).rstrip(), "")
+        texts[f"write_policy {env}"] = write
+        texts[f"revise_policy {env}"] = prompting.revise_policy("0/1 succeeded", "def get_action(obs): ...", env_card, robot)
+    texts["design_phases without env"] = prompting.design_phases("do the task", None, robot)
+    return texts
+
+
+@pytest.mark.parametrize("robot", SUPPORTED_ROBOTS)
+def test_no_other_robots_name_or_figures_reach_a_user_of_this_robot(robot: str) -> None:
+    forbidden = forbidden_for(robot)
+    leaks = [f"{where}: {token!r}" for where, text in what_a_user_reads(robot).items()
+             for token in sorted(forbidden) if found_in(text, token)]
+    assert leaks == []
+
+
+@pytest.mark.parametrize("robot", SUPPORTED_ROBOTS)
+def test_every_placeholder_is_filled_for_every_robot(robot: str) -> None:
+    unfilled = [where for where, text in what_a_user_reads(robot).items() if "{{" in text]
+    assert unfilled == []
+
+
+def test_gripper_qpos_is_described_in_the_grippers_own_units() -> None:
+    jaco = {k.key: k for k in registry.get_card("Lift", "Jaco").obs_keys}["robot0_gripper_qpos"]
+    panda = {k.key: k for k in registry.get_card("Lift", "Panda").obs_keys}["robot0_gripper_qpos"]
+    assert (jaco.unit, jaco.shape, panda.unit, panda.shape) == ("rad", [6], "m", [2])
+    assert jaco.meaning.startswith("finger joint positions of the Jaco's JacoThreeFingerGripper: 6 values (hinge joints, radians)")
+
+
+def test_the_close_time_comes_from_the_robot_card() -> None:
+    pitfalls = " ".join(registry.get_card("Lift", "Jaco").pitfalls)
+    assert "A close on nothing takes 135 steps; keep sending +1 and hold still 137 steps before lifting" in pitfalls
+
+
+def test_an_open_command_that_narrows_the_pads_is_said() -> None:
+    text = robot_text.gripper_command(load_robot_card("Sawyer"))
+    assert text == ("The gripper action is -1 open, +1 close for the RethinkGripper (holding -1 narrows the pads from "
+                    "7.9 cm at reset to 6.0 cm, as its actuator range runs opposite to its joint range: they are widest "
+                    "right after reset)")
+
+
+def test_the_arm_joint_keys_have_the_robots_own_length() -> None:
+    keys = {k.key: k.shape for k in registry.get_card("Lift", "UR5e").obs_keys}
+    assert keys["robot0_joint_pos"] == [6]
+
+
+def test_a_block_keeps_its_text_only_for_the_robots_it_names() -> None:
+    text = "a{{?Panda,Jaco}} b{{/}}{{!Panda}} c{{/}} {{robot}}"
+    assert [robot_text.fill(text, r) for r in ("Panda", "Jaco", "UR5e")] == ["a b Panda", "a b c Jaco", "a c UR5e"]
+
+
+def test_an_unknown_placeholder_is_an_error_naming_the_known_ones() -> None:
+    with pytest.raises(EnvCardError, match=r"unknown placeholder \{\{gap\}\} in a shipped text; known: arm_dof, "):
+        robot_text.fill("{{gap}}", "Panda")
+
+
+def test_prompts_inline_only_their_env_familys_constraints() -> None:
+    card = registry.get_card("Lift", "Panda")
+    body = prompting.write_policy("lift the cube", card, "Panda", "OSC_POSE", None)
+    assert "## Lift" in body and "## The Panda with its PandaGripper" in body
+    assert "## Door" not in body and "## Nut assembly" not in body and "## Wipe" not in body
+    assert "roboscribe://constraints/door/Panda" in body
+    assert len(body.encode("utf-8")) < 24_000  # 34 KB when it inlined every section
