@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import re
 
 import pytest
@@ -38,11 +39,13 @@ def forbidden_for(robot: str) -> set[str]:
     return {t for other in SUPPORTED_ROBOTS if other != robot for t in tokens(load_robot_card(other))} - own
 
 
-def found_in(text: str, token: str) -> bool:
+def finder(forbidden: set[str]) -> re.Pattern[str]:
     # A figure must stand alone: "8 cm" is not in "0.8 cm", "13 steps" is not in "113 steps".
-    return re.search(rf"(?<![\w.]){re.escape(token)}(?![\w])", text) is not None
+    alternatives = "|".join(re.escape(t) for t in sorted(forbidden, key=len, reverse=True))
+    return re.compile(rf"(?<![\w.])(?:{alternatives})(?!\w)")
 
 
+@functools.cache
 def what_a_user_reads(robot: str) -> dict[str, str]:
     """Every text a user of `robot` reads: env cards, inspect_env's descriptions, the constraints, every prompt."""
     card = load_robot_card(robot)
@@ -65,9 +68,9 @@ def what_a_user_reads(robot: str) -> dict[str, str]:
 
 @pytest.mark.parametrize("robot", SUPPORTED_ROBOTS)
 def test_no_other_robots_name_or_figures_reach_a_user_of_this_robot(robot: str) -> None:
-    forbidden = forbidden_for(robot)
+    find = finder(forbidden_for(robot))
     leaks = [f"{where}: {token!r}" for where, text in what_a_user_reads(robot).items()
-             for token in sorted(forbidden) if found_in(text, token)]
+             for token in sorted(set(find.findall(text)))]
     assert leaks == []
 
 
