@@ -355,7 +355,7 @@ def test_the_plan_stage_asks_for_a_new_plan_with_feedback_then_takes_the_approve
     state, requests = _run(tmp_path, script, provider="anthropic", plan=None, human=human, max_turns=2,
                            task="pick the object and place it", tie_margin=0.3)
     assert said[0].startswith("These envs match the task about equally well:\n  1. Lift") and "2. PickPlace" in said[0]
-    assert "Env card (roboscribe://envs/PickPlace)" in requests[0]["body"]["messages"][0]["content"][0]["text"]
+    assert "Env card (roboscribe://envs/PickPlace/Panda)" in requests[0]["body"]["messages"][0]["content"][0]["text"]
     assert state.plan == second and state.plan_approved
     sent = requests[1]["body"]["messages"]
     # The feedback joins the turn that carries the tool result, so user and assistant turns alternate.

@@ -190,7 +190,7 @@ def test_the_page_answers_the_env_question_and_regenerates_the_plan_with_a_comme
         status, body = _call(f"{base}/api/runs/{name}/answer", {"text": "1"})
     assert status == 409 and body["error"] == f"run {name} is asking nothing now"
     assert final["env"] == "PickPlace" and final["plan_approved"] and final["plan"]["notes"] == "lift 10 cm"
-    assert "Env card (roboscribe://envs/PickPlace)" in json.dumps(fake.requests[0]["body"]["messages"])
+    assert "Env card (roboscribe://envs/PickPlace/Panda)" in json.dumps(fake.requests[0]["body"]["messages"])
     assert "lift higher" in json.dumps(fake.requests[1]["body"]["messages"][-1])
 
 

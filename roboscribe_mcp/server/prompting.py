@@ -108,10 +108,12 @@ def card_text(card: EnvCard) -> str:
     return "\n".join(lines)
 
 
-def env_section(card: EnvCard | None) -> str:
+def env_section(card: EnvCard | None, robot: str) -> str:
+    """The env card (worded for `robot`) and the robot card in brief; without an env, how to find one."""
     if card is None:
-        return "No env has been chosen yet: call detect_env with the task description, then inspect_env on the best match."
-    return f"Env card (roboscribe://envs/{card.name}):\n{card_text(card)}"
+        return ("No env has been chosen yet: call detect_env with the task description, then inspect_env on the best match."
+                f"\n\n{robot_section(robot, None)}")
+    return f"Env card (roboscribe://envs/{card.name}/{robot}):\n{card_text(card)}\n\n{robot_section(robot, card.name)}"
 
 
 def robot_section(robot: str, env: str | None) -> str:
@@ -182,8 +184,7 @@ def reference_section(env: str, robot: str) -> str:
 
 def design_phases(task: str, card: EnvCard | None, robot: str = DEFAULT_ROBOT) -> str:
     """`card` should be worded for `robot` (registry.get_card(env, robot))."""
-    env = env_section(card) + "\n\n" + robot_section(robot, card.name if card else None)
-    return render("design_phases", task=task, robot=robot, env_section=env,
+    return render("design_phases", task=task, robot=robot, env_section=env_section(card, robot),
                   constraints_section=constraints_section(card.name if card else None, robot))
 
 
@@ -197,7 +198,7 @@ def write_policy(task: str, card: EnvCard, robot: str, controller: str, plan: st
         robot=robot,
         controller=controller,
         plan_section=plan_section,
-        env_section=env_section(card) + "\n\n" + robot_section(robot, card.name),
+        env_section=env_section(card, robot),
         constraints_section=constraints_section(card.name, robot),
         reference_section=reference_section(card.name, robot),
     )
@@ -211,6 +212,6 @@ def revise_policy(diagnosis: str, code: str | None, card: EnvCard | None, robot:
         "revise_policy",
         report_section=report_section,
         code_section=code_section,
-        env_section=(env_section(card) + "\n\n" + robot_section(robot, card.name)) if card is not None else "",
+        env_section=env_section(card, robot) if card is not None else "",
         constraints_section=constraints_section(card.name if card else None, robot),
     )
