@@ -112,6 +112,8 @@ def facts(card: RobotCard) -> dict[str, str]:
         "gap_closed": cm(g.gap_closed_m),
         "steps_to_close": str(g.steps_to_close),
         "settle_steps": str(grasp_settle_steps(card)),
+        "open_timing": (f"a full open from closed takes {g.steps_to_open} steps on nothing" if g.steps_to_open is not None
+                        else "on nothing it did not reopen after a long close"),
         "close_timing": close_timing(card),
         "gripper_command": gripper_command(card),
         "yaw_fit": yaw_fit(card),
