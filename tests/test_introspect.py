@@ -141,3 +141,15 @@ def test_cache_key_depends_on_horizon_and_controller():
     assert base == cache_key(EnvConfig(env="Lift", horizon=300), card)
     assert base != cache_key(EnvConfig(env="Lift", horizon=301), card)
     assert base != cache_key(EnvConfig(env="Lift", horizon=300, controller="OSC_POSITION"), card)
+
+
+@pytest.mark.slow
+def test_inspecting_for_another_robot_describes_its_gripper_and_nothing_of_the_panda(cache):
+    info = introspect("Lift", "UR5e")
+    qpos = {o.key: o for o in info.observations}["robot0_gripper_qpos"]
+    assert qpos.shape == [6] and qpos.unit == "rad"
+    assert qpos.meaning.startswith("finger joint positions of the UR5e's Robotiq85Gripper: 6 values (hinge joints, radians)")
+    gripper = info.action.components[-1].meaning
+    assert gripper.startswith("The gripper action is -1 open, +1 close for the Robotiq85Gripper; only the sign is used")
+    assert "A close on nothing takes 42 steps" in gripper
+    assert "Panda" not in info.model_dump_json()
