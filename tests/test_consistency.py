@@ -215,3 +215,29 @@ def test_the_grip_site_frame_is_the_hand_frame_turned_90_degrees(robot: str) -> 
         env.close()
     site_in_hand = mat(obs["robot0_eef_quat"]).T @ mat(obs["robot0_eef_quat_site"])
     assert np.allclose(site_in_hand, [[0, 1, 0], [-1, 0, 0], [0, 0, 1]], atol=0.02)
+
+
+@pytest.mark.slow
+def test_either_sign_of_the_latch_beyond_the_cards_unlock_angle_lets_the_door_swing() -> None:
+    # What the card, the constraints and the pitfalls say: |handle_qpos| past latch_unlock_angle unlatches, either sign.
+    from roboscribe_mcp.models.common import EnvConfig
+    from roboscribe_mcp.sim.worker.envs import make_env, reset_with_seed
+
+    unlock = _geometry("Door", "latch_unlock_angle")[1]
+    env = make_env(EnvConfig(env="Door"))
+    try:
+        m, d = env.sim.model._model, env.sim.data._data
+        latch, hinge = m.joint("Door_latch_joint"), m.joint("Door_hinge")
+        substeps = int(round(env.control_timestep / env.model_timestep))
+        swung = {}
+        for angle in (-unlock - 0.1, -unlock + 0.1, unlock - 0.1, unlock + 0.1):
+            reset_with_seed(env, 0)
+            for _ in range(10 * substeps):  # 0.5 s: hold the latch at the angle, push the door open with 5 N m
+                d.qpos[latch.qposadr[0]], d.qvel[latch.dofadr[0]] = angle, 0.0
+                d.qfrc_applied[hinge.dofadr[0]] = 5.0
+                env.sim.step()
+            swung[round(angle, 2)] = float(d.qpos[hinge.qposadr[0]]) > 0.3
+    finally:
+        env.close()
+    past, short = round(unlock + 0.1, 2), round(unlock - 0.1, 2)
+    assert swung == {-past: True, -short: False, short: False, past: True}
