@@ -31,6 +31,9 @@ ACTIONS: dict[str, Action] = {
     "search_source": Action("call search_robosuite_source", "run `roboscribe-mcp source --search PATTERN`"),
     "list_source": Action("call list_robosuite_source", "run `roboscribe-mcp source FOLDER --list`"),
     "list_submissions": Action("list the server's resources", "look in the submissions folder"),
+    "resume_recording": Action("call record_demos again with resume=true", "pass --resume"),
+    "free_space_resume": Action("free disk space and call record_demos again with resume=true (or delete the partial file)",
+                                "free disk space and pass --resume (or delete the partial file)"),
     "install": Action("ask the user to reinstall", "reinstall"),
 }
 
@@ -246,6 +249,14 @@ class ResumeMismatch(RecordingError):
 
 class RecordingWriteFailed(RecordingError):
     """Raised when the dataset cannot be written (a full disk, a file size limit); the target is left untouched."""
+
+
+class BadRecordingPath(RecordingError):
+    """Raised when a record_demos output is not a plain relative .hdf5 path inside the server's recordings folder."""
+
+
+class RecordingCancelled(RecordingError):
+    """Raised when a recording job is cancelled; the demos so far stay in its partial file for resume."""
 
 
 class NothingRecorded(RecordingError):

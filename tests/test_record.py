@@ -163,7 +163,7 @@ def test_the_cli_refuses_to_overwrite_an_existing_file_without_resume(tmp_path):
     policy = Path(__file__).parent / "policies" / "lift_basic.py"
     result = CliRunner().invoke(app, ["record", str(policy), "--env", "Lift", "-n", "2", "-o", str(out)])
     assert result.exit_code == 2
-    assert f"the output file exists at {out}. Pass --resume to continue it, or choose another -o (or delete it)." in \
+    assert f"the output file exists at {out}. Pass --resume to continue it, or choose another output file (or delete it)." in \
         " ".join(result.output.split())
     assert out.read_bytes() == b"not a recording"
 
@@ -186,7 +186,7 @@ def test_a_disk_too_full_for_the_next_demo_leaves_no_file_under_the_target_and_s
         _lift(tmp_path, demos=3, spec=RecordSpec(cameras=("agentview",), size=96), on_progress=fill_the_disk)
     message = caught.value.describe("cli")
     assert message.startswith(f"could not write {partial_path(out)} ([Errno 28] 1.0 MB free, and the next demo needs up to ")
-    assert f"{out} was not written or changed" in message and message.endswith("pass --resume, or delete the partial file.")
+    assert f"{out} was not written or changed" in message and message.endswith("pass --resume (or delete the partial file).")
     assert not out.exists()
     monkeypatch.undo()
     with h5py.File(partial_path(out)) as f:

@@ -26,7 +26,8 @@ IDLE = (POLICIES / "idle.py").read_text(encoding="utf-8")
 
 DATA_TOOLS = {"list_envs", "detect_env", "inspect_env", "read_robosuite_source", "search_robosuite_source",
               "list_robosuite_source",
-              "test_policy", "get_test_result", "cancel_test", "submit_policy", "get_episode_trace", "probe_env"}
+              "test_policy", "get_test_result", "cancel_test", "submit_policy", "get_episode_trace", "probe_env",
+              "record_demos"}
 READ_ONLY_TOOLS = {"list_envs", "detect_env", "inspect_env", "read_robosuite_source", "search_robosuite_source",
                    "list_robosuite_source",
                    "show_episode", "get_test_result", "get_episode_trace"}
@@ -40,13 +41,13 @@ def anyio_backend() -> str:
 @pytest.fixture(scope="session")
 def server_dirs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("server")
-    return {"runs": root / "runs", "submissions": root / "submissions"}
+    return {"runs": root / "runs", "submissions": root / "submissions", "recordings": root / "recordings"}
 
 
 @pytest.fixture(scope="session")
 async def client(server_dirs: dict[str, Path], anyio_backend: str):
     settings = ServerSettings(workers=1, runs_dir=server_dirs["runs"], submissions_dir=server_dirs["submissions"],
-                              allow_paths=True, path_root=REPO)
+                              recordings_dir=server_dirs["recordings"], allow_paths=True, path_root=REPO)
     async with Client(create_server(settings)) as connected:
         yield connected
 
@@ -365,6 +366,88 @@ async def test_a_job_that_outlives_the_wait_budget_returns_a_handle_to_poll(tmp_
         finished = await poll(tiny, submitted.structured_content["job_id"])
         assert finished["kind"] == "submit" and finished["submission"]["seeds"] == [10000]
         assert (tmp_path / "subs" / "idle.py").is_file() and (tmp_path / "subs" / "idle.report.json").is_file()
+
+
+# --- record_demos ---
+
+@pytest.mark.slow
+async def test_record_demos_runs_as_a_job_and_reports_the_file_demos_and_failures(
+        client: Client, server_dirs: dict[str, Path]) -> None:
+    progress: list[tuple[float, float | None, str | None]] = []
+
+    async def on_progress(done: float, total: float | None, message: str | None) -> None:
+        progress.append((done, total, message))
+
+    started = await client.call_tool("record_demos", {"code": LIFT_BASIC, "env": "Lift", "demos": 2, "horizon": 150,
+                                                      "output": "lift/two.hdf5", "cameras": ["agentview"], "size": 32})
+    assert not started.is_error, text_of(started)
+    status = started.structured_content
+    assert status["kind"] == "record" and status["status"] in ("queued", "running")
+    assert "get_test_result(job_id=" in text_of(started) and "cancel_test" in text_of(started)
+    job_id = status["job_id"]
+    for _ in range(100):
+        polled = await client.call_tool("get_test_result", {"job_id": job_id, "wait_s": 30}, progress_callback=on_progress)
+        if polled.structured_content["status"] not in ("queued", "running"):
+            break
+    done = polled.structured_content
+    target = server_dirs["recordings"] / "lift" / "two.hdf5"
+    assert done["status"] == "done", done["message"]
+    assert done["recording"]["path"] == str(target) and target.is_file()
+    assert (done["recording"]["demos_in_file"], done["recording"]["demos_kept"], done["recording"]["tried"]) == (2, 2, 2)
+    assert done["recording"]["failures"] == [] and done["report"] is None
+    assert text_of(polled).startswith(f"job {job_id} finished: {target} holds 2 demos (2 new, 2 tried, ")
+    assert all(block.type == "text" for block in polled.content)
+    assert progress and progress[-1][:2] == (2, 2) and "2/2 demos kept, 2 tried" in progress[-1][2]
+    import h5py
+    with h5py.File(target) as f:
+        assert sorted(f["data"]) == ["demo_0", "demo_1"] and f["data/demo_0/obs/agentview_image"].shape[1:] == (32, 32, 3)
+
+    again = await client.call_tool("record_demos", {"code": LIFT_BASIC, "env": "Lift", "demos": 2,
+                                                    "output": "lift/two.hdf5"})
+    assert again.is_error and f"the output file exists at {target}" in text_of(again)
+    assert text_of(again).endswith("Call record_demos again with resume=true to continue it, or choose another output "
+                                   "file (or delete it).")
+
+
+@pytest.mark.slow
+async def test_a_recording_that_fails_every_attempt_reports_the_failures_by_class(client: Client) -> None:
+    started = await client.call_tool("record_demos", {"code": IDLE, "env": "Lift", "demos": 1, "horizon": 20,
+                                                      "max_attempts": 2, "output": "idle.hdf5"})
+    done = await poll(client, started.structured_content["job_id"])
+    assert done["status"] == "failed"
+    assert done["message"].startswith(f"job {done['job_id']} failed: no demo recorded: all 2 attempts (the cap) failed")
+    assert done["message"].endswith("Call test_policy to see why its episodes fail.")
+
+
+@pytest.mark.parametrize(("output", "expected"), [
+    ("../escape.hdf5", "output '../escape.hdf5' is not allowed: give a relative path"),
+    ("/etc/demos.hdf5", "output '/etc/demos.hdf5' is not allowed: give a relative path"),
+    ("~/demos.hdf5", "output '~/demos.hdf5' is not allowed"),
+    (".partial-demos.hdf5", "not starting with '.'"),
+    ("demos.txt", "output 'demos.txt' must end in .hdf5 (or .h5)"),
+    ("a/b/c/d/e.hdf5", "of at most 4 parts"),
+])
+async def test_record_demos_refuses_an_output_outside_its_folder_before_any_simulation(
+        client: Client, output: str, expected: str) -> None:
+    result = await client.call_tool("record_demos", {"code": IDLE, "env": "Lift", "output": output})
+    assert result.is_error and expected in text_of(result)
+
+
+async def test_record_demos_refuses_an_output_through_a_link_out_of_its_folder(
+        client: Client, server_dirs: dict[str, Path], tmp_path: Path) -> None:
+    server_dirs["recordings"].mkdir(parents=True, exist_ok=True)
+    (server_dirs["recordings"] / "out").symlink_to(tmp_path, target_is_directory=True)
+    result = await client.call_tool("record_demos", {"code": IDLE, "env": "Lift", "output": "out/demos.hdf5"})
+    assert result.is_error and "leads outside the recordings folder" in text_of(result)
+    assert list(tmp_path.iterdir()) == []
+
+
+async def test_record_demos_refuses_an_unknown_env_and_a_two_arm_env(client: Client) -> None:
+    unknown = await client.call_tool("record_demos", {"code": IDLE, "env": "Lfit", "output": "x.hdf5"})
+    assert unknown.is_error and "did you mean 'Lift'?" in text_of(unknown)
+    two_arm = await client.call_tool("record_demos", {"code": IDLE, "env": "TwoArmLift", "output": "x.hdf5"})
+    assert two_arm.is_error
+    assert text_of(two_arm).endswith("single-arm envs only for now. Call list_envs and pick an env that is not two-arm.")
 
 
 # --- show_episode ---

@@ -9,7 +9,7 @@ from pydantic import BaseModel, Field
 from roboscribe_mcp.models.env import EnvCandidate, EnvSummary
 from roboscribe_mcp.models.eval import EpisodeProgress, EvalReport, EpisodeResult, FailureCluster, PhaseStat, SandboxLevel
 
-JobKind = Literal["test", "submit"]
+JobKind = Literal["test", "submit", "record"]
 JobState = Literal["queued", "running", "done", "cancelled", "failed"]
 
 EPISODE_NOTE_CHARS = 200
@@ -144,11 +144,35 @@ class Submission(BaseModel):
     written_at: str = Field(description="UTC time the file was written, ISO 8601")
 
 
+class FailureCount(BaseModel):
+    """One diagnosis class of a recording's failed attempts."""
+
+    failure_class: str = Field(description="the engine's diagnosis class (grasp_missed, timed_out, replay_mismatch, ...)")
+    count: int
+    seeds: list[int] = Field(description="the seeds that failed this way (the first 20)")
+    example: str = Field(description="the evidence of the first of them")
+
+
+class RecordingResult(BaseModel):
+    """A recording job's dataset so far: demos kept and tried, the file, and why attempts failed."""
+
+    path: str = Field(description="absolute path of the HDF5 file (robomimic layout); it exists once the job is done")
+    demos_wanted: int
+    demos_in_file: int = Field(description="demos the file holds (with resume, those it had before too)")
+    demos_kept: int = Field(description="demos this job added")
+    tried: int = Field(description="episodes this job attempted")
+    seconds: float
+    demos_per_s: float
+    eta_s: float | None = Field(None, description="while running: estimated seconds left")
+    failures: list[FailureCount] = Field(default_factory=list, description="failed attempts by diagnosis class, most first")
+
+
 class JobStatus(BaseModel):
     """An evaluation job: queued with its place in line, running with its progress, or finished with its report."""
 
     job_id: str = Field(description="the job's id; it is also the run_id of its report")
-    kind: JobKind = Field(description="'test' for test_policy, 'submit' for submit_policy's verification")
+    kind: JobKind = Field(description="'test' for test_policy, 'submit' for submit_policy's verification, 'record' for "
+                                      "record_demos")
     status: JobState = Field(description="'queued' until a worker starts its first episode, then 'running' until it ends")
     queue_place: int | None = Field(
         None, description="when queued: 1 if it starts at the next free worker, 2 if one other queued job goes first, ..."
@@ -156,9 +180,9 @@ class JobStatus(BaseModel):
     running_episodes: list[EpisodeProgress] = Field(
         default_factory=list, description="when running: the episodes on a worker now, with steps done and phase"
     )
-    episodes_done: int
-    episodes_total: int
-    successes: int = Field(description="successful episodes so far")
+    episodes_done: int = Field(description="episodes finished; for a record job, episodes attempted")
+    episodes_total: int = Field(description="episodes asked for; for a record job, demos wanted")
+    successes: int = Field(description="successful episodes so far; for a record job, demos kept")
     elapsed_s: float
     expires_in_s: float | None = Field(
         None, description="seconds this job handle stays valid after it finished; the run itself stays on disk"
@@ -166,4 +190,5 @@ class JobStatus(BaseModel):
     message: str = Field(description="one line: what happened and what to call next")
     report: PolicyReport | None = Field(None, description="present once the job has finished")
     submission: Submission | None = Field(None, description="for a finished submit job: where the policy was written")
+    recording: RecordingResult | None = Field(None, description="for a record job: the dataset's progress, then its result")
     error: str | None = Field(None, description="why the job failed, when status is 'failed'")

@@ -1,4 +1,4 @@
-"""Policy files on disk: reading a `path` argument safely, and writing verified submissions atomically.
+"""Files on disk: reading a `path` argument safely, writing verified submissions atomically, placing recordings.
 
 Plain functions with no MCP in them; their errors are RoboscribeErrors, which each surface words for itself.
 """
@@ -14,11 +14,15 @@ from pathlib import Path
 from roboscribe_mcp import __version__
 from roboscribe_mcp.models.eval import EvalReport, PolicySource
 from roboscribe_mcp.models.server import Submission
-from roboscribe_mcp.errors import BadPolicyFile, BadSubmissionName, NextStep, SubmissionExists
+from roboscribe_mcp.errors import BadPolicyFile, BadRecordingPath, BadSubmissionName, NextStep, SubmissionExists
 from roboscribe_mcp.sim.runs import write_atomic
 
 NAME_RE = re.compile(r"^[a-z0-9][a-z0-9_-]{0,63}$")
 HEADER_END = "# --- end of roboscribe-mcp header ---"
+# One folder or file name of a recording's output path: no leading dot (hidden, '..', or a partial file's name).
+PART_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}$")
+RECORDING_SUFFIXES = (".hdf5", ".h5")
+MAX_RECORDING_DEPTH = 4
 
 
 def check_submission_name(name: str) -> str:
@@ -162,6 +166,32 @@ def write_submission(
         run_id=report.run_id,
         written_at=written_at.isoformat(timespec="seconds"),
     )
+
+
+def recording_target(folder: Path, output: str) -> Path:
+    """Where record_demos writes `output`: a relative .hdf5 path inside `folder`, its parent folders created there.
+
+    Refuses absolute paths, '..', hidden names and anything that resolves (through a symlink) outside `folder`.
+    """
+    example = "e.g. 'lift_demos.hdf5' or 'lift/panda_100.hdf5'"
+    parts = output.replace("\\", "/").split("/") if output else []
+    if not parts or output.startswith(("/", "~")) or len(parts) > MAX_RECORDING_DEPTH or not all(PART_RE.fullmatch(p) for p in parts):
+        raise BadRecordingPath(
+            f"output {output!r} is not allowed: give a relative path of at most {MAX_RECORDING_DEPTH} parts, each of "
+            f"letters, digits, '_', '-' and '.', not starting with '.', {example}; it is written inside the server's "
+            f"recordings folder {folder}")
+    if not parts[-1].endswith(RECORDING_SUFFIXES):
+        raise BadRecordingPath(f"output {output!r} must end in .hdf5 (or .h5), {example}")
+    root = folder.resolve()
+    target = root.joinpath(*parts)
+    # Compare by path component after resolving symlinks: a linked folder that leads out of the tree is refused.
+    root.mkdir(parents=True, exist_ok=True)
+    real_parent = target.parent.resolve()
+    if not real_parent.is_relative_to(root) or (target.is_symlink() and not target.resolve().is_relative_to(root)):
+        raise BadRecordingPath(f"output {output!r} leads outside the recordings folder {root} (through a symbolic link); "
+                               f"choose another path, {example}")
+    real_parent.mkdir(parents=True, exist_ok=True)
+    return real_parent / target.name
 
 
 def read_submission(folder: Path, name: str) -> str:

@@ -1,6 +1,8 @@
-"""Job handles over the engine's evaluations: progress fan-out, bounded waits, lifetimes and submissions.
+"""Job handles over the engine's evaluations and recordings: progress fan-out, bounded waits, lifetimes, submissions.
 
-The engine calls `on_progress` from its dispatch threads as episodes start, advance and end. Nothing
+Two kinds of job share one table, one status shape and one wait: an evaluation (test_policy, submit_policy) and a
+recording (record_demos), which runs sim.record on the engine's pool in a thread of its own. The engine (or the
+recording) calls `on_progress` from its threads as episodes start, advance and end. Nothing
 here touches the event loop from those threads: each waiting tool call owns a thread-safe queue that
 the callback fills, and drains it from the loop through `anyio.to_thread`. A job outlives the call that
 started it; its handle is kept for `ttl_s` after it finishes, and its run is not pruned while it lives.
@@ -17,16 +19,20 @@ from dataclasses import dataclass, field
 import anyio
 import anyio.to_thread
 
+from pathlib import Path
+
 from roboscribe_mcp.models.eval import EvalReport, EvalRequest, PolicySource
-from roboscribe_mcp.models.server import JobKind, JobStatus, PolicyReport, Submission
+from roboscribe_mcp.models.server import FailureCount, JobKind, JobStatus, PolicyReport, RecordingResult, Submission
 from roboscribe_mcp.sim.engine import Engine, EvalJob, JobProgress, episode_line
-from roboscribe_mcp.errors import UnknownJob, TooManyJobs
+from roboscribe_mcp.sim.record import RecordOptions, RecordProgress, RecordSummary, record
+from roboscribe_mcp.sim.runs import new_run_id
+from roboscribe_mcp.errors import BadRequest, RoboscribeError, UnknownJob, TooManyJobs
 
 # A waiting call wakes at least this often, so a thread abandoned by a cancelled call ends soon.
 _POLL_S = 1.0
 _FINISHED = object()
 
-ProgressFn = Callable[[JobProgress], Awaitable[None]]
+ProgressFn = Callable[[object], Awaitable[None]]
 # Runs in the job's watcher thread once the report exists (submit_policy writes its file here).
 FinishFn = Callable[[EvalReport], Submission]
 
@@ -79,6 +85,16 @@ class JobRecord:
         assert self.job is not None
         return self.engine.progress(self.job)
 
+    def progress_note(self, progress: JobProgress) -> tuple[float, float | None, str]:
+        """(progress, total, message) of a progress notification."""
+        return progress.fraction, progress.total, f"job {self.id} {progress_text(progress, self.engine.workers)}"
+
+    def cancel(self) -> None:
+        self.engine.cancel(self.job)
+
+    def release(self) -> None:
+        self.engine.release(self.job)
+
     def status(self, ttl_s: float) -> JobStatus:
         """A snapshot as the tool result shows it."""
         progress = self.progress()
@@ -124,6 +140,115 @@ class JobRecord:
         return self.report.outcomes.get("cancelled", 0)
 
 
+@dataclass
+class RecordingJob:
+    """A record_demos job: sim.record running on the engine's pool in its own thread, with the same surface as JobRecord."""
+
+    id: str
+    engine: Engine
+    out: Path
+    wanted: int
+    kind: JobKind = "record"
+    started: float = field(default_factory=time.monotonic)
+    finished_at: float | None = None
+    finished: threading.Event = field(default_factory=threading.Event)
+    cancelled: threading.Event = field(default_factory=threading.Event)
+    last: RecordProgress | None = None
+    summary: RecordSummary | None = None
+    error: str | None = None
+    thread: threading.Thread | None = None
+    _listeners: list[queue.SimpleQueue] = field(default_factory=list)
+    _lock: threading.Lock = field(default_factory=threading.Lock)
+
+    _publish = JobRecord._publish
+    listen = JobRecord.listen
+    unlisten = JobRecord.unlisten
+
+    def run(self, policy: PolicySource, request: EvalRequest, options: RecordOptions) -> None:
+        try:
+            self.summary = record(policy, request, options, self.on_progress, pool=self.engine.pool,
+                                  cancel=self.cancelled, job_id=self.id)
+        except RoboscribeError as exc:
+            self.error = exc.describe("mcp")
+        except Exception as exc:  # noqa: BLE001 - reported to whoever asks for the job, with its type
+            self.error = f"{type(exc).__name__}: {exc}"
+        finally:
+            self.finished_at = time.monotonic()
+            self.finished.set()
+            self._publish(_FINISHED)
+
+    def on_progress(self, progress: RecordProgress) -> None:
+        self.last = progress
+        self._publish(progress)
+
+    def progress(self) -> RecordProgress:
+        return self.last or RecordProgress(0, self.wanted, 0, time.monotonic() - self.started, 0.0, None)
+
+    def progress_note(self, progress: RecordProgress) -> tuple[float, float | None, str]:
+        return float(progress.kept), float(progress.wanted), f"job {self.id} {_record_text(progress)}"
+
+    def cancel(self) -> None:
+        self.cancelled.set()
+
+    def release(self) -> None:
+        pass
+
+    def status(self, ttl_s: float) -> JobStatus:
+        progress = self.progress()
+        now = time.monotonic()
+        end = self.finished_at if self.finished_at is not None else now
+        if not self.finished.is_set():
+            place = self.engine.pool.places().get(self.id)
+            state = "queued" if place is not None else "running"
+            message = (f"job {self.id} {_record_text(progress)}. Call get_test_result(job_id={self.id!r}) to wait for "
+                       "it, or cancel_test to stop it (the demos so far stay in a partial file that resume=true continues).")
+        elif self.summary is not None:
+            place, state = None, "done"
+            s = self.summary
+            short = "" if s.total_demos >= self.wanted else f": only {s.total_demos} of the {self.wanted} wanted, the attempt cap was reached"
+            message = (f"job {self.id} finished: {s.path} holds {s.total_demos} demos ({s.kept} new, {s.tried} tried, "
+                       f"{s.seconds:.1f} s){short}")
+        else:
+            place = None
+            state = "cancelled" if self.cancelled.is_set() else "failed"
+            message = f"job {self.id} {'was cancelled' if state == 'cancelled' else 'failed'}: {self.error}"
+        expires = None
+        if self.finished_at is not None:
+            expires = round(max(0.0, self.finished_at + ttl_s - now), 1)
+        return JobStatus(
+            job_id=self.id, kind=self.kind, status=state, queue_place=place, episodes_done=progress.tried,
+            episodes_total=self.wanted, successes=progress.kept, elapsed_s=round(end - self.started, 2),
+            expires_in_s=expires, message=message, recording=self._result(progress),
+            error=self.error if state == "failed" else None,
+        )
+
+    def _result(self, progress: RecordProgress) -> RecordingResult:
+        s = self.summary
+        if s is None:
+            return RecordingResult(path=str(self.out), demos_wanted=self.wanted, demos_in_file=progress.kept,
+                                   demos_kept=progress.kept, tried=progress.tried, seconds=round(progress.seconds, 2),
+                                   demos_per_s=round(progress.demos_per_s, 3), eta_s=progress.eta_s)
+        failures = [FailureCount(failure_class=cls, count=len(items), seeds=[seed for seed, _ in items[:20]],
+                                 example=items[0][1][:300])
+                    for cls, items in sorted(s.failures.items(), key=lambda kv: -len(kv[1]))]
+        return RecordingResult(path=str(s.path), demos_wanted=self.wanted, demos_in_file=s.total_demos, demos_kept=s.kept,
+                               tried=s.tried, seconds=round(s.seconds, 2),
+                               demos_per_s=round(s.kept / s.seconds, 3) if s.seconds > 0 else 0.0, failures=failures)
+
+
+def _record_text(progress: RecordProgress) -> str:
+    """'is recording: 3/10 demos kept, 4 tried, 0.21 demos/s, about 33 s left'."""
+    text = f"is recording: {progress.kept}/{progress.wanted} demos kept, {progress.tried} tried"
+    if progress.demos_per_s > 0:
+        text += f", {progress.demos_per_s:.2f} demos/s"
+    if progress.eta_s is not None:
+        text += f", about {progress.eta_s:.0f} s left"
+    return text
+
+
+Job = JobRecord | RecordingJob
+
+
 class JobTable:
     """The live jobs of one server, keyed by job id (which is also the run id)."""
 
@@ -131,23 +256,42 @@ class JobTable:
         self.engine = engine
         self.ttl_s = ttl_s
         self.max_active = max_active
-        self._records: dict[str, JobRecord] = {}
+        self._records: dict[str, Job] = {}
         self._lock = threading.Lock()
+
+    def _check_room(self) -> None:
+        active = sum(not r.finished.is_set() for r in self._records.values())
+        if active >= self.max_active:
+            raise TooManyJobs(
+                f"{active} jobs are already queued or running (the limit is {self.max_active}); "
+                "wait for one with get_test_result or stop one with cancel_test, then try again"
+            )
 
     def submit(self, policy: PolicySource, request: EvalRequest, kind: JobKind, on_finish: FinishFn | None = None) -> JobRecord:
         self.prune()
         with self._lock:
-            active = sum(not r.finished.is_set() for r in self._records.values())
-            if active >= self.max_active:
-                raise TooManyJobs(
-                    f"{active} evaluations are already queued or running (the limit is {self.max_active}); "
-                    "wait for one with get_test_result or stop one with cancel_test, then try again"
-                )
+            self._check_room()
             record = JobRecord(kind=kind, engine=self.engine, on_finish=on_finish)
             record.job = self.engine.submit(policy, request, on_progress=record.on_progress)
             self._records[record.id] = record
         threading.Thread(target=self._watch, args=(record,), daemon=True, name=f"roboscribe-job-{record.id}").start()
         return record
+
+    def submit_recording(self, policy: PolicySource, request: EvalRequest, options: RecordOptions) -> RecordingJob:
+        """Start a recording on the engine's pool; it returns at once (the recording runs in its own thread)."""
+        self.prune()
+        with self._lock:
+            self._check_room()
+            for other in self._records.values():
+                if isinstance(other, RecordingJob) and not other.finished.is_set() and other.out == options.out:
+                    raise BadRequest(f"job {other.id} is already recording into {options.out}; wait for it or cancel it "
+                                     "with cancel_test, or record into another output")
+            job = RecordingJob(id=new_run_id(), engine=self.engine, out=options.out, wanted=options.demos)
+            job.thread = threading.Thread(target=job.run, args=(policy, request, options), daemon=True,
+                                          name=f"roboscribe-record-{job.id}")
+            self._records[job.id] = job
+        job.thread.start()
+        return job
 
     def _watch(self, record: JobRecord) -> None:
         try:
@@ -161,7 +305,7 @@ class JobTable:
             record.finished.set()
             record._publish(_FINISHED)
 
-    def get(self, job_id: str) -> JobRecord:
+    def get(self, job_id: str) -> Job:
         self.prune()
         with self._lock:
             record = self._records.get(job_id)
@@ -174,15 +318,19 @@ class JobTable:
             )
         return record
 
-    def cancel(self, record: JobRecord) -> None:
-        self.engine.cancel(record.job)
+    def cancel(self, record: Job) -> None:
+        record.cancel()
 
-    def cancel_all(self) -> None:
+    def cancel_all(self, wait_s: float = 10.0) -> None:
+        """Cancel every running job; recordings get up to `wait_s` to close their partial files."""
         with self._lock:
             records = list(self._records.values())
         for record in records:
             if not record.finished.is_set():
-                self.engine.cancel(record.job)
+                record.cancel()
+        for record in records:
+            if isinstance(record, RecordingJob):
+                record.finished.wait(wait_s)
 
     def prune(self) -> None:
         """Forget handles that expired; their runs become prunable like any other."""
@@ -192,15 +340,15 @@ class JobTable:
             for record in expired:
                 del self._records[record.id]
         for record in expired:
-            self.engine.release(record.job)
+            record.release()
 
 
-async def wait_for(record: JobRecord, timeout: float, on_progress: ProgressFn | None = None) -> None:
-    """Wait up to `timeout` seconds for the job to finish, calling `on_progress(JobProgress)` as it moves."""
+async def wait_for(record: Job, timeout: float, on_progress: ProgressFn | None = None) -> None:
+    """Wait up to `timeout` seconds for the job to finish, calling `on_progress(snapshot)` as it moves."""
     listener = record.listen()
-    last: JobProgress | None = None
+    last: object | None = None
 
-    async def report(progress: JobProgress) -> None:
+    async def report(progress: object) -> None:
         nonlocal last
         if on_progress is not None and progress != last:
             last = progress

@@ -24,6 +24,11 @@ class ServerSettings(BaseModel):
     submissions_dir: Path = Field(
         Path("policies"), description="where submit_policy writes; a relative path is taken from the working directory"
     )
+    recordings_dir: Path = Field(
+        Path("recordings"), description="where record_demos writes its datasets; a relative path is taken from the "
+        "working directory"
+    )
+    max_record_demos: int = Field(1000, ge=1, le=100_000, description="most demos one record_demos call may ask for")
     wait_budget_s: float = Field(
         40.0,
         ge=0,
@@ -64,6 +69,7 @@ class ServerSettings(BaseModel):
         return self.model_copy(
             update={
                 "submissions_dir": (base / self.submissions_dir).resolve(),
+                "recordings_dir": (base / self.recordings_dir).resolve(),
                 "path_root": (base / (self.path_root or Path("."))).resolve(),
                 "runs_dir": (base / self.runs_dir).resolve() if self.runs_dir is not None else None,
             }

@@ -113,6 +113,11 @@ def job_status(status: JobStatus) -> str:
             f"Saved {s.path} ({s.succeeded}/{s.episodes} = {s.success_rate:.0%} on fresh seeds "
             f"{s.seeds[0]}..{s.seeds[-1]}), report beside it; readable as {s.resource_uri}."
         )
+    rec = status.recording
+    if rec is not None and status.status != "running" and status.status != "queued":
+        for failure in rec.failures:
+            seeds = ", ".join(map(str, failure.seeds[:8])) + (" ..." if failure.count > 8 else "")
+            lines.append(f"- failed {failure.failure_class}: {failure.count} (seeds {seeds}); e.g. {failure.example[:160]}")
     if status.expires_in_s is not None:
         lines.append(f"This job handle expires in {status.expires_in_s:.0f} s; the run stays on disk.")
     return "\n".join(lines)

@@ -6,7 +6,7 @@ import base64
 import inspect
 from collections.abc import Iterator
 from contextlib import contextmanager
-from typing import Annotated
+from typing import Annotated, Literal
 
 import anyio.to_thread
 from mcp.server.mcpserver import Context, MCPServer
@@ -22,15 +22,17 @@ from roboscribe_mcp.models.server import EnvDetection, EnvList, JobStatus
 from roboscribe_mcp.models.source import SourceChunk, SourceListing, SourceSearch
 from roboscribe_mcp.models.trace import EpisodeTrace, ProbeResult
 from roboscribe_mcp.server import text
-from roboscribe_mcp.server.files import check_free, check_submission_name, write_submission
-from roboscribe_mcp.server.jobs import JobRecord, progress_text, wait_for
+from roboscribe_mcp.server.files import check_free, check_submission_name, recording_target, write_submission
+from roboscribe_mcp.server.jobs import Job, wait_for
 from roboscribe_mcp.server.settings import ServerSettings
 from roboscribe_mcp.server.state import ServerState, state
 from roboscribe_mcp.sim import registry, source
-from roboscribe_mcp.sim.engine import MAX_PROBE_STEPS, JobProgress
+from roboscribe_mcp.sim.engine import MAX_PROBE_STEPS
 from roboscribe_mcp.sim.introspect import introspect
 from roboscribe_mcp.sim.media import MAX_FRAMES, MAX_SHEET_PIXELS, MAX_SIZE, MIN_SIZE
 from roboscribe_mcp.sim.policy_files import load_policy_file
+from roboscribe_mcp.sim.record import RecordOptions, check_target, parse_subtasks
+from roboscribe_mcp.sim.worker.recording import ActionNoise, RecordSpec
 from roboscribe_mcp.sim.trace import MAX_TRACE_VALUES
 from roboscribe_mcp.sim.requests import build_request
 
@@ -72,7 +74,7 @@ WaitS = Annotated[
     Field(ge=0, description="seconds to wait for the job to finish before answering with its status as it is; "
                             "default and maximum the server's wait budget"),
 ]
-JobId = Annotated[str, Field(max_length=64, description="job_id returned by test_policy or submit_policy")]
+JobId = Annotated[str, Field(max_length=64, description="job_id returned by test_policy, submit_policy or record_demos")]
 RunId = Annotated[str, Field(max_length=64, description="run_id of a test_policy report (the same as its job_id)")]
 
 READ_ONLY = ToolAnnotations(read_only_hint=True, destructive_hint=False, idempotent_hint=True, open_world_hint=False)
@@ -107,14 +109,14 @@ def _policy(st: ServerState, code: str | None, path: str | None) -> PolicySource
     return PolicySource(code=code)
 
 
-def _reporter(ctx: Context, record: JobRecord):
-    async def report(progress: JobProgress) -> None:
-        await ctx.report_progress(progress.fraction, progress.total, f"job {record.id} {progress_text(progress, record.engine.workers)}")
+def _reporter(ctx: Context, record: Job):
+    async def report(progress) -> None:
+        await ctx.report_progress(*record.progress_note(progress))
 
     return report
 
 
-async def _status(ctx: Context, record: JobRecord, wait_s: float) -> CallToolResult:
+async def _status(ctx: Context, record: Job, wait_s: float) -> CallToolResult:
     await wait_for(record, wait_s, _reporter(ctx, record))
     status = record.status(state(ctx).settings.job_ttl_s)
     return _result(status, text.job_status(status))
@@ -258,10 +260,12 @@ async def test_policy(
 
 
 async def get_test_result(ctx: Context, job_id: JobId, wait_s: WaitS = None) -> Annotated[CallToolResult, JobStatus]:
-    """Wait for a test_policy or submit_policy job and return its status, with the report once it has finished.
+    """Wait for a job (test_policy, submit_policy or record_demos) and return its status, with its result once done.
 
     Waits up to wait_s (at most {budget} s) and returns as soon as the job ends; call again while status is
-    'running'. For a submission, 'submission' says where the file went. Handles expire {ttl} s after the job ends.
+    'running'. Progress notifications count episodes (or, for a recording, demos kept and tried). For a
+    submission, 'submission' says where the file went; for a recording, 'recording' gives the file, the demos kept
+    and tried and the failures by class. Handles expire {ttl} s after the job ends.
     """
     st = state(ctx)
     with _tool_errors():
@@ -270,11 +274,12 @@ async def get_test_result(ctx: Context, job_id: JobId, wait_s: WaitS = None) -> 
 
 
 async def cancel_test(ctx: Context, job_id: JobId) -> Annotated[CallToolResult, JobStatus]:
-    """Stop a running test_policy or submit_policy job and return its report so far.
+    """Stop a running job (test_policy, submit_policy or record_demos) and return its status so far.
 
-    Queued episodes are skipped and running ones stop at their next step; the report counts them as 'cancelled'.
-    Use it when a run is clearly failing or was started with the wrong arguments. Cancelling a finished job does
-    nothing.
+    Queued episodes are skipped and running ones stop at their next step; a test's report counts them as
+    'cancelled'. A cancelled recording leaves its target file unwritten and its demos so far in a partial file that
+    record_demos with resume=true continues. Use it when a run is clearly failing or was started with the wrong
+    arguments. Cancelling a finished job does nothing.
     """
     st = state(ctx)
     with _tool_errors():
@@ -427,6 +432,68 @@ async def submit_policy(
         return await _status(ctx, record, st.wait_budget(wait_s))
 
 
+async def record_demos(
+    ctx: Context,
+    env: EnvName,
+    output: Annotated[str, Field(max_length=300, description=(
+        "the HDF5 file to write, a relative path inside the server's recordings folder, e.g. 'lift_demos.hdf5' or "
+        "'lift/panda_100.hdf5'"))],
+    code: PolicyCode = None,
+    path: PolicyPath = None,
+    demos: Annotated[int, Field(ge=1, description="demos the file should hold")] = 10,
+    robot: Robot = DEFAULT_ROBOT,
+    controller: Controller = DEFAULT_CONTROLLER,
+    horizon: Horizon = None,
+    cameras: Annotated[list[str] | None, Field(max_length=8, description=(
+        "cameras whose images (uint8 H×W×3) are recorded as obs/<camera>_image, e.g. ['agentview', "
+        "'robot0_eye_in_hand']; default none (low-dimensional observations only)"))] = None,
+    size: Annotated[int, Field(ge=8, le=1024, description="image height and width in pixels")] = 84,
+    depth: Annotated[bool, Field(description="also record each camera's depth in metres")] = False,
+    keep_all: Annotated[bool, Field(description="keep failed episodes too (attribute success=false)")] = False,
+    action_noise: Annotated[float, Field(ge=0, le=1, description="noise scale added to the actions (0: none)")] = 0.0,
+    noise_kind: Annotated[Literal["gaussian", "uniform"], Field(description=(
+        "gaussian (scale = standard deviation) or uniform (scale = half width)"))] = "gaussian",
+    noise_entries: Annotated[list[int] | None, Field(max_length=64, description=(
+        "action entries to perturb; default all but the gripper"))] = None,
+    valid_fraction: Annotated[float, Field(ge=0, le=0.9, description="share of demos listed in mask/valid")] = 0.1,
+    subtasks: Annotated[str | None, Field(max_length=500, description=(
+        "MimicGen subtask signals as SIGNAL:PHASE pairs, e.g. 'grasp:lift,place:release' (SIGNAL turns 1 where the "
+        "policy's PHASE first begins); default one signal per phase"))] = None,
+    max_attempts: Annotated[int | None, Field(ge=1, description="most episodes to try (default 3 per demo wanted plus 10)")] = None,
+    seed_start: SeedStart = 0,
+    resume: Annotated[bool, Field(description=(
+        "continue an interrupted or cancelled recording into output, or append to the finished file (its env_args "
+        "must match)"))] = False,
+) -> Annotated[CallToolResult, JobStatus]:
+    """Record a policy's successful episodes as a robomimic/MimicGen HDF5 dataset, as a job.
+
+    Each kept demo is replayed from its saved initial state and its states checked; the file has data/demo_N with
+    states, actions, rewards, dones, obs, next_obs and MimicGen's datagen_info, plus mask/train and mask/valid. It is
+    written under a temporary name and renamed at the end, so a cancelled or failed recording never leaves a half
+    file under output. Files go into {recordings}; one call records at most {max_record_demos} demos. The call returns at once with a job_id: poll it with get_test_result(job_id) (it waits up to
+    {budget} s a call, with progress notifications of demos kept and tried) and stop it with cancel_test(job_id);
+    the same pair serves every kind of job. The finished status's 'recording' names the file, the demos kept and
+    tried, and the failed attempts by diagnosis class. Test the policy with test_policy first: a policy that
+    rarely succeeds spends most of the attempts.
+    """
+    st = state(ctx)
+    with _tool_errors():
+        if demos > st.settings.max_record_demos:
+            raise BadRequest(f"{demos} demos is more than this server records in one call "
+                             f"({st.settings.max_record_demos}); ask for fewer and add more later with resume=true")
+        target = recording_target(st.settings.recordings_dir, output)
+        request = build_request(env, robot, controller, horizon, 1)
+        policy = _policy(st, code, path)
+        check_target(target, resume)
+        spec = RecordSpec(cameras=tuple(cameras or ()), size=size, depth=depth,
+                          noise=ActionNoise(noise_kind, action_noise, tuple(noise_entries) if noise_entries else None),
+                          keep_failures=keep_all)
+        options = RecordOptions(out=target, demos=demos, max_attempts=max_attempts, seed_start=seed_start, spec=spec,
+                                resume=resume, valid_fraction=valid_fraction, subtasks=parse_subtasks(subtasks))
+        record = st.jobs.submit_recording(policy, request, options)
+        return await _status(ctx, record, 0.0)
+
+
 _TOOLS = (
     (list_envs, "List envs", READ_ONLY),
     (detect_env, "Detect the env for a task", READ_ONLY),
@@ -441,6 +508,7 @@ _TOOLS = (
     (get_episode_trace, "Get an episode's per-step trace", READ_ONLY),
     (probe_env, "Probe an env with a few steps", SEEDED_RUN),
     (submit_policy, "Verify and save a policy", WRITES_FILE),
+    (record_demos, "Record demos as a dataset", WRITES_FILE),
 )
 
 
@@ -453,6 +521,8 @@ def _describe(doc: str, settings: ServerSettings) -> str:
         "output_default": str(OUTPUT_LIMIT_DEFAULT),
         "output_max": str(OUTPUT_LIMIT_MAX),
         "trace_values": str(MAX_TRACE_VALUES),
+        "recordings": str(settings.recordings_dir),
+        "max_record_demos": str(settings.max_record_demos),
     }
     # Docstrings are wrapped for the source; the description unwraps each paragraph into one line.
     paragraphs = [" ".join(p.split()) for p in inspect.cleandoc(doc).split("\n\n")]

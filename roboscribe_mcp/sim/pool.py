@@ -214,6 +214,8 @@ class WorkerPool:
         self._run_episode = run_episode
         self._handles = [WorkerHandle(i) for i in range(workers)]
         self._scheduler = FairScheduler(head_start=HEAD_START_ROUNDS * workers)
+        # Jobs that run their items with a runner of their own (a recording) instead of `run_episode`.
+        self._runners: dict[str, EpisodeRunner] = {}
         self._calls: deque[tuple[dict, Future]] = deque()
         self._cond = threading.Condition()
         self._threads: list[threading.Thread] = []
@@ -270,10 +272,12 @@ class WorkerPool:
         except FutureTimeout:
             raise TimeoutError(f"no worker answered within {timeout:g} s") from None
 
-    def add(self, job_id: str, items: Sequence[Any]) -> None:
-        """Queue a job's episode items (run by `run_episode`)."""
+    def add(self, job_id: str, items: Sequence[Any], runner: EpisodeRunner | None = None) -> None:
+        """Queue a job's episode items, run by `runner` (default the pool's `run_episode`); jobs share workers fairly."""
         self.start()
         with self._cond:
+            if runner is not None:
+                self._runners[job_id] = runner
             self._scheduler.add(job_id, items)
             self._cond.notify_all()
 
@@ -281,6 +285,7 @@ class WorkerPool:
         """Unqueue a job's episodes that no worker has started; returns them."""
         with self._cond:
             self._cond.notify_all()  # idle workers holding its sandbox can let it go
+            self._runners.pop(job_id, None)
             return self._scheduler.drop(job_id)
 
     def interrupt(self, job_id: str) -> None:
@@ -305,9 +310,11 @@ class WorkerPool:
                 taken = self._scheduler.take(handle.last_job)
                 if taken is not None:
                     handle.last_job = handle.current_job = taken[0]
+                    runner = self._runners.get(taken[0], self._run_episode)
                     if not self._scheduler.pending(taken[0]):
+                        self._runners.pop(taken[0], None)
                         self._cond.notify_all()  # idle workers holding its sandbox can let it go
-                    return ("episode", *taken)
+                    return ("episode", *taken, runner)
                 self._cond.wait()
             return None
 
@@ -323,10 +330,10 @@ class WorkerPool:
                 for job_id in work[1]:
                     self._release(handle, job_id)
             else:
-                _, job_id, item = work
+                _, job_id, item, runner = work
                 handle.loaded.add(job_id)
                 try:
-                    deliver = self._run_episode(handle, job_id, item)
+                    deliver = runner(handle, job_id, item)
                 finally:
                     handle.current_job = None
                 with self._cond:

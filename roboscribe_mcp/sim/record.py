@@ -15,6 +15,7 @@ import json
 import os
 import queue
 import shutil
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -23,8 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from roboscribe_mcp import __version__
-from roboscribe_mcp.errors import (BadRequest, NextStep, NothingRecorded, RecordingExists, RecordingWriteFailed, ResumeMismatch,
-                                   WorkerFailed)
+from roboscribe_mcp.errors import (BadRequest, NextStep, NothingRecorded, RecordingCancelled, RecordingExists,
+                                   RecordingWriteFailed, ResumeMismatch, WorkerFailed)
 from roboscribe_mcp.models.eval import EpisodeResult, EvalRequest, PhaseSpan, PolicySource
 from roboscribe_mcp.sim import report as reports
 from roboscribe_mcp.sim.pool import WorkerHandle, WorkerPool
@@ -39,6 +40,8 @@ COMPRESSION = dict(chunks=True, compression="gzip", compression_opts=4)
 DISK_MARGIN = 8 * 1024**2
 # The recording's own bookkeeping on `data` (robomimic ignores it): what --resume continues from.
 STATE_ATTR = "roboscribe_record"
+# How often a recording waiting for its next episode checks whether it was cancelled.
+_CANCEL_POLL_S = 0.2
 
 
 @dataclass(frozen=True)
@@ -104,7 +107,7 @@ def parse_subtasks(text: str | None) -> list[tuple[str, str]] | None:
     for part in text.split(","):
         name, sep, phase = part.strip().partition(":")
         if not sep or not name or not phase:
-            raise BadRequest(f"--subtasks takes SIGNAL:PHASE pairs separated by commas, e.g. 'grasp:lift,place:release'; "
+            raise BadRequest(f"subtasks (--subtasks) takes SIGNAL:PHASE pairs separated by commas, e.g. 'grasp:lift,place:release'; "
                              f"got {part.strip()!r}")
         pairs.append((name, phase))
     return pairs
@@ -263,23 +266,34 @@ class _Writer:
             self.file.close()
 
 
+def check_target(out: Path, resume: bool) -> None:
+    """Refuse to start over a finished or interrupted recording unless resuming it (RecordingExists)."""
+    target = Path(out).resolve()
+    if resume:
+        return
+    for path, what in ((partial_path(target), "an interrupted recording into it"), (target, "the output file")):
+        if path.exists():
+            raise RecordingExists(f"{what} exists at {path}",
+                                  NextStep("resume_recording", "to continue it, or choose another output file (or delete it)"))
+
+
 def record(policy: PolicySource, request: EvalRequest, options: RecordOptions,
-           on_progress: Callable[[RecordProgress], None] | None = None, limits: SandboxLimits | None = None) -> RecordSummary:
+           on_progress: Callable[[RecordProgress], None] | None = None, limits: SandboxLimits | None = None,
+           pool: WorkerPool | None = None, cancel: threading.Event | None = None, job_id: str | None = None) -> RecordSummary:
     """Record `options.demos` demos of `policy` in `request.config`'s env into `options.out` (see the module doc).
 
-    Raises RecordingExists, ResumeMismatch, or NothingRecorded when every attempt up to the cap failed.
+    With `pool` (a server's warm workers) its episodes share that pool fairly with other jobs and the pool stays
+    open; without, a pool of `options.workers` is started and closed. Setting `cancel` stops it like Ctrl-C.
+    Raises RecordingExists, ResumeMismatch, RecordingCancelled, or NothingRecorded when every attempt up to the
+    cap failed.
     """
     target = Path(options.out).resolve()
     partial = partial_path(target)
-    if not options.resume:
-        for path, what in ((partial, "an interrupted recording into it"), (target, "the output file")):
-            if path.exists():
-                raise RecordingExists(f"{what} exists at {path}",
-                                      NextStep("pass --resume to continue it, or choose another -o (or delete it)", ""))
+    check_target(target, options.resume)
     cfg, spec = request.config, options.spec
     limits = limits or SandboxLimits()
     results: queue.Queue[EpisodeRun] = queue.Queue()
-    job_id = new_run_id()
+    job_id = job_id or new_run_id()
 
     def run_one(handle: WorkerHandle, _job: str, item: tuple[int, int]) -> Callable[[], None]:
         index, seed = item
@@ -295,7 +309,12 @@ def record(policy: PolicySource, request: EvalRequest, options: RecordOptions,
         return lambda: results.put(run)
 
     os.environ.setdefault("MUJOCO_GL", "egl")
-    pool = WorkerPool(max(1, options.workers or os.cpu_count() or 1), limits, run_one)
+    own_pool = pool is None
+    if pool is None:
+        pool = WorkerPool(max(1, options.workers or os.cpu_count() or 1), limits)
+    else:
+        limits = pool.limits
+    cancel = cancel or threading.Event()
     writer = None
     started = time.perf_counter()
     try:
@@ -308,7 +327,8 @@ def record(policy: PolicySource, request: EvalRequest, options: RecordOptions,
             if source == target:
                 shutil.copyfile(target, partial)
         writer = _Writer(partial, args, options.resume and source is not None)
-        summary = _collect(writer, pool, results, job_id, policy, request, options, on_progress, started, target)
+        summary = _collect(writer, pool, run_one, results, job_id, policy, request, options, on_progress, started,
+                           target, cancel)
     except BaseException as exc:
         # Ctrl-C, a crash, a full disk: stop the episodes in flight; the partial file stays for --resume.
         pool.drop(job_id)
@@ -318,14 +338,16 @@ def record(policy: PolicySource, request: EvalRequest, options: RecordOptions,
                 writer.close()
             except OSError:
                 pass  # the disk that just failed may fail the close too
-        pool.close()
+        if own_pool:
+            pool.close()
         if isinstance(exc, OSError):
             raise RecordingWriteFailed(
                 f"could not write {partial} ({exc}); {target} was not written or changed. The demos flushed before "
-                "the failure stay in the partial file", NextStep("free space and pass --resume, or delete the partial file", "")
+                "the failure stay in the partial file", NextStep("free_space_resume", "")
             ) from exc
         raise
-    pool.close()
+    if own_pool:
+        pool.close()
     if summary.total_demos == 0:
         writer.close()
         partial.unlink()
@@ -336,13 +358,14 @@ def record(policy: PolicySource, request: EvalRequest, options: RecordOptions,
         writer.finish(options.valid_fraction)
     except OSError as exc:
         raise RecordingWriteFailed(f"could not finish {partial} ({exc}); {target} was not written or changed",
-                                   NextStep("free space and pass --resume, or delete the partial file", "")) from exc
+                                   NextStep("free_space_resume", "")) from exc
     os.replace(partial, target)
     return summary
 
 
-def _collect(writer: _Writer, pool: WorkerPool, results: queue.Queue, job_id: str, policy: PolicySource,
-             request: EvalRequest, options: RecordOptions, on_progress, started: float, target: Path) -> RecordSummary:
+def _collect(writer: _Writer, pool: WorkerPool, run_one, results: queue.Queue, job_id: str, policy: PolicySource,
+             request: EvalRequest, options: RecordOptions, on_progress, started: float, target: Path,
+             cancel: threading.Event) -> RecordSummary:
     """Run attempts until the file holds `options.demos` demos or the attempt cap is reached."""
     cfg = request.config
     card = get_card(cfg.env)
@@ -354,11 +377,19 @@ def _collect(writer: _Writer, pool: WorkerPool, results: queue.Queue, job_id: st
     if have >= wanted:
         return summary
     seeds = list(range(first, first + cap))
-    pool.add(job_id, list(enumerate(seeds)))
+    pool.add(job_id, list(enumerate(seeds)), runner=run_one)
     arrived: dict[int, EpisodeRun] = {}
     for seed in seeds:
         while seed not in arrived:
-            run = results.get()
+            if cancel.is_set():
+                raise RecordingCancelled(
+                    f"the recording was cancelled after {summary.tried} attempts ({summary.kept} demos kept); "
+                    f"{target} was not written or changed, and the demos so far are in {partial_path(target)}",
+                    NextStep("resume_recording", "to continue it"))
+            try:
+                run = results.get(timeout=_CANCEL_POLL_S)
+            except queue.Empty:
+                continue
             arrived[run.result.seed] = run
         run = arrived.pop(seed)
         result = reports.annotate_episode(run.result, run.trace, cfg.horizon, card)
