@@ -419,6 +419,28 @@ async def test_a_recording_that_fails_every_attempt_reports_the_failures_by_clas
     assert done["message"].endswith("Call test_policy to see why its episodes fail.")
 
 
+@pytest.mark.slow
+async def test_a_cancelled_recording_leaves_no_file_and_resume_finishes_it(client: Client, server_dirs: dict[str, Path]) -> None:
+    arguments = {"code": LIFT_BASIC, "env": "Lift", "horizon": 150, "output": "cancelled.hdf5"}
+    started = await client.call_tool("record_demos", {**arguments, "demos": 50})
+    job_id = started.structured_content["job_id"]
+    for _ in range(60):
+        polled = await client.call_tool("get_test_result", {"job_id": job_id, "wait_s": 1})
+        if polled.structured_content["successes"] >= 1:
+            break
+    cancelled = (await client.call_tool("cancel_test", {"job_id": job_id})).structured_content
+    target = server_dirs["recordings"] / "cancelled.hdf5"
+    assert cancelled["status"] == "cancelled", cancelled["message"]
+    assert f"{target} was not written or changed" in cancelled["message"]
+    assert cancelled["message"].endswith("Call record_demos again with resume=true to continue it.")
+    assert not target.exists() and (server_dirs["recordings"] / ".partial-cancelled.hdf5").is_file()
+
+    resumed = await client.call_tool("record_demos", {**arguments, "demos": 2, "resume": True})
+    done = await poll(client, resumed.structured_content["job_id"])
+    assert done["status"] == "done" and done["recording"]["demos_in_file"] == 2, done["message"]
+    assert done["recording"]["demos_kept"] < 2 and target.is_file()
+
+
 @pytest.mark.parametrize(("output", "expected"), [
     ("../escape.hdf5", "output '../escape.hdf5' is not allowed: give a relative path"),
     ("/etc/demos.hdf5", "output '/etc/demos.hdf5' is not allowed: give a relative path"),
