@@ -290,6 +290,9 @@ def record(
     subtasks: Annotated[Optional[str], typer.Option(help="MimicGen signals as SIGNAL:PHASE pairs, e.g. grasp:lift,place:release (default: one per phase).")] = None,
     workers: Workers = None,
     resume: Annotated[bool, typer.Option(help="Continue an interrupted recording, or append to the file (env_args must match).")] = False,
+    ray: Annotated[Optional[str], typer.Option("--ray", metavar="ADDRESS|local", help=(
+        "Run the workers as Ray actors on the cluster at ADDRESS, or on a Ray instance started here (local); "
+        "needs pip install 'roboscribe-mcp[ray]'."))] = None,
 ) -> None:
     """Record a policy's successful episodes as a robomimic/MimicGen HDF5 dataset (exit code 1 if fewer than -n)."""
     from roboscribe_mcp.sim.policy_files import load_policy_file
@@ -309,7 +312,7 @@ def record(
                       depth=depth, noise=ActionNoise(noise_kind, action_noise, entries), keep_failures=keep_all)
     options = RecordOptions(out=output, demos=demos, max_attempts=max_attempts, seed_start=seed_start, spec=spec,
                             workers=workers, resume=resume, valid_fraction=valid_fraction,
-                            subtasks=parse_subtasks(subtasks))
+                            subtasks=parse_subtasks(subtasks), ray=ray)
     source = load_policy_file(policy)
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TextColumn("kept, {task.fields[tried]} tried"),
                TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TextColumn("left {task.fields[left]}"))

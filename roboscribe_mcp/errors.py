@@ -255,6 +255,10 @@ class BadRecordingPath(RecordingError):
     """Raised when a record_demos output is not a plain relative .hdf5 path inside the server's recordings folder."""
 
 
+class RayNotInstalled(RecordingError):
+    """Raised when --ray is given but the optional ray package is not installed."""
+
+
 class RecordingCancelled(RecordingError):
     """Raised when a recording job is cancelled; the demos so far stay in its partial file for resume."""
 

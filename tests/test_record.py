@@ -10,7 +10,7 @@ import h5py
 import numpy as np
 import pytest
 
-from roboscribe_mcp.errors import NothingRecorded, RecordingExists, RecordingWriteFailed, ResumeMismatch
+from roboscribe_mcp.errors import NothingRecorded, RayNotInstalled, RecordingExists, RecordingWriteFailed, ResumeMismatch
 from roboscribe_mcp.models.eval import PolicySource
 from roboscribe_mcp.sim.record import RecordOptions, partial_path, record, subtask_signals
 from roboscribe_mcp.sim.requests import build_request
@@ -25,7 +25,7 @@ SPEC = RecordSpec(cameras=("agentview",), size=32, depth=True)
 def _lift(tmp: Path, name: str = "demos.hdf5", demos: int = 2, **kw) -> tuple[Path, object]:
     out = tmp / name
     on_progress = kw.pop("on_progress", None)
-    options = RecordOptions(out=out, demos=demos, workers=1, spec=kw.pop("spec", SPEC), **kw)
+    options = RecordOptions(out=out, demos=demos, workers=kw.pop("workers", 1), spec=kw.pop("spec", SPEC), **kw)
     return out, record(LIFT, build_request("Lift", horizon=150, episodes=1), options, on_progress)
 
 
@@ -216,3 +216,36 @@ def test_with_keep_failures_a_failing_policy_still_gives_demos_marked_unsuccessf
     with h5py.File(out) as f:
         assert [bool(f[f"data/demo_{i}"].attrs["success"]) for i in range(2)] == [False, False]
         assert f["data/demo_0/actions"].shape == (20, 7)
+
+
+@pytest.mark.slow
+def test_a_ray_recording_merges_its_shards_into_the_demos_a_local_recording_keeps(lift_file, tmp_path):
+    out, summary = _lift(tmp_path, demos=2, workers=2, ray="local")
+    assert (summary.kept, summary.tried) == (2, 2)
+    _, resumed = _lift(tmp_path, demos=3, workers=2, ray="local", resume=True)
+    assert (resumed.kept, resumed.total_demos) == (1, 3)
+    with h5py.File(out) as f, h5py.File(lift_file) as local:
+        data = f["data"]
+        assert sorted(data) == ["demo_0", "demo_1", "demo_2"]
+        assert [int(data[d].attrs["seed"]) for d in sorted(data)] == [0, 1, 2]
+        assert data.attrs["env_args"] == local["data"].attrs["env_args"]
+        for name in ("demo_0", "demo_1"):
+            assert np.array_equal(data[name]["actions"][:], local["data"][name]["actions"][:])
+            assert np.array_equal(data[name]["states"][:], local["data"][name]["states"][:])
+            assert data[name].attrs["phases"] == local["data"][name].attrs["phases"]
+            assert sorted(data[name]["obs"]) == sorted(local["data"][name]["obs"])
+        assert data.attrs["total"] == sum(data[d].attrs["num_samples"] for d in data)
+        assert sorted(f["mask/train"][:].tolist() + f["mask/valid"][:].tolist()) == [b"demo_0", b"demo_1", b"demo_2"]
+        assert len(f["mask/valid"]) == 1
+    assert not partial_path(out).exists() and [p.name for p in tmp_path.iterdir()] == ["demos.hdf5"]
+
+
+def test_ray_without_the_package_says_how_to_install_it(tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # what an environment without ray gives: ImportError
+    with pytest.raises(RayNotInstalled) as caught:
+        _lift(tmp_path, ray="local")
+    assert caught.value.describe("cli") == ("--ray needs the ray package, an optional extra of roboscribe-mcp: "
+                                            "pip install 'roboscribe-mcp[ray]'")
+    assert list(tmp_path.iterdir()) == []

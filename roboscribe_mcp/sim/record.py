@@ -57,6 +57,7 @@ class RecordOptions:
     resume: bool = False
     valid_fraction: float = 0.1
     subtasks: list[tuple[str, str]] | None = None  # (signal name, the phase whose start ends that subtask)
+    ray: str | None = None  # a Ray cluster's address, or "local" for a Ray instance started here (sim/record_ray.py)
 
 
 @dataclass(frozen=True)
@@ -79,6 +80,21 @@ class RecordSummary:
     tried: int
     seconds: float
     failures: dict[str, list[tuple[int, str]]] = field(default_factory=dict)
+
+    def count(self, seed: int, failure: tuple[str, str] | None) -> None:
+        """One more attempt: a kept demo, or a failure of its diagnosis class."""
+        if failure is None:
+            self.kept += 1
+            self.total_demos += 1
+        else:
+            self.failures.setdefault(failure[0], []).append((seed, failure[1]))
+        self.tried += 1
+
+    def progress(self, wanted: int, started: float) -> RecordProgress:
+        self.seconds = time.perf_counter() - started
+        rate = self.kept / self.seconds if self.seconds > 0 else 0.0
+        left = wanted - self.total_demos
+        return RecordProgress(self.total_demos, wanted, self.tried, self.seconds, rate, left / rate if rate > 0 else None)
 
     def failure_lines(self) -> list[str]:
         lines = []
@@ -196,12 +212,13 @@ class _Writer:
                                         "before compression")
 
     def add_demo(self, run: EpisodeRun, phases: list[PhaseSpan], spec: RecordSpec,
-                 subtasks: list[tuple[str, str]] | None) -> None:
+                 subtasks: list[tuple[str, str]] | None) -> str:
         rec = run.recording
         self.check_room(rec)
         actions = run.trace.actions
         steps = len(actions)
-        group = self.data.create_group(f"demo_{self.demos}")
+        demo = f"demo_{self.demos}"
+        group = self.data.create_group(demo)
 
         def put(parent, name: str, value: np.ndarray) -> None:
             parent.create_dataset(name, data=value, **COMPRESSION)
@@ -234,6 +251,12 @@ class _Writer:
                                                   "seeded_by": "the demo's seed"})
         group.attrs["replay_max_state_error"] = rec["max_state_error"]
         group.attrs["num_samples"] = steps
+        return demo
+
+    def copy_demo(self, source) -> None:
+        """Append a finished demo group of another recording (a Ray shard), datasets and attributes as they are."""
+        name = f"demo_{self.demos}"
+        self.file.copy(source, self.data, name=name)
 
     def note_seed(self, seed: int, failure: tuple[str, str] | None, policy_sha256: str) -> None:
         state = self.state
@@ -295,17 +318,13 @@ def record(policy: PolicySource, request: EvalRequest, options: RecordOptions,
     results: queue.Queue[EpisodeRun] = queue.Queue()
     job_id = job_id or new_run_id()
 
+    if options.ray:
+        from roboscribe_mcp.sim.record_ray import record_on_ray
+
+        return record_on_ray(policy, request, options, on_progress, limits, cancel or threading.Event(), job_id)
+
     def run_one(handle: WorkerHandle, _job: str, item: tuple[int, int]) -> Callable[[], None]:
-        index, seed = item
-        task = EpisodeTask(eval_id=job_id, index=index, seed=seed, config=cfg, code=policy.code,
-                           filename=policy.filename, success_hold=request.success_hold,
-                           step_timeout_s=request.step_timeout_s, import_timeout_s=request.import_timeout_s,
-                           episode_timeout_s=request.episode_timeout_s, limits=limits, record=spec)
-        try:
-            run = handle.call({"op": "episode", "task": task})["run"]
-        except WorkerFailed as exc:
-            run = EpisodeRun(EpisodeResult(index=index, seed=seed, success=False, outcome="crash", steps=0,
-                                           error=f"{exc}: the simulator itself crashed on this episode"))
+        run = run_attempt(handle, job_id, item[1], policy, request, spec, limits, index=item[0])
         return lambda: results.put(run)
 
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -318,15 +337,8 @@ def record(policy: PolicySource, request: EvalRequest, options: RecordOptions,
     writer = None
     started = time.perf_counter()
     try:
-        kwargs = pool.call({"op": "env_kwargs", "args": dict(cfg=cfg, cameras=spec.cameras, size=spec.size,
-                                                             depth=spec.depth)})["kwargs"]
-        args = env_args(cfg.env, kwargs)
-        source = partial if partial.exists() else target if target.exists() else None
-        if options.resume and source is not None:
-            _check_resumable(source, args, target)
-            if source == target:
-                shutil.copyfile(target, partial)
-        writer = _Writer(partial, args, options.resume and source is not None)
+        args = env_args(cfg.env, pool.call(env_kwargs_message(cfg, spec))["kwargs"])
+        writer = open_partial(target, args, options.resume)
         summary = _collect(writer, pool, run_one, results, job_id, policy, request, options, on_progress, started,
                            target, cancel)
     except BaseException as exc:
@@ -348,6 +360,71 @@ def record(policy: PolicySource, request: EvalRequest, options: RecordOptions,
         raise
     if own_pool:
         pool.close()
+    finish_recording(writer, summary, target, options.valid_fraction)
+    return summary
+
+
+def run_attempt(handle: WorkerHandle, job_id: str, seed: int, policy: PolicySource, request: EvalRequest,
+                spec: RecordSpec, limits: SandboxLimits, index: int = 0) -> EpisodeRun:
+    """One recorded attempt on a worker: the episode and, if kept, its verified replay (a crash is a failed run)."""
+    task = EpisodeTask(eval_id=job_id, index=index, seed=seed, config=request.config, code=policy.code,
+                       filename=policy.filename, success_hold=request.success_hold,
+                       step_timeout_s=request.step_timeout_s, import_timeout_s=request.import_timeout_s,
+                       episode_timeout_s=request.episode_timeout_s, limits=limits, record=spec)
+    try:
+        return handle.call({"op": "episode", "task": task})["run"]
+    except WorkerFailed as exc:
+        return EpisodeRun(EpisodeResult(index=index, seed=seed, success=False, outcome="crash", steps=0,
+                                        error=f"{exc}: the simulator itself crashed on this episode"))
+
+
+def judge(run: EpisodeRun, horizon: int, card) -> tuple[EpisodeResult, tuple[str, str] | None]:
+    """The annotated result of an attempt and, unless it is kept, its failure (diagnosis class, evidence)."""
+    result = reports.annotate_episode(run.result, run.trace, horizon, card)
+    rec = run.recording
+    if rec is None:
+        return result, (result.failure_class or result.outcome, result.evidence or result.error or result.outcome)
+    if rec["max_state_error"] > STATE_TOLERANCE:
+        return result, ("replay_mismatch", f"replaying its actions strayed {rec['max_state_error']:.2g} from its states")
+    return result, None
+
+
+def env_kwargs_message(cfg, spec: RecordSpec) -> dict:
+    """The worker request for the robosuite.make keyword arguments of a recording's env."""
+    return {"op": "env_kwargs", "args": dict(cfg=cfg, cameras=spec.cameras, size=spec.size, depth=spec.depth)}
+
+
+def open_partial(target: Path, args: dict, resume: bool) -> _Writer:
+    """The partial file of a recording into `target`: new, or (resuming) the partial or finished file once its env_args match."""
+    partial = partial_path(target)
+    source = partial if partial.exists() else target if target.exists() else None
+    if resume and source is not None:
+        _check_resumable(source, args, target)
+        if source == target:
+            shutil.copyfile(target, partial)
+    return _Writer(partial, args, resume and source is not None)
+
+
+def attempt_plan(writer: _Writer, options: RecordOptions) -> list[int]:
+    """The seeds this run may try: from the resumed file's next seed (or seed_start), up to the attempt cap."""
+    have, wanted = writer.demos, options.demos
+    if have >= wanted:
+        return []
+    cap = options.max_attempts if options.max_attempts is not None else 3 * max(0, wanted - have) + 10
+    first = writer.state["next_seed"] if options.resume and writer.state["next_seed"] is not None else options.seed_start
+    return list(range(first, first + cap))
+
+
+def cancelled(summary: RecordSummary, target: Path) -> RecordingCancelled:
+    return RecordingCancelled(
+        f"the recording was cancelled after {summary.tried} attempts ({summary.kept} demos kept); "
+        f"{target} was not written or changed, and the demos so far are in {partial_path(target)}",
+        NextStep("resume_recording", "to continue it"))
+
+
+def finish_recording(writer: _Writer, summary: RecordSummary, target: Path, valid_fraction: float) -> None:
+    """Masks and total written, then the partial file renamed onto the target; NothingRecorded when it holds no demo."""
+    partial = partial_path(target)
     if summary.total_demos == 0:
         writer.close()
         partial.unlink()
@@ -355,12 +432,11 @@ def record(policy: PolicySource, request: EvalRequest, options: RecordOptions,
         raise NothingRecorded(f"no demo recorded: all {attempts} (the cap) failed, so no file was written. Why: "
                               + "; ".join(summary.failure_lines()))
     try:
-        writer.finish(options.valid_fraction)
+        writer.finish(valid_fraction)
     except OSError as exc:
         raise RecordingWriteFailed(f"could not finish {partial} ({exc}); {target} was not written or changed",
                                    NextStep("free_space_resume", "")) from exc
     os.replace(partial, target)
-    return summary
 
 
 def _collect(writer: _Writer, pool: WorkerPool, run_one, results: queue.Queue, job_id: str, policy: PolicySource,
@@ -369,50 +445,31 @@ def _collect(writer: _Writer, pool: WorkerPool, run_one, results: queue.Queue, j
     """Run attempts until the file holds `options.demos` demos or the attempt cap is reached."""
     cfg = request.config
     card = get_card(cfg.env)
-    have = writer.demos
     wanted = options.demos
-    cap = options.max_attempts if options.max_attempts is not None else 3 * max(0, wanted - have) + 10
-    first = writer.state["next_seed"] if options.resume and writer.state["next_seed"] is not None else options.seed_start
-    summary = RecordSummary(path=target, kept=0, total_demos=have, tried=0, seconds=0.0)
-    if have >= wanted:
+    summary = RecordSummary(path=target, kept=0, total_demos=writer.demos, tried=0, seconds=0.0)
+    seeds = attempt_plan(writer, options)
+    if not seeds:
         return summary
-    seeds = list(range(first, first + cap))
     pool.add(job_id, list(enumerate(seeds)), runner=run_one)
     arrived: dict[int, EpisodeRun] = {}
     for seed in seeds:
         while seed not in arrived:
             if cancel.is_set():
-                raise RecordingCancelled(
-                    f"the recording was cancelled after {summary.tried} attempts ({summary.kept} demos kept); "
-                    f"{target} was not written or changed, and the demos so far are in {partial_path(target)}",
-                    NextStep("resume_recording", "to continue it"))
+                raise cancelled(summary, target)
             try:
                 run = results.get(timeout=_CANCEL_POLL_S)
             except queue.Empty:
                 continue
             arrived[run.result.seed] = run
         run = arrived.pop(seed)
-        result = reports.annotate_episode(run.result, run.trace, cfg.horizon, card)
-        failure = None
-        rec = run.recording
-        if rec is None:
-            failure = (result.failure_class or result.outcome, result.evidence or result.error or result.outcome)
-        elif rec["max_state_error"] > STATE_TOLERANCE:
-            failure = ("replay_mismatch", f"replaying its actions strayed {rec['max_state_error']:.2g} from its states")
-        else:
+        result, failure = judge(run, cfg.horizon, card)
+        if failure is None:
             writer.add_demo(run, result.phases, options.spec, options.subtasks)
-            summary.kept += 1
-            summary.total_demos += 1
-        if failure is not None:
-            summary.failures.setdefault(failure[0], []).append((seed, failure[1]))
-        summary.tried += 1
+        summary.count(seed, failure)
         writer.note_seed(seed, failure, policy.sha256)
-        summary.seconds = time.perf_counter() - started
+        progress = summary.progress(wanted, started)
         if on_progress is not None:
-            rate = summary.kept / summary.seconds if summary.seconds > 0 else 0.0
-            left = wanted - summary.total_demos
-            on_progress(RecordProgress(summary.total_demos, wanted, summary.tried, summary.seconds, rate,
-                                       left / rate if rate > 0 else None))
+            on_progress(progress)
         if summary.total_demos >= wanted:
             break
     pool.drop(job_id)
