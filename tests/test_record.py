@@ -249,3 +249,40 @@ def test_ray_without_the_package_says_how_to_install_it(tmp_path, monkeypatch):
     assert caught.value.describe("cli") == ("--ray needs the ray package, an optional extra of roboscribe-mcp: "
                                             "pip install 'roboscribe-mcp[ray]'")
     assert list(tmp_path.iterdir()) == []
+
+
+def _sim_pose(env, body: str) -> np.ndarray:
+    i = env.sim.model.body_name2id(body)
+    pose = np.eye(4)
+    pose[:3, :3] = env.sim.data.body_xmat[i].reshape(3, 3)
+    pose[:3, 3] = env.sim.data.body_xpos[i]
+    return pose
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("env_name", "bodies"), [("Door", {"Door": "Door_main", "door": "Door_door"}),
+                                                  ("Lift", {"cube": "cube_main"})])
+def test_object_poses_are_the_scene_objects_root_body_poses_as_4x4_matrices(tmp_path, env_name, bodies):
+    import robosuite
+
+    idle = PolicySource(code=policy_code("idle.py"), filename="idle.py")
+    out = tmp_path / "demos.hdf5"
+    record(idle, build_request(env_name, horizon=25, episodes=1),
+           RecordOptions(out=out, demos=1, workers=1, spec=RecordSpec(keep_failures=True)))
+    with h5py.File(out) as f:
+        args = json.loads(f["data"].attrs["env_args"])
+        demo = f["data/demo_0"]
+        states, model_file = demo["states"][:], demo.attrs["model_file"]
+        poses = {name: demo[f"datagen_info/object_poses/{name}"][:] for name in demo["datagen_info/object_poses"]}
+    assert sorted(poses) == sorted(bodies) and all(p.shape == (len(states), 4, 4) for p in poses.values())
+    env = robosuite.make(args["env_name"], **args["env_kwargs"])
+    env.reset()
+    # As robomimic restores a demo: its model (Door's frame is placed in the model, not in the state), then states.
+    env.reset_from_xml_string(model_file)
+    for t in (0, len(states) - 1):
+        env.sim.set_state_from_flattened(states[t])
+        env.sim.forward()
+        for name, body in bodies.items():
+            # The model file's XML keeps about 6 significant digits of the frame's placement.
+            assert np.allclose(poses[name][t], _sim_pose(env, body), atol=1e-5), (name, t)
+    env.close()

@@ -154,11 +154,9 @@ class Worker:
         if spec.cameras and type(env).__name__ in HARD_RESET_ENVS:
             # The replay's hard reset builds a new sim and renderer; free the old renderer in its own GL context.
             release_renderer(env.sim)
-        obs = episode.obs
-        objects = [(o.name, o.pos_key, o.quat_key) for o in get_card(task.config.env).trace_objects
-                   if o.quat_key and o.pos_key in obs and o.quat_key in obs]
+        traced = [(o.name, o.pos_key) for o in get_card(task.config.env).trace_objects]
         return recording.replay(env, task.seed, episode.init_state, actions, episode.states[: len(actions)], facts, spec,
-                                objects, episode.tables.gripper_action_idx)
+                                traced, episode.tables.gripper_action_idx)
 
     # probing
     def probe(self, cfg: EnvConfig, env_cfg: EnvConfig, seed: int, actions: np.ndarray | None, code: str | None,

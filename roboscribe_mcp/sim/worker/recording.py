@@ -86,14 +86,38 @@ def _target_pose(env, eef_pose: np.ndarray, action: np.ndarray) -> np.ndarray | 
     return target
 
 
+def object_bodies(env, obs: dict, traced: list[tuple[str, str]]) -> dict[str, int]:
+    """The bodies whose poses are MimicGen's object_poses: each scene object's root body, by the object's name.
+
+    A traced object (name, position obs key) whose position is that of another body (Door's swinging door under
+    its fixed frame) adds that body under its own name.
+    """
+    model, data = env.sim.model, env.sim.data
+    bodies = {obj.name: model.body_name2id(obj.root_body) for obj in env.model.mujoco_objects}
+    for name, pos_key in traced:
+        if name in bodies or pos_key not in obs:
+            continue
+        match = [b for b in range(model.nbody) if np.allclose(data.body_xpos[b], obs[pos_key], atol=1e-9)]
+        if match and match[0] not in bodies.values():
+            bodies[name] = match[0]
+    return bodies
+
+
+def _body_pose(env, body: int) -> np.ndarray:
+    pose = np.eye(4)
+    pose[:3, :3] = env.sim.data.body_xmat[body].reshape(3, 3)
+    pose[:3, 3] = env.sim.data.body_xpos[body]
+    return pose
+
+
 def replay(env, seed: int, init_state: np.ndarray, actions: np.ndarray, states: np.ndarray, facts, spec: RecordSpec,
-           objects: list[tuple[str, str, str]], gripper_idx: np.ndarray) -> dict:
+           traced: list[tuple[str, str]], gripper_idx: np.ndarray) -> dict:
     """Replay `actions` from `init_state` in `env` (with an offscreen renderer for `spec.cameras`) and collect the
     dataset arrays.
 
     Every observation is computed from the state it belongs to, as robomimic regenerates observations from states
     (what env.step returns has site poses one physics substep old). `states` are the episode's own states before each action; the reply's "max_state_error" says how far the replay
-    strayed from them. `objects` are (name, pos obs key, quat obs key) for MimicGen's object poses.
+    strayed from them. `traced` are the card's traced objects (name, position obs key), for object_bodies.
     """
     from roboscribe_mcp.sim import scene
     from roboscribe_mcp.sim.worker.envs import reset_with_seed
@@ -103,6 +127,7 @@ def replay(env, seed: int, init_state: np.ndarray, actions: np.ndarray, states: 
     env.sim.forward()
     obs = env._get_observations(force_update=True)
     steps = len(actions)
+    bodies = object_bodies(env, obs, traced)
 
     def frame(o: dict) -> dict:
         if facts:
@@ -127,13 +152,13 @@ def replay(env, seed: int, init_state: np.ndarray, actions: np.ndarray, states: 
     dones = np.zeros(steps, dtype=np.int64)
     eef = np.zeros((steps, 4, 4))
     target = np.zeros((steps, 4, 4))
-    poses = {name: np.zeros((steps, 4, 4)) for name, _, _ in objects}
+    poses = {name: np.zeros((steps, 4, 4)) for name in bodies}
     has_target = True
     for t in range(steps):
         replayed[t] = env.sim.get_state().flatten()
         eef[t] = _pose(obs["robot0_eef_pos"], obs["robot0_eef_quat"])
-        for name, pos_key, quat_key in objects:
-            poses[name][t] = _pose(obs[pos_key], obs[quat_key])
+        for name, body in bodies.items():
+            poses[name][t] = _body_pose(env, body)
         aim = _target_pose(env, eef[t], actions[t])
         has_target = has_target and aim is not None
         if aim is not None:
