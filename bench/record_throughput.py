@@ -5,9 +5,11 @@
 same compression; no sandbox, no verification replay. (b) `record` with 1 worker, (c) with 2 workers: each a fresh
 call, so its worker start and env make are in its time (the figure a user sees), and each kept demo replayed and
 checked. Both are run without cameras and with --cameras, rounds interleaved; the figures are demos per second,
-medians over the rounds, and the ratios b/a and c/a (goal for c/a without cameras: >= 1.7).
+medians over the rounds, and the ratios b/a and c/a (goal for c/a without cameras: >= 1.7; out of reach on 2
+cores, see the README: the replay makes a kept step cost a worker about 2.1 bare steps). Each round also prints
+when a recording's first demo arrived and its worker time per kept step.
 
-    python bench/record_throughput.py [--demos 12] [--horizon 150] [--rounds 3] [--cameras agentview] [--size 84]
+    python bench/record_throughput.py [--demos 12] [--horizon 150] [--rounds 3] [--cameras agentview|''] [--size 84]
 """
 
 from __future__ import annotations
@@ -36,10 +38,10 @@ REPO = Path(__file__).resolve().parent.parent
 POLICY = REPO / "tests" / "policies" / "lift_basic.py"
 
 
-def bare_loop(env, policy, horizon: int, demos: int, out: Path) -> float:
-    """Seconds to write `demos` successful episodes, the way a hand-written recording script would."""
+def bare_loop(env, policy, horizon: int, demos: int, out: Path) -> tuple[float, int]:
+    """Seconds to write `demos` successful episodes, the way a hand-written recording script would, and its env steps."""
     started = time.perf_counter()
-    kept = seed = 0
+    kept = seed = steps = 0
     with h5py.File(out, "w") as f:
         data = f.create_group("data")
         while kept < demos:
@@ -52,6 +54,7 @@ def bare_loop(env, policy, horizon: int, demos: int, out: Path) -> float:
                 states.append(env.sim.get_state().flatten())
                 action = policy.get_action(obs)
                 obs, reward, _, _ = env.step(action)
+                steps += 1
                 actions.append(action)
                 rewards.append(reward)
                 frames.append(obs)
@@ -72,7 +75,7 @@ def bare_loop(env, policy, horizon: int, demos: int, out: Path) -> float:
                 group.create_dataset(f"next_obs/{key}", data=stacked[1:], **COMPRESSION)
             group.attrs["num_samples"] = len(actions)
             kept += 1
-    return time.perf_counter() - started
+    return time.perf_counter() - started, steps
 
 
 def main() -> None:
@@ -80,7 +83,7 @@ def main() -> None:
     parser.add_argument("--demos", type=int, default=12)
     parser.add_argument("--horizon", type=int, default=150)
     parser.add_argument("--rounds", type=int, default=3)
-    parser.add_argument("--cameras", default="agentview")
+    parser.add_argument("--cameras", default="agentview", help="'' to time without cameras only")
     parser.add_argument("--size", type=int, default=84)
     args = parser.parse_args()
 
@@ -96,25 +99,41 @@ def main() -> None:
     envs = {False: robosuite.make(**env_kwargs(request.config)),
             True: robosuite.make(**env_kwargs(request.config, cameras, args.size))}
     rates: dict[tuple[str, bool], list[float]] = {}
+    modes = (False, True) if cameras else (False,)
+    notes: list[str] = []
     with tempfile.TemporaryDirectory() as tmp:
         for round_ in range(args.rounds):
-            for with_cameras in (False, True):
-                timings = {"bare": bare_loop(envs[with_cameras], policy, args.horizon, args.demos, Path(tmp) / "bare.hdf5")}
+            for with_cameras in modes:
+                timings = {}
+                timings["bare"], bare_steps = bare_loop(envs[with_cameras], policy, args.horizon, args.demos,
+                                                        Path(tmp) / "bare.hdf5")
                 for workers in (1, 2):
                     out = Path(tmp) / f"rec{workers}.hdf5"
                     out.unlink(missing_ok=True)
                     options = RecordOptions(out=out, demos=args.demos, workers=workers,
                                             spec=RecordSpec(cameras=cameras if with_cameras else (), size=args.size))
                     started = time.perf_counter()
-                    record(source, request, options)
+                    first: list[float] = []
+                    summary = record(source, request, options,
+                                     lambda p: first.append(time.perf_counter() - started) if not first else None)
                     timings[f"record {workers}w"] = time.perf_counter() - started
+                    with h5py.File(out) as f:
+                        kept_steps = int(f["data"].attrs["total"])
+                    notes.append(f"record {workers}w cameras={with_cameras}: first demo after {first[0]:.1f} s, "
+                                 f"{summary.tried} tried, {kept_steps} kept steps, "
+                                 f"{1000 * (timings[f'record {workers}w'] - first[0]) / max(1, kept_steps) * workers:.1f} "
+                                 "worker-ms per kept step after the first demo")
                 for name, seconds in timings.items():
                     rates.setdefault((name, with_cameras), []).append(args.demos / seconds)
+                notes.append(f"bare cameras={with_cameras}: {bare_steps} steps, "
+                             f"{1000 * timings['bare'] / bare_steps:.1f} ms per step")
                 print(f"round {round_} cameras={with_cameras}: " + ", ".join(f"{k} {v:.1f} s" for k, v in timings.items()),
                       flush=True)
+                print("  " + "\n  ".join(notes), flush=True)
+                notes.clear()
     print(f"\n{platform.machine()}, {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}; Lift, {args.demos} demos, "
           f"horizon {args.horizon}, cameras {','.join(cameras)} at {args.size}px; medians of {args.rounds} rounds")
-    for with_cameras in (False, True):
+    for with_cameras in modes:
         bare = statistics.median(rates[("bare", with_cameras)])
         line = [f"{'with' if with_cameras else 'without'} cameras: bare {bare:.2f} demos/s"]
         for workers in (1, 2):
