@@ -221,6 +221,9 @@ def test_a_malformed_tool_call_gets_an_error_the_model_can_act_on(tmp_path: Path
     bad, unknown = _tool_results(tmp_path)[:2]
     assert bad["is_error"] and "the arguments are not valid JSON" in _texts(bad)
     assert unknown["is_error"] and _texts(unknown).startswith("there is no tool 'fly' at this stage; tools: cancel_test,")
+    # The run ends at a submitted policy: the model is never offered the dataset recorder.
+    offered = {t["function"]["name"] for t in requests[0]["body"]["tools"]}
+    assert "record_demos" not in offered and "submit_policy" in offered
     # The model got the error back as the tool's result, in OpenAI's format.
     tool_msgs = [m for m in requests[1]["body"]["messages"] if m["role"] == "tool"]
     assert "not valid JSON" in tool_msgs[0]["content"]

@@ -22,6 +22,8 @@ from roboscribe_mcp.models.plan import PhasePlan
 
 # Tools that need a policy file: offered only once stage 2 has one to work on.
 CODE_ONLY = {"test_policy", "get_test_result", "cancel_test", "show_episode", "submit_policy"}
+# The run ends at a submitted policy; recording datasets from it is the user's next step, not the model's.
+NOT_FOR_AGENT = {"record_demos"}
 FINISHED = ("done", "cancelled", "failed")
 
 def inlined(schema: dict) -> dict:
@@ -106,7 +108,8 @@ class Toolbox:
                              for t in (await self.client.list_tools()).tools]
 
     def specs(self, stage: str) -> list[dict]:
-        server = [t for t in self.server_tools if stage == "code" or t["name"] not in CODE_ONLY]
+        server = [t for t in self.server_tools if t["name"] not in NOT_FOR_AGENT
+                  and (stage == "code" or t["name"] not in CODE_ONLY)]
         mine = [{"name": n, **{k: v for k, v in s.items() if k != "stage"}} for n, s in AGENT_TOOLS.items() if s["stage"] == stage]
         return server + mine
 
