@@ -37,8 +37,35 @@ ProgressFn = Callable[[object], Awaitable[None]]
 FinishFn = Callable[[EvalReport], Submission]
 
 
+class _Listeners:
+    """Progress fan-out to the tool calls waiting on a job (needs `_listeners`, `_lock` and `finished`)."""
+
+    _listeners: list[queue.SimpleQueue]
+    _lock: threading.Lock
+    finished: threading.Event
+
+    def _publish(self, item: object) -> None:
+        with self._lock:
+            listeners = list(self._listeners)
+        for listener in listeners:
+            listener.put(item)
+
+    def listen(self) -> queue.SimpleQueue:
+        listener: queue.SimpleQueue = queue.SimpleQueue()
+        with self._lock:
+            self._listeners.append(listener)
+        if self.finished.is_set():
+            listener.put(_FINISHED)
+        return listener
+
+    def unlisten(self, listener: queue.SimpleQueue) -> None:
+        with self._lock:
+            if listener in self._listeners:
+                self._listeners.remove(listener)
+
+
 @dataclass
-class JobRecord:
+class JobRecord(_Listeners):
     """One job: the engine's EvalJob plus what the server adds (kind, listeners, submission, lifetime)."""
 
     kind: JobKind
@@ -59,27 +86,8 @@ class JobRecord:
         assert self.job is not None
         return self.job.id
 
-    def _publish(self, item: object) -> None:
-        with self._lock:
-            listeners = list(self._listeners)
-        for listener in listeners:
-            listener.put(item)
-
     def on_progress(self, progress: JobProgress) -> None:
         self._publish(progress)
-
-    def listen(self) -> queue.SimpleQueue:
-        listener: queue.SimpleQueue = queue.SimpleQueue()
-        with self._lock:
-            self._listeners.append(listener)
-        if self.finished.is_set():
-            listener.put(_FINISHED)
-        return listener
-
-    def unlisten(self, listener: queue.SimpleQueue) -> None:
-        with self._lock:
-            if listener in self._listeners:
-                self._listeners.remove(listener)
 
     def progress(self) -> JobProgress:
         assert self.job is not None
@@ -141,7 +149,7 @@ class JobRecord:
 
 
 @dataclass
-class RecordingJob:
+class RecordingJob(_Listeners):
     """A record_demos job: sim.record running on the engine's pool in its own thread, with the same surface as JobRecord."""
 
     id: str
@@ -159,10 +167,6 @@ class RecordingJob:
     thread: threading.Thread | None = None
     _listeners: list[queue.SimpleQueue] = field(default_factory=list)
     _lock: threading.Lock = field(default_factory=threading.Lock)
-
-    _publish = JobRecord._publish
-    listen = JobRecord.listen
-    unlisten = JobRecord.unlisten
 
     def run(self, policy: PolicySource, request: EvalRequest, options: RecordOptions) -> None:
         try:
