@@ -6,8 +6,10 @@ same compression; no sandbox, no verification replay. (b) `record` with 1 worker
 call, so its worker start and env make are in its time (the figure a user sees), and each kept demo replayed and
 checked. Both are run without cameras and with --cameras, rounds interleaved; the figures are demos per second,
 medians over the rounds, and the ratios b/a and c/a (goal for c/a without cameras: >= 1.7; out of reach on 2
-cores, see the README: the replay makes a kept step cost a worker about 2.1 bare steps). Each round also prints
-when a recording's first demo arrived and its worker time per kept step.
+cores, see the README: the replay makes a kept step cost a worker about 2.1 bare steps). Without cameras (a2)
+also runs two bare loops at once in two processes, half the demos each: a2/a is what two processes gain on this
+machine at the time, the ceiling of c/a before the replay halves it. Each round also prints when a recording's
+first demo arrived and its worker time per kept step.
 
     python bench/record_throughput.py [--demos 12] [--horizon 150] [--rounds 3] [--cameras agentview|''] [--size 84]
 """
@@ -19,6 +21,8 @@ import importlib.util
 import os
 import platform
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -78,6 +82,15 @@ def bare_loop(env, policy, horizon: int, demos: int, out: Path) -> tuple[float, 
     return time.perf_counter() - started, steps
 
 
+def twin_main(policy, env, horizon: int) -> None:
+    """The second bare loop of (a2): 'DEMOS PATH' lines on stdin, the seconds each took on stdout."""
+    print("ready", flush=True)
+    for line in sys.stdin:
+        demos, out = line.split()
+        seconds, _ = bare_loop(env, policy, horizon, int(demos), Path(out))
+        print(seconds, flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--demos", type=int, default=12)
@@ -85,6 +98,7 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--cameras", default="agentview", help="'' to time without cameras only")
     parser.add_argument("--size", type=int, default=84)
+    parser.add_argument("--twin", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
 
     quiet_robosuite()
@@ -96,8 +110,14 @@ def main() -> None:
     source = load_policy_file(POLICY)
     request = build_request("Lift", horizon=args.horizon, episodes=1)
     cameras = tuple(c for c in args.cameras.split(",") if c)
+    if args.twin:
+        return twin_main(policy, robosuite.make(**env_kwargs(request.config)), args.horizon)
     envs = {False: robosuite.make(**env_kwargs(request.config)),
             True: robosuite.make(**env_kwargs(request.config, cameras, args.size))}
+    twin = subprocess.Popen([sys.executable, __file__, "--twin", "--horizon", str(args.horizon)], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    if twin.stdout.readline().strip() != "ready":
+        raise RuntimeError("the second bare loop did not start")
     rates: dict[tuple[str, bool], list[float]] = {}
     modes = (False, True) if cameras else (False,)
     notes: list[str] = []
@@ -107,6 +127,12 @@ def main() -> None:
                 timings = {}
                 timings["bare"], bare_steps = bare_loop(envs[with_cameras], policy, args.horizon, args.demos,
                                                         Path(tmp) / "bare.hdf5")
+                if not with_cameras:
+                    half = args.demos // 2
+                    twin.stdin.write(f"{args.demos - half} {Path(tmp) / 'twin.hdf5'}\n")
+                    twin.stdin.flush()
+                    mine, _ = bare_loop(envs[False], policy, args.horizon, half, Path(tmp) / "bare.hdf5")
+                    timings["bare x2"] = max(mine, float(twin.stdout.readline()))
                 for workers in (1, 2):
                     out = Path(tmp) / f"rec{workers}.hdf5"
                     out.unlink(missing_ok=True)
@@ -131,11 +157,16 @@ def main() -> None:
                       flush=True)
                 print("  " + "\n  ".join(notes), flush=True)
                 notes.clear()
+    twin.stdin.close()
+    twin.wait(timeout=30)
     print(f"\n{platform.machine()}, {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}; Lift, {args.demos} demos, "
           f"horizon {args.horizon}, cameras {','.join(cameras)} at {args.size}px; medians of {args.rounds} rounds")
     for with_cameras in modes:
         bare = statistics.median(rates[("bare", with_cameras)])
         line = [f"{'with' if with_cameras else 'without'} cameras: bare {bare:.2f} demos/s"]
+        if not with_cameras:
+            rate = statistics.median(rates[("bare x2", False)])
+            line.append(f"two bare loops at once {rate:.2f} demos/s ({rate / bare:.2f}x)")
         for workers in (1, 2):
             rate = statistics.median(rates[(f"record {workers}w", with_cameras)])
             line.append(f"record {workers}w {rate:.2f} demos/s ({rate / bare:.2f}x)")
