@@ -10,7 +10,7 @@ import h5py
 import numpy as np
 import pytest
 
-from roboscribe_mcp.errors import NothingRecorded, RecordingExists, RecordingWriteFailed, ResumeMismatch
+from roboscribe_mcp.errors import NothingRecorded, RayNotInstalled, RecordingExists, RecordingWriteFailed, ResumeMismatch
 from roboscribe_mcp.models.eval import PolicySource
 from roboscribe_mcp.sim.record import RecordOptions, partial_path, record, subtask_signals
 from roboscribe_mcp.sim.requests import build_request
@@ -25,7 +25,7 @@ SPEC = RecordSpec(cameras=("agentview",), size=32, depth=True)
 def _lift(tmp: Path, name: str = "demos.hdf5", demos: int = 2, **kw) -> tuple[Path, object]:
     out = tmp / name
     on_progress = kw.pop("on_progress", None)
-    options = RecordOptions(out=out, demos=demos, workers=1, spec=kw.pop("spec", SPEC), **kw)
+    options = RecordOptions(out=out, demos=demos, workers=kw.pop("workers", 1), spec=kw.pop("spec", SPEC), **kw)
     return out, record(LIFT, build_request("Lift", horizon=150, episodes=1), options, on_progress)
 
 
@@ -163,7 +163,7 @@ def test_the_cli_refuses_to_overwrite_an_existing_file_without_resume(tmp_path):
     policy = Path(__file__).parent / "policies" / "lift_basic.py"
     result = CliRunner().invoke(app, ["record", str(policy), "--env", "Lift", "-n", "2", "-o", str(out)])
     assert result.exit_code == 2
-    assert f"the output file exists at {out}. Pass --resume to continue it, or choose another -o (or delete it)." in \
+    assert f"the output file exists at {out}. Pass --resume to continue it, or choose another output file (or delete it)." in \
         " ".join(result.output.split())
     assert out.read_bytes() == b"not a recording"
 
@@ -186,7 +186,7 @@ def test_a_disk_too_full_for_the_next_demo_leaves_no_file_under_the_target_and_s
         _lift(tmp_path, demos=3, spec=RecordSpec(cameras=("agentview",), size=96), on_progress=fill_the_disk)
     message = caught.value.describe("cli")
     assert message.startswith(f"could not write {partial_path(out)} ([Errno 28] 1.0 MB free, and the next demo needs up to ")
-    assert f"{out} was not written or changed" in message and message.endswith("pass --resume, or delete the partial file.")
+    assert f"{out} was not written or changed" in message and message.endswith("pass --resume (or delete the partial file).")
     assert not out.exists()
     monkeypatch.undo()
     with h5py.File(partial_path(out)) as f:
@@ -216,3 +216,73 @@ def test_with_keep_failures_a_failing_policy_still_gives_demos_marked_unsuccessf
     with h5py.File(out) as f:
         assert [bool(f[f"data/demo_{i}"].attrs["success"]) for i in range(2)] == [False, False]
         assert f["data/demo_0/actions"].shape == (20, 7)
+
+
+@pytest.mark.slow
+def test_a_ray_recording_merges_its_shards_into_the_demos_a_local_recording_keeps(lift_file, tmp_path):
+    out, summary = _lift(tmp_path, demos=2, workers=2, ray="local")
+    assert (summary.kept, summary.tried) == (2, 2)
+    _, resumed = _lift(tmp_path, demos=3, workers=2, ray="local", resume=True)
+    assert (resumed.kept, resumed.total_demos) == (1, 3)
+    with h5py.File(out) as f, h5py.File(lift_file) as local:
+        data = f["data"]
+        assert sorted(data) == ["demo_0", "demo_1", "demo_2"]
+        assert [int(data[d].attrs["seed"]) for d in sorted(data)] == [0, 1, 2]
+        assert data.attrs["env_args"] == local["data"].attrs["env_args"]
+        for name in ("demo_0", "demo_1"):
+            assert np.array_equal(data[name]["actions"][:], local["data"][name]["actions"][:])
+            assert np.array_equal(data[name]["states"][:], local["data"][name]["states"][:])
+            assert data[name].attrs["phases"] == local["data"][name].attrs["phases"]
+            assert sorted(data[name]["obs"]) == sorted(local["data"][name]["obs"])
+        assert data.attrs["total"] == sum(data[d].attrs["num_samples"] for d in data)
+        assert sorted(f["mask/train"][:].tolist() + f["mask/valid"][:].tolist()) == [b"demo_0", b"demo_1", b"demo_2"]
+        assert len(f["mask/valid"]) == 1
+    assert not partial_path(out).exists() and [p.name for p in tmp_path.iterdir()] == ["demos.hdf5"]
+
+
+def test_ray_without_the_package_says_how_to_install_it(tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # what an environment without ray gives: ImportError
+    with pytest.raises(RayNotInstalled) as caught:
+        _lift(tmp_path, ray="local")
+    assert caught.value.describe("cli") == ("--ray needs the ray package, an optional extra of roboscribe-mcp: "
+                                            "pip install 'roboscribe-mcp[ray]'")
+    assert list(tmp_path.iterdir()) == []
+
+
+def _sim_pose(env, body: str) -> np.ndarray:
+    i = env.sim.model.body_name2id(body)
+    pose = np.eye(4)
+    pose[:3, :3] = env.sim.data.body_xmat[i].reshape(3, 3)
+    pose[:3, 3] = env.sim.data.body_xpos[i]
+    return pose
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("env_name", "bodies"), [("Door", {"Door": "Door_main", "door": "Door_door"}),
+                                                  ("Lift", {"cube": "cube_main"})])
+def test_object_poses_are_the_scene_objects_root_body_poses_as_4x4_matrices(tmp_path, env_name, bodies):
+    import robosuite
+
+    idle = PolicySource(code=policy_code("idle.py"), filename="idle.py")
+    out = tmp_path / "demos.hdf5"
+    record(idle, build_request(env_name, horizon=25, episodes=1),
+           RecordOptions(out=out, demos=1, workers=1, spec=RecordSpec(keep_failures=True)))
+    with h5py.File(out) as f:
+        args = json.loads(f["data"].attrs["env_args"])
+        demo = f["data/demo_0"]
+        states, model_file = demo["states"][:], demo.attrs["model_file"]
+        poses = {name: demo[f"datagen_info/object_poses/{name}"][:] for name in demo["datagen_info/object_poses"]}
+    assert sorted(poses) == sorted(bodies) and all(p.shape == (len(states), 4, 4) for p in poses.values())
+    env = robosuite.make(args["env_name"], **args["env_kwargs"])
+    env.reset()
+    # As robomimic restores a demo: its model (Door's frame is placed in the model, not in the state), then states.
+    env.reset_from_xml_string(model_file)
+    for t in (0, len(states) - 1):
+        env.sim.set_state_from_flattened(states[t])
+        env.sim.forward()
+        for name, body in bodies.items():
+            # The model file's XML keeps about 6 significant digits of the frame's placement.
+            assert np.allclose(poses[name][t], _sim_pose(env, body), atol=1e-5), (name, t)
+    env.close()
