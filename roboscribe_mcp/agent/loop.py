@@ -114,16 +114,11 @@ class Session:
         if not st.messages["code"]:
             prompt = await self._prompt("write_policy", {"task": cfg.task, "env": st.env, "plan": st.plan.as_text(),
                                                          "robot": cfg.robot, "controller": cfg.controller})
-            self.say("code", render("code_stage", write_prompt=prompt, robot_section=await self._robot_card()))
+            # write_policy already holds the robot card's summary for this env; the whole card (up to 45 KB) is not resent.
+            self.say("code", render("code_stage", write_prompt=prompt))
         await self.run_stage("code")
 
     async def _prompt(self, name: str, args: dict) -> str:
         result = await self.client.get_prompt(name, args)
         return "\n\n".join(m.content.text for m in result.messages if m.content.type == "text")
 
-    async def _robot_card(self) -> str:
-        uri = f"roboscribe://robots/{self.config.robot}"
-        if uri not in {str(r.uri) for r in (await self.client.list_resources()).resources}:
-            return f"There is no robot card for {self.config.robot} on this server; take its geometry from inspect_env."
-        contents = (await self.client.read_resource(uri)).contents
-        return f"Robot card ({uri}):\n" + "\n".join(getattr(c, "text", "") for c in contents)
