@@ -221,6 +221,9 @@ def test_a_malformed_tool_call_gets_an_error_the_model_can_act_on(tmp_path: Path
     bad, unknown = _tool_results(tmp_path)[:2]
     assert bad["is_error"] and "the arguments are not valid JSON" in _texts(bad)
     assert unknown["is_error"] and _texts(unknown).startswith("there is no tool 'fly' at this stage; tools: cancel_test,")
+    # The run ends at a submitted policy: the model is never offered the dataset recorder.
+    offered = {t["function"]["name"] for t in requests[0]["body"]["tools"]}
+    assert "record_demos" not in offered and "submit_policy" in offered
     # The model got the error back as the tool's result, in OpenAI's format.
     tool_msgs = [m for m in requests[1]["body"]["messages"] if m["role"] == "tool"]
     assert "not valid JSON" in tool_msgs[0]["content"]
@@ -355,7 +358,7 @@ def test_the_plan_stage_asks_for_a_new_plan_with_feedback_then_takes_the_approve
     state, requests = _run(tmp_path, script, provider="anthropic", plan=None, human=human, max_turns=2,
                            task="pick the object and place it", tie_margin=0.3)
     assert said[0].startswith("These envs match the task about equally well:\n  1. Lift") and "2. PickPlace" in said[0]
-    assert "Env card (roboscribe://envs/PickPlace)" in requests[0]["body"]["messages"][0]["content"][0]["text"]
+    assert "Env card (roboscribe://envs/PickPlace/Panda)" in requests[0]["body"]["messages"][0]["content"][0]["text"]
     assert state.plan == second and state.plan_approved
     sent = requests[1]["body"]["messages"]
     # The feedback joins the turn that carries the tool result, so user and assistant turns alternate.

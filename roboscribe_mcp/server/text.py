@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from roboscribe_mcp.errors import RobotCardError
+from roboscribe_mcp.errors import RobotCardError, UnknownRobot
 from roboscribe_mcp.models.env import Introspection
 from roboscribe_mcp.models.server import EnvDetection, EnvList, JobStatus
 from roboscribe_mcp.models.source import SourceChunk, SourceListing, SourceSearch
@@ -67,7 +67,7 @@ def robot_summary(robot: str, env: str | None = None) -> str:
     """The robot card in a few lines (gripper sign and gap, hand geometry, speeds, reach in `env`)."""
     try:
         return "Robot: " + robot_cards.summary(robot_cards.load_robot_card(robot), env)
-    except RobotCardError as exc:
+    except (RobotCardError, UnknownRobot) as exc:  # UnknownRobot: a bimanual robot (Baxter) has no card
         return f"Robot: no card for {robot} ({exc.message})"
 
 
@@ -120,6 +120,11 @@ def job_status(status: JobStatus) -> str:
             f"Saved {s.path} ({s.succeeded}/{s.episodes} = {s.success_rate:.0%} on fresh seeds "
             f"{s.seeds[0]}..{s.seeds[-1]}), report beside it; readable as {s.resource_uri}."
         )
+    rec = status.recording
+    if rec is not None and status.status != "running" and status.status != "queued":
+        for failure in rec.failures:
+            seeds = ", ".join(map(str, failure.seeds[:8])) + (" ..." if failure.count > 8 else "")
+            lines.append(f"- failed {failure.failure_class}: {failure.count} (seeds {seeds}); e.g. {failure.example[:160]}")
     if status.expires_in_s is not None:
         lines.append(f"This job handle expires in {status.expires_in_s:.0f} s; the run stays on disk.")
     return "\n".join(lines)

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from roboscribe_mcp.models.common import DEFAULT_CONTROLLER, DEFAULT_ROBOT, EnvConfig
+from roboscribe_mcp.models.common import DEFAULT_CONTROLLER, DEFAULT_ROBOT, SUPPORTED_ROBOTS, EnvConfig
 from roboscribe_mcp.models.env import (
     ActionComponent,
     ActionInfo,
@@ -34,7 +34,9 @@ from roboscribe_mcp.models.env import (
 from roboscribe_mcp.paths import cache_dir
 from roboscribe_mcp.errors import ConfigError, IntrospectionError, WorkerFailed
 from roboscribe_mcp.sim.pool import WorkerPool
+from roboscribe_mcp.sim import robot_text
 from roboscribe_mcp.sim.registry import get_card
+from roboscribe_mcp.sim.robot_cards import load_robot_card
 from roboscribe_mcp.sim.requests import env_config
 from roboscribe_mcp.sim.runs import write_atomic
 from roboscribe_mcp.sim.sandbox.handle import SandboxLimits
@@ -64,7 +66,8 @@ def introspect(
     """
     # Validated here (UnknownEnv, ConfigError), so a typo costs no simulation.
     cfg = env_config(env, robot, controller, horizon, control_freq, configuration)
-    card = get_card(cfg.env)
+    # A bimanual robot has no robot card: its env card keeps the default wording.
+    card = get_card(cfg.env, cfg.robot if cfg.robot in SUPPORTED_ROBOTS else None)
     layout = f"{cfg.configuration}-" if cfg.configuration else ""
     path = cache_dir() / "introspect" / f"{cfg.env}-{cfg.robot}-{cfg.controller}-{layout}{cache_key(cfg, card)}.json"
     if path.is_file():
@@ -103,16 +106,26 @@ def cache_key(cfg: EnvConfig, card: EnvCard) -> str:
         "control_freq": cfg.control_freq,
         # The result embeds the card's geometry and key meanings, so a card edit must invalidate it.
         "card": hashlib.sha256(card.model_dump_json().encode("utf-8")).hexdigest(),
+        # and words the gripper entry from the robot card.
+        "robot_card": hashlib.sha256(load_robot_card(cfg.robot).model_dump_json().encode("utf-8")).hexdigest()
+        if cfg.robot in SUPPORTED_ROBOTS else None,
     }
     return hashlib.sha256(json.dumps(parts, sort_keys=True).encode("utf-8")).hexdigest()[:16]
 
 
 def _with_card(raw: dict[str, Any], card: EnvCard) -> Introspection:
+    """The live env's description with the card's meanings, and the gripper entry worded from the robot card."""
     specs = {spec.key: spec for spec in card.obs_keys}
     for obs in raw["observations"]:
         spec = specs.get(obs["key"])
         if spec is not None:
             obs["unit"], obs["meaning"] = spec.unit, spec.meaning
+    components = raw["action"]["components"] if raw["robot"] in SUPPORTED_ROBOTS else []
+    robot = load_robot_card(raw["robot"]) if components else None
+    for component in components:
+        if component["name"].endswith("gripper"):
+            component["meaning"] = (f"{robot_text.gripper_command(robot)}; {component['meaning']}. "
+                                    f"{robot_text.close_timing(robot)}")
     return Introspection.model_validate({**raw, "geometry": [g.model_dump() for g in card.geometry]})
 
 
@@ -294,10 +307,9 @@ def _action_info(env) -> dict[str, Any]:
         for part, (start, end) in cc._action_split_indexes.items():
             if part in cc.grippers:
                 gripper = cc.grippers[part]
-                note = "-1 opens, +1 closes"
+                note = "only the sign is used"
                 if hasattr(gripper, "speed"):
-                    note += (f"; only the sign is used: each control step moves the finger command {gripper.speed} "
-                             "toward closed (+) or open (-), so a full close takes several steps")
+                    note += f": each control step moves the finger command {gripper.speed} toward the sign's end"
                 entries = [("gripper", note)] * (end - start)
             else:
                 config = robot.part_controller_config.get(part, {})

@@ -131,8 +131,8 @@ def _transport(env) -> list[GeometryFact]:
     return [
         *[_fact(f"table{i}_top_centre", offset, "m", f"world centre of the top of table {i} (robot{i}'s side)")
           for i, offset in enumerate(env.table_offsets)],
-        _fact("table_full_size", env.table_full_size, "m", "size of each table"),
-        _fact("bin_size", env.bin_size, "m", "outer size of each bin"),
+        _fact("each_table_size", env.table_full_size, "m", "size of each of the two tables"),
+        _fact("transport_bin_size", env.bin_size, "m", "outer size of each of the bins"),
         _fact("target_bin_pos", t.target_bin_pos, "m", (
             "world position of the bin the payload goes into, after reset with seed 0 (the target_bin_pos observation "
             "gives it every step)")),
