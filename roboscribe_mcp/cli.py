@@ -309,7 +309,7 @@ def record(
 ) -> None:
     """Record a policy's successful episodes as a robomimic/MimicGen HDF5 dataset (exit code 1 if fewer than -n)."""
     from roboscribe_mcp.sim.policy_files import load_policy_file
-    from roboscribe_mcp.sim.record import RecordOptions, parse_subtasks, partial_path
+    from roboscribe_mcp.sim.record import RecordOptions, check_recordable, parse_subtasks, partial_path
     from roboscribe_mcp.sim.record import record as record_demos
     from roboscribe_mcp.sim.requests import build_request
     from roboscribe_mcp.sim.worker.recording import ActionNoise, RecordSpec
@@ -321,6 +321,7 @@ def record(
     except ValueError:
         raise BadRequest(f"--noise-entries takes action indices separated by commas, e.g. 0,1,2; got {noise_entries!r}") from None
     request = build_request(env, robot, controller, horizon, 1, configuration=configuration)
+    check_recordable(request)
     spec = RecordSpec(cameras=tuple(c.strip() for c in cameras.split(",") if c.strip()) if cameras else (), size=size,
                       depth=depth, noise=ActionNoise(noise_kind, action_noise, entries), keep_failures=keep_all)
     options = RecordOptions(out=output, demos=demos, max_attempts=max_attempts, seed_start=seed_start, spec=spec,

@@ -191,3 +191,10 @@ def test_python_m_server_is_the_same_command_line() -> None:
                           text=True, timeout=60, cwd=REPO)
     assert done.returncode == 0, done.stderr
     assert "python -m roboscribe_mcp.server http" in done.stdout and "8765" in done.stdout
+
+
+def test_record_refuses_a_two_arm_task_before_any_simulation(tmp_path) -> None:
+    message = refused(run("record", str(IDLE), "--env", "TwoArmLift", "-o", str(tmp_path / "d.hdf5")))
+    assert message == ("error: recording is built for single-arm tasks so far, and TwoArmLift is a two-arm task; "
+                       "test_policy runs it. Run `roboscribe-mcp envs` for the single-arm tasks to record.")
+    assert list(tmp_path.iterdir()) == []

@@ -472,7 +472,8 @@ async def test_record_demos_refuses_an_unknown_env_and_a_two_arm_env(client: Cli
     assert unknown.is_error and "did you mean 'Lift'?" in text_of(unknown)
     two_arm = await client.call_tool("record_demos", {"code": IDLE, "env": "TwoArmLift", "output": "x.hdf5"})
     assert two_arm.is_error
-    assert text_of(two_arm).endswith("single-arm envs only for now. Call list_envs and pick an env that is not two-arm.")
+    assert text_of(two_arm).endswith("recording is built for single-arm tasks so far, and TwoArmLift is a two-arm task; "
+                                     "test_policy runs it. Call list_envs for the single-arm tasks to record.")
 
 
 # --- show_episode ---

@@ -31,7 +31,7 @@ from roboscribe_mcp.sim.engine import MAX_PROBE_STEPS
 from roboscribe_mcp.sim.introspect import introspect
 from roboscribe_mcp.sim.media import MAX_FRAMES, MAX_SHEET_PIXELS, MAX_SIZE, MIN_SIZE
 from roboscribe_mcp.sim.policy_files import load_policy_file
-from roboscribe_mcp.sim.record import RecordOptions, check_target, parse_subtasks
+from roboscribe_mcp.sim.record import RecordOptions, check_recordable, check_target, parse_subtasks
 from roboscribe_mcp.sim.worker.recording import ActionNoise, RecordSpec
 from roboscribe_mcp.sim.trace import MAX_TRACE_VALUES
 from roboscribe_mcp.sim.requests import build_request
@@ -492,6 +492,7 @@ async def record_demos(
                              f"({st.settings.max_record_demos}); ask for fewer and add more later with resume=true")
         target = recording_target(st.settings.recordings_dir, output)
         request = build_request(env, robot, controller, horizon, 1)
+        check_recordable(request)
         policy = _policy(st, code, path)
         check_target(target, resume)
         spec = RecordSpec(cameras=tuple(cameras or ()), size=size, depth=depth,

@@ -300,6 +300,13 @@ def check_target(out: Path, resume: bool) -> None:
                                   NextStep("resume_recording", "to continue it, or choose another output file (or delete it)"))
 
 
+def check_recordable(request: EvalRequest) -> None:
+    """Refuse a two-arm task: the recorded replay and the dataset's eef poses are built for one arm so far."""
+    if request.config.configuration is not None:
+        raise BadRequest(f"recording is built for single-arm tasks so far, and {request.config.env} is a two-arm task; "
+                         "test_policy runs it", NextStep("list_envs", "for the single-arm tasks to record"))
+
+
 def record(policy: PolicySource, request: EvalRequest, options: RecordOptions,
            on_progress: Callable[[RecordProgress], None] | None = None, limits: SandboxLimits | None = None,
            pool: WorkerPool | None = None, cancel: threading.Event | None = None, job_id: str | None = None) -> RecordSummary:
