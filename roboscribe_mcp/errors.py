@@ -178,6 +178,10 @@ class SubmissionExists(PolicyFileError):
     """Raised when a submission of that name exists and overwrite was not asked for."""
 
 
+class NoRobotConstants(PolicyFileError):
+    """Raised when a policy is asked for another robot but has no robot-constants block to render from the card."""
+
+
 class UnknownSceneFact(RoboscribeError):
     """Raised when a policy's EXTRA_OBS names a scene fact the env does not provide."""
 

@@ -84,8 +84,15 @@ def _shipped(kind: str, name: str, what: str) -> str:
 
 
 def reference_policy(name: str) -> str:
-    """A reference policy shipped with the server, its measured success rate in its header."""
+    """A reference policy shipped with the server (for the robot in its ROBOT constant, the Panda), its measured
+    success rate in its header; roboscribe://reference/{name}/{robot} is the same policy for another robot."""
     return _shipped("policies", name, "reference policy")
+
+
+def reference_policy_for_robot(name: str, robot: str) -> str:
+    """A reference policy for one robot: its robot-constants block (gripper sign, timing, gap, pad offsets) is
+    rendered from that robot's card; the success per robot is in the README's table across robots."""
+    return robot_cards.with_robot_constants(reference_policy(name), robot_cards.load_robot_card(robot))
 
 
 def policy_template(name: str) -> str:
@@ -126,6 +133,7 @@ _RESOURCES = (
     ("roboscribe://robots/{robot}", robot_card, "application/json"),
     ("roboscribe://constraints", constraints, "text/markdown"),
     ("roboscribe://reference/{name}", reference_policy, PYTHON),
+    ("roboscribe://reference/{name}/{robot}", reference_policy_for_robot, PYTHON),
     ("roboscribe://templates/{name}", policy_template, PYTHON),
     ("roboscribe://policies/{name}", submitted_policy, PYTHON),
     ("roboscribe://runs/{run_id}/report", run_report, "application/json"),

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from pydantic import ValidationError
 
-from roboscribe_mcp.errors import RobotCardError, UnknownRobot
+from roboscribe_mcp.errors import NoRobotConstants, RobotCardError, UnknownRobot
 from roboscribe_mcp.models.common import SUPPORTED_ROBOTS, EnvConfig
 from roboscribe_mcp.models.robot import (
     EnvFamilyCard,
@@ -180,6 +180,60 @@ def summary(card: RobotCard, env: str | None = None) -> str:
             for lv in fam.levels)
         lines.append(f"{fam.family}: base at {fam.base_pos_m}; targets reached over the {fam.surface}: {reach}.")
     return "\n".join(lines)
+
+
+ROBOT_BLOCK_START = "# --- robot constants"
+ROBOT_BLOCK_END = "# --- end robot constants ---"
+
+
+def _py(value: Any) -> str:
+    if isinstance(value, (list, tuple)):
+        return "(" + ", ".join(_py(v) for v in value) + ("," if len(value) == 1 else "") + ")"
+    return json.dumps(value) if isinstance(value, str) else repr(value)
+
+
+def policy_constants_block(card: RobotCard) -> str:
+    """The robot-constants block of a reference policy or template, from `card` (pure: no simulation).
+
+    A robot-generic policy reads every gripper and hand fact from these names and names no robot elsewhere, so
+    the file for another robot is the same file with this block rendered from that robot's card.
+    """
+    g = card.gripper
+    rows = [
+        ("ROBOT", card.robot, "robosuite robot (the env is made with it)"),
+        ("GRIPPER", g.model, "its default gripper"),
+        ("GRIPPER_OPEN", g.open_command, "gripper action that opens the pads"),
+        ("GRIPPER_CLOSE", g.close_command, "gripper action that closes them"),
+        ("CLOSE_STEPS", g.steps_to_close, "steps of GRIPPER_CLOSE from open to closed on nothing"),
+        ("OPEN_STEPS", g.steps_to_open, "steps of GRIPPER_OPEN from closed back open (None: it does not reopen)"),
+        ("CLOSE_LIMIT_STEPS", g.leaves_joint_range_after_steps,
+         "steps of GRIPPER_CLOSE on nothing after which a finger joint leaves its range (None: never)"),
+        ("GAP_OPEN_M", g.gap_open_m, "pad-to-pad gap when open (m)"),
+        ("GAP_CLOSED_M", g.gap_closed_m, "pad-to-pad gap closed on nothing (m)"),
+        ("PAD_CENTRE_BELOW_SITE_M", g.pad_centre_below_grip_site_m,
+         "pad centre below robot0_eef_pos along the approach axis (m; negative = above)"),
+        ("PAD_SPAN_BELOW_SITE_M", tuple(g.pad_span_below_grip_site_m), "[top, bottom] of the pads below robot0_eef_pos (m)"),
+        ("FINGERTIP_BELOW_SITE_M", g.fingertip_below_grip_site_m, "lowest point of the open fingers below robot0_eef_pos (m)"),
+        ("PALM_ABOVE_SITE_M", g.hand_underside_above_grip_site_m, "underside of the hand above robot0_eef_pos (m)"),
+        ("FINGER_AXIS_IN_HAND", tuple(g.finger_axis_in_hand), "axis the pads close along, in the robot0_eef_quat frame"),
+    ]
+    width = max(len(f"{name} = {_py(value)}") for name, value, _ in rows)
+    lines = [f"{ROBOT_BLOCK_START}: from roboscribe://robots/{card.robot} (another robot's file: "
+             "roboscribe://reference/<name>/<robot>) ---"]
+    lines += [f"{f'{name} = {_py(value)}':<{width}}  # {why}" for name, value, why in rows]
+    lines.append(ROBOT_BLOCK_END)
+    return "\n".join(lines) + "\n"
+
+
+def with_robot_constants(source: str, card: RobotCard) -> str:
+    """`source` with its robot-constants block rendered from `card`; NoRobotConstants when the file has none."""
+    start = source.find(ROBOT_BLOCK_START)
+    end = source.find(ROBOT_BLOCK_END, start)
+    if start < 0 or end < 0:
+        raise NoRobotConstants("this file has no robot-constants block, so it cannot be rendered for another robot; "
+                             "it is written for the robot named in its ROBOT constant")
+    end = source.index("\n", end) + 1 if "\n" in source[end:] else len(source)
+    return source[:start] + policy_constants_block(card) + source[end:]
 
 
 # --- measuring ----------------------------------------------------------------------------------------------------
