@@ -1,19 +1,37 @@
-"""Reference policy: Lift (Panda, OSC_POSE, control_freq 20, horizon 300).
+"""Reference policy: Lift (OSC_POSE, control_freq 20, horizon 300), robot-generic.
 
-Measured: 50/50 seeds 0-49 succeeded (100%, Wilson 95% CI 92.9-100%), mean 51 steps to success,
+Measured on the Panda: 50/50 seeds 0-49 succeeded (100%, Wilson 95% CI 92.9-100%), mean 51 steps to success,
 0.3 s of simulation per episode on this shared 2-core machine, 2026-12-13, robosuite 1.5.2, mujoco 3.9.0.
+Other robots: the README's "Reference policies across robots" table; roboscribe://reference/lift/<robot> is
+this file with the robot-constants block below rendered from that robot's card.
 
 Phases: reach -> descend -> grasp -> lift (-> reach again if the cube slipped).
 Strategy: proportional control of the eef position toward a point above the cube, gripper pointing straight
-down with its yaw turned to the nearest cube face (cube yaw mod 90 deg), descend until the finger pads are at
-the cube centre, close for GRASP_STEPS, then lift the cube LIFT_HEIGHT above where it was grasped. Success is
-the cube centre 4 cm above the table top.
+down with its yaw turned to the nearest cube face (cube yaw mod 90 deg), or across the cube's diagonal when the
+gripper closed on nothing stays wider than the cube (it could never squeeze two faces), descend until the finger
+pads are at the cube centre (fingertips kept off the table), close until the fingers stop, then lift the cube
+LIFT_HEIGHT above where it was grasped. Success is the cube centre 4 cm above the table top.
 """
 
 import numpy as np
 
 ENV = "Lift"
-ROBOT = "Panda"
+# --- robot constants: from roboscribe://robots/Panda (another robot's file: roboscribe://reference/<name>/<robot>) ---
+ROBOT = "Panda"                          # robosuite robot (the env is made with it)
+GRIPPER = "PandaGripper"                 # its default gripper
+GRIPPER_OPEN = -1.0                      # gripper action that opens the pads
+GRIPPER_CLOSE = 1.0                      # gripper action that closes them
+CLOSE_STEPS = 13                         # steps of GRIPPER_CLOSE from open to closed on nothing
+OPEN_STEPS = 14                          # steps of GRIPPER_OPEN from closed back open (None: it does not reopen)
+CLOSE_LIMIT_STEPS = None                 # steps of GRIPPER_CLOSE on nothing after which a finger joint leaves its range (None: never)
+GAP_OPEN_M = 0.079                       # pad-to-pad gap when open (m)
+GAP_CLOSED_M = 0.0                       # pad-to-pad gap closed on nothing (m)
+PAD_CENTRE_BELOW_SITE_M = -0.004         # pad centre below robot0_eef_pos along the approach axis (m; negative = above)
+PAD_SPAN_BELOW_SITE_M = (-0.012, 0.004)  # [top, bottom] of the pads below robot0_eef_pos (m)
+FINGERTIP_BELOW_SITE_M = 0.009           # lowest point of the open fingers below robot0_eef_pos (m)
+PALM_ABOVE_SITE_M = 0.031                # underside of the hand above robot0_eef_pos (m)
+FINGER_AXIS_IN_HAND = (0.0, -1.0, 0.0)   # axis the pads close along, in the robot0_eef_quat frame
+# --- end robot constants ---
 CONTROLLER = "OSC_POSE"
 HORIZON = 300
 EXTRA_OBS = []
@@ -22,11 +40,18 @@ PHASE = "reach"
 KP_POS = 10.0  # action per metre of position error (1.0 = 5 cm goal step)
 KP_ORI = 2.0  # action per radian of orientation error (1.0 = 0.5 rad goal step)
 HOVER = 0.08  # reach this far above the cube centre before descending (m)
-GRASP_DZ = 0.0  # eef height relative to the cube centre when closing (m)
+CUBE_HALF = 0.02  # smallest half size of the cube (m)
+TABLE_CLEAR = 0.004  # fingertips at least this far above the table when closing (m)
+# eef height relative to the cube centre when closing: pads at the cube centre, fingertips off the table
+GRASP_DZ = max(PAD_CENTRE_BELOW_SITE_M, FINGERTIP_BELOW_SITE_M + TABLE_CLEAR - CUBE_HALF)
+# a gripper that cannot close narrower than the cube grasps it across two opposite edges
+DIAGONAL = GAP_CLOSED_M > 2 * CUBE_HALF - 0.005
 XY_TOL = 0.01  # xy error to leave reach (m)
 Z_TOL = 0.01  # z error to close the gripper (m)
 YAW_TOL = 0.1  # yaw error to start descending (rad)
-GRASP_STEPS = 15  # steps with the gripper closing before lifting
+GRASP_MIN = 4  # close at least this many steps
+STOP_DQ = 0.002  # the fingers have stopped when robot0_gripper_qpos moves less than this in a step
+GRASP_MAX = CLOSE_STEPS + 5  # close at most this many steps
 LIFT_HEIGHT = 0.15  # lift target above the grasp point (m)
 SLIP_DIST = 0.04  # cube farther than this from the eef while lifting = lost it (m)
 
@@ -37,7 +62,7 @@ def reset():
     global PHASE
     PHASE = "reach"
     _s.clear()
-    _s.update(count=0, grasp_pos=None, psi=0.0)
+    _s.update(count=0, grasp_pos=None, psi=0.0, still=0, q=None)
 
 
 def _quat2mat(q):
@@ -74,7 +99,7 @@ def get_action(obs):
     global PHASE
     eef, cube = obs["robot0_eef_pos"], obs["cube_pos"]
     # nearest cube face: cube yaw folded into [-45, 45) deg
-    psi = (_yaw(obs["cube_quat"]) + np.pi / 4) % (np.pi / 2) - np.pi / 4
+    psi = (_yaw(obs["cube_quat"]) + DIAGONAL * np.pi / 4 + np.pi / 4) % (np.pi / 2) - np.pi / 4
     gripper_yaw = _yaw(obs["robot0_eef_quat"])
 
     # reach
@@ -83,24 +108,28 @@ def get_action(obs):
         yaw_err = abs((psi - gripper_yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4)
         if np.linalg.norm((target - eef)[:2]) < XY_TOL and abs(target[2] - eef[2]) < 0.02 and yaw_err < YAW_TOL:
             PHASE = "descend"
-        return _action(obs, target, psi, -1)
+        return _action(obs, target, psi, GRIPPER_OPEN)
 
     # descend
     if PHASE == "descend":
         target = cube + [0, 0, GRASP_DZ]
         if abs(target[2] - eef[2]) < Z_TOL:
             PHASE, _s["count"], _s["grasp_pos"], _s["psi"] = "grasp", 0, eef.copy(), psi
-        return _action(obs, target, psi, -1)
+            _s["still"], _s["q"] = 0, np.array(obs["robot0_gripper_qpos"])
+        return _action(obs, target, psi, GRIPPER_OPEN)
 
-    # grasp
+    # grasp: close until the fingers stop on the cube
     if PHASE == "grasp":
         _s["count"] += 1
-        if _s["count"] >= GRASP_STEPS:
+        q = np.array(obs["robot0_gripper_qpos"])
+        _s["still"] = _s["still"] + 1 if np.abs(q - _s["q"]).max() < STOP_DQ else 0
+        _s["q"] = q
+        if _s["count"] >= GRASP_MAX or (_s["count"] >= GRASP_MIN and _s["still"] >= 2):
             PHASE = "lift"
-        return _action(obs, _s["grasp_pos"], _s["psi"], 1)
+        return _action(obs, _s["grasp_pos"], _s["psi"], GRIPPER_CLOSE)
 
     # lift
     if np.linalg.norm(cube - eef) > SLIP_DIST:
         PHASE = "reach"
-        return _action(obs, eef + [0, 0, 0.05], psi, -1)
-    return _action(obs, _s["grasp_pos"] + [0, 0, LIFT_HEIGHT], _s["psi"], 1)
+        return _action(obs, eef + [0, 0, 0.05], psi, GRIPPER_OPEN)
+    return _action(obs, _s["grasp_pos"] + [0, 0, LIFT_HEIGHT], _s["psi"], GRIPPER_CLOSE)
