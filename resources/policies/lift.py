@@ -31,6 +31,9 @@ PAD_SPAN_BELOW_SITE_M = (-0.012, 0.004)  # [top, bottom] of the pads below robot
 FINGERTIP_BELOW_SITE_M = 0.009           # lowest point of the open fingers below robot0_eef_pos (m)
 PALM_ABOVE_SITE_M = 0.031                # underside of the hand above robot0_eef_pos (m)
 FINGER_AXIS_IN_HAND = (0.0, -1.0, 0.0)   # axis the pads close along, in the robot0_eef_quat frame
+ARM_DOF = 7                              # arm joints (robot0_joint_pos has this many)
+JAMMED_JOINTS = ()                       # arm joints that barely move when commanded (the arm reaches less than its limits suggest)
+LAST_JOINT_RANGE_RAD = (-2.9, 2.9)       # limits of the wrist's last joint (rad; None: continuous)
 # --- end robot constants ---
 CONTROLLER = "OSC_POSE"
 HORIZON = 300
@@ -50,8 +53,10 @@ XY_TOL = 0.01  # xy error to leave reach (m)
 Z_TOL = 0.01  # z error to close the gripper (m)
 YAW_TOL = 0.1  # yaw error to start descending (rad)
 GRASP_MIN = 4  # close at least this many steps
-STOP_DQ = 0.002  # the fingers have stopped when robot0_gripper_qpos moves less than this in a step
-GRASP_MAX = CLOSE_STEPS + 5  # close at most this many steps
+STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
+# close at most this many steps, and well before fingers that leave their range under a held close do so
+GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - 5)
+EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
 LIFT_HEIGHT = 0.15  # lift target above the grasp point (m)
 SLIP_DIST = 0.04  # cube farther than this from the eef while lifting = lost it (m)
 
@@ -62,7 +67,26 @@ def reset():
     global PHASE
     PHASE = "reach"
     _s.clear()
-    _s.update(count=0, grasp_pos=None, psi=0.0, still=0, q=None)
+    _s.update(count=0, grasp_pos=None, psi=0.0, still=0, q=None, peak=0.0, held=0)
+
+
+def _closing(obs):
+    """One step of the close; True once the fingers have stopped on the object (or GRASP_MAX ran out)."""
+    q = np.array(obs["robot0_gripper_qpos"])
+    dq = np.abs(q - _s["q"]).max()
+    _s["q"], _s["count"], _s["peak"] = q, _s["count"] + 1, max(_s["peak"], dq)
+    _s["still"] = _s["still"] + 1 if dq < STOP_FRACTION * _s["peak"] else 0
+    # fingers that leave their range under a held close (linkages) creep as they tighten: give them their time
+    stopped = CLOSE_LIMIT_STEPS is None and _s["count"] >= GRASP_MIN and _s["still"] >= 2
+    return _s["count"] >= GRASP_MAX or stopped
+
+
+def _holding():
+    """The gripper command while holding: fingers that leave their range under a held close are eased off."""
+    if CLOSE_LIMIT_STEPS is None:
+        return GRIPPER_CLOSE
+    _s["held"] += 1
+    return GRIPPER_OPEN if _s["held"] <= EASE_STEPS else 0.0
 
 
 def _quat2mat(q):
@@ -90,6 +114,9 @@ def _action(obs, target, psi, grip):
     R = _quat2mat(obs["robot0_eef_quat"])
     Rd = _down(psi)
     ori_err = 0.5 * sum(np.cross(R[:, i], Rd[:, i]) for i in range(3))
+    if JAMMED_JOINTS:
+        # an arm short of a joint cannot point straight down everywhere: steer only the yaw, let the hand tilt
+        ori_err = (ori_err @ R[:, 2]) * R[:, 2]
     pos = np.clip(KP_POS * (target - obs["robot0_eef_pos"]), -1, 1)
     rot = np.clip(KP_ORI * ori_err, -1, 1)
     return np.concatenate([pos, rot, [grip]])
@@ -115,16 +142,12 @@ def get_action(obs):
         target = cube + [0, 0, GRASP_DZ]
         if abs(target[2] - eef[2]) < Z_TOL:
             PHASE, _s["count"], _s["grasp_pos"], _s["psi"] = "grasp", 0, eef.copy(), psi
-            _s["still"], _s["q"] = 0, np.array(obs["robot0_gripper_qpos"])
+            _s.update(still=0, peak=0.0, held=0, q=np.array(obs["robot0_gripper_qpos"]))
         return _action(obs, target, psi, GRIPPER_OPEN)
 
     # grasp: close until the fingers stop on the cube
     if PHASE == "grasp":
-        _s["count"] += 1
-        q = np.array(obs["robot0_gripper_qpos"])
-        _s["still"] = _s["still"] + 1 if np.abs(q - _s["q"]).max() < STOP_DQ else 0
-        _s["q"] = q
-        if _s["count"] >= GRASP_MAX or (_s["count"] >= GRASP_MIN and _s["still"] >= 2):
+        if _closing(obs):
             PHASE = "lift"
         return _action(obs, _s["grasp_pos"], _s["psi"], GRIPPER_CLOSE)
 
@@ -132,4 +155,4 @@ def get_action(obs):
     if np.linalg.norm(cube - eef) > SLIP_DIST:
         PHASE = "reach"
         return _action(obs, eef + [0, 0, 0.05], psi, GRIPPER_OPEN)
-    return _action(obs, _s["grasp_pos"] + [0, 0, LIFT_HEIGHT], _s["psi"], GRIPPER_CLOSE)
+    return _action(obs, _s["grasp_pos"] + [0, 0, LIFT_HEIGHT], _s["psi"], _holding())

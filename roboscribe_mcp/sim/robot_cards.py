@@ -216,6 +216,11 @@ def policy_constants_block(card: RobotCard) -> str:
         ("FINGERTIP_BELOW_SITE_M", g.fingertip_below_grip_site_m, "lowest point of the open fingers below robot0_eef_pos (m)"),
         ("PALM_ABOVE_SITE_M", g.hand_underside_above_grip_site_m, "underside of the hand above robot0_eef_pos (m)"),
         ("FINGER_AXIS_IN_HAND", tuple(g.finger_axis_in_hand), "axis the pads close along, in the robot0_eef_quat frame"),
+        ("ARM_DOF", card.arm_dof, "arm joints (robot0_joint_pos has this many)"),
+        ("JAMMED_JOINTS", tuple(i for i, ratio in enumerate(card.speeds.joint_position_step_ratio) if ratio < JAMMED_RATIO),
+         "arm joints that barely move when commanded (the arm reaches less than its limits suggest)"),
+        ("LAST_JOINT_RANGE_RAD", tuple(card.joints[-1].range_rad) if card.joints[-1].range_rad else None,
+         "limits of the wrist's last joint (rad; None: continuous)"),
     ]
     width = max(len(f"{name} = {_py(value)}") for name, value, _ in rows)
     lines = [f"{ROBOT_BLOCK_START}: from roboscribe://robots/{card.robot} (another robot's file: "
