@@ -1,13 +1,15 @@
-"""Reference policy: NutAssemblySquare (Panda, OSC_POSE, control_freq 20, horizon 500).
+"""Reference policy: NutAssemblySquare (OSC_POSE, control_freq 20, horizon 500), robot-generic.
 
-Measured: 50/50 seeds 0-49 succeeded (100%, Wilson 95% CI 92.9-100%), mean 155 steps to success
+Measured on the Panda: 50/50 seeds 0-49 succeeded (100%, Wilson 95% CI 92.9-100%), mean 155 steps to success
 (139-187), 1.6-2.5 s per episode on this shared 2-core machine, 2026-12-13, robosuite 1.5.2, mujoco 3.9.0.
+Other robots: the README's "Reference policies across robots" table; roboscribe://reference/nut_assembly_square/<robot>
+is this file with the robot-constants block below rendered from that robot's card.
 
 Phases: reach -> descend -> grasp -> lift -> carry -> lower -> release -> done.
 Strategy: the handle sticks out along the nut's local +x and the fingers close along the eef's local y,
 so the gripper's yaw must equal the nut's yaw (from the (x, y, z, w) quaternion: atan2(2(wz + xy),
 1 - 2(y^2 + z^2))) modulo pi, the gripper being symmetric under a half turn. Every yaw goal is the
-smallest equivalent turn that keeps joint 7 inside its range, servoed from the current eef quaternion
+smallest equivalent turn that keeps the wrist's last joint inside its range, servoed from the current eef quaternion
 with the gripper pointing straight down. The grasp is 8 mm beyond the handle site, clear of the ring.
 To place, the grasped offset (eef - nut centre, in the nut's frame) is rotated by the nut's yaw at
 placing: eef target = peg + Rz(yaw + turn still to go) @ offset puts the nut's centre over the peg.
@@ -20,7 +22,25 @@ eef more than ~4.2 cm from the nut's centre (holding the handle 6 cm out already
 import numpy as np
 
 ENV = "NutAssemblySquare"
-ROBOT = "Panda"
+# --- robot constants: from roboscribe://robots/Panda (another robot's file: roboscribe://reference/<name>/<robot>) ---
+ROBOT = "Panda"                          # robosuite robot (the env is made with it)
+GRIPPER = "PandaGripper"                 # its default gripper
+GRIPPER_OPEN = -1.0                      # gripper action that opens the pads
+GRIPPER_CLOSE = 1.0                      # gripper action that closes them
+CLOSE_STEPS = 13                         # steps of GRIPPER_CLOSE from open to closed on nothing
+OPEN_STEPS = 14                          # steps of GRIPPER_OPEN from closed back open (None: it does not reopen)
+CLOSE_LIMIT_STEPS = None                 # steps of GRIPPER_CLOSE on nothing after which a finger joint leaves its range (None: never)
+GAP_OPEN_M = 0.079                       # pad-to-pad gap when open (m)
+GAP_CLOSED_M = 0.0                       # pad-to-pad gap closed on nothing (m)
+PAD_CENTRE_BELOW_SITE_M = -0.004         # pad centre below robot0_eef_pos along the approach axis (m; negative = above)
+PAD_SPAN_BELOW_SITE_M = (-0.012, 0.004)  # [top, bottom] of the pads below robot0_eef_pos (m)
+FINGERTIP_BELOW_SITE_M = 0.009           # lowest point of the open fingers below robot0_eef_pos (m)
+PALM_ABOVE_SITE_M = 0.031                # underside of the hand above robot0_eef_pos (m)
+FINGER_AXIS_IN_HAND = (0.0, -1.0, 0.0)   # axis the pads close along, in the robot0_eef_quat frame
+ARM_DOF = 7                              # arm joints (robot0_joint_pos has this many)
+JAMMED_JOINTS = ()                       # arm joints that barely move when commanded (the arm reaches less than its limits suggest)
+LAST_JOINT_RANGE_RAD = (-2.9, 2.9)       # limits of the wrist's last joint (rad; None: continuous)
+# --- end robot constants ---
 CONTROLLER = "OSC_POSE"
 HORIZON = 500
 EXTRA_OBS = ["peg1_pos", "SquareNut_handle_pos"]
@@ -30,18 +50,27 @@ NUT, PEG, HANDLE = "SquareNut", "peg1_pos", "SquareNut_handle_pos"
 # at the robot so the eef stays 6 cm short of the peg; at pi/2 or 0 the arm is near full stretch there
 # and OSC cannot pull a straight arm back
 PLACE_YAW = np.pi
-Q7_LIMIT = 2.8             # Panda joint 7 range is +-2.9 rad; it changes by minus the eef yaw change
+# the wrist's last joint turns with the eef yaw; keep it this far inside its range (rad)
+Q7_LIMIT = (max(abs(v) for v in LAST_JOINT_RANGE_RAD) - 0.1) if LAST_JOINT_RANGE_RAD else np.inf
 MAX_TURN = 1.0             # largest yaw step asked of the wrist at once (rad)
 KP_POS = 10.0              # action per metre of position error (1.0 = 5 cm step)
 KP_ROT = 4.0               # action per radian of orientation error (1.0 = 0.5 rad step)
 HOVER = 0.08               # reach height above the handle (m)
 GRASP_OUT = 0.008          # grasp this far beyond the handle site, away from the nut's ring (m)
-GRASP_DZ = 0.003           # grip site height above the handle centre when closing (m)
+# grip site height above the handle centre when closing: the pads' centre 4 mm above the handle's, the
+# fingertips no lower than 8 mm below it (the handle is 2 cm tall, resting on the table)
+GRASP_DZ = max(0.004 + PAD_CENTRE_BELOW_SITE_M + 0.003, FINGERTIP_BELOW_SITE_M - 0.008)
 CARRY_Z = 0.08             # nut-centre height above the peg top while carrying (m)
 PEG_TOP = 0.10             # peg body position is its centre; its half height is 0.1 m
 RELEASE_DZ = 0.02          # open when the nut's centre is this far below the peg top (m)
 POS_TOL, YAW_TOL = 0.006, 0.05
-GRASP_STEPS, RELEASE_STEPS = 12, 15
+GRASP_MIN = 4  # close at least this many steps
+STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
+# close at most this many steps, and before fingers that leave their range under a held close do so
+GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - 5)
+EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
+# steps with the gripper opening before retreating: a slow gripper needs a share of its full opening time
+RELEASE_STEPS = 15 if OPEN_STEPS is None else max(15, min(OPEN_STEPS // 3, 50))
 
 PHASE = "reach"
 _state = {}
@@ -51,7 +80,26 @@ def reset():
     global PHASE
     PHASE = "reach"
     _state.clear()
-    _state["t"] = 0
+    _state.update(t=0, count=0, still=0, q=None, peak=0.0, held=0)
+
+
+def _closing(obs):
+    """One step of the close; True once the fingers have stopped on the object (or GRASP_MAX ran out)."""
+    q = np.array(obs["robot0_gripper_qpos"])
+    dq = np.abs(q - _state["q"]).max()
+    _state["q"], _state["count"], _state["peak"] = q, _state["count"] + 1, max(_state["peak"], dq)
+    _state["still"] = _state["still"] + 1 if dq < STOP_FRACTION * _state["peak"] else 0
+    # fingers that leave their range under a held close (linkages) creep as they tighten: give them their time
+    stopped = CLOSE_LIMIT_STEPS is None and _state["count"] >= GRASP_MIN and _state["still"] >= 2
+    return _state["count"] >= GRASP_MAX or stopped
+
+
+def _holding():
+    """The gripper command while holding: fingers that leave their range under a held close are eased off."""
+    if CLOSE_LIMIT_STEPS is None:
+        return GRIPPER_CLOSE
+    _state["held"] += 1
+    return GRIPPER_OPEN if _state["held"] <= EASE_STEPS else 0.0
 
 
 def quat_to_mat(q):
@@ -96,7 +144,7 @@ def eef_yaw(obs):
 
 def wrist_turn(obs, dyaw, period):
     """The yaw turn equivalent to dyaw modulo `period` that is smallest while keeping joint 7 in range."""
-    q7 = obs["robot0_joint_pos"][6]
+    q7 = obs["robot0_joint_pos"][ARM_DOF - 1]
     turns = [wrap(dyaw, period) + k * period for k in range(-3, 4)]
     return min(turns, key=lambda a: (max(0.0, abs(q7 - a) - Q7_LIMIT), abs(a)))
 
@@ -109,6 +157,9 @@ def action(obs, target_pos, target_yaw, grip):
     R_goal = rot_z(target_yaw) @ np.diag([1.0, -1.0, -1.0])
     dpos = KP_POS * (np.asarray(target_pos) - obs["robot0_eef_pos"])
     drot = KP_ROT * axis_angle(R_goal @ R.T)   # world-frame rotation taking current to goal
+    if JAMMED_JOINTS:
+        # an arm short of a joint cannot point straight down everywhere: steer only the yaw, let the hand tilt
+        drot = (drot @ R[:, 2]) * R[:, 2]
     return np.concatenate([np.clip(dpos, -1, 1), np.clip(drot, -1, 1), [grip]])
 
 
@@ -127,20 +178,21 @@ def get_action(obs):
         target = grip_point + [0, 0, HOVER]
         if np.linalg.norm(target - eef) < 2 * POS_TOL and abs(grasp_yaw - psi) < YAW_TOL:
             PHASE = "descend"
-        return action(obs, target, grasp_yaw, -1)
+        return action(obs, target, grasp_yaw, GRIPPER_OPEN)
 
     # descend: straight down onto the handle, still tracking it
     if PHASE == "descend":
         target = grip_point
         if np.linalg.norm(target - eef) < POS_TOL:
             PHASE, _state["t0"] = "grasp", _state["t"]
-        return action(obs, target, grasp_yaw, -1)
+            _state.update(count=0, still=0, peak=0.0, held=0, q=np.array(obs["robot0_gripper_qpos"]))
+        return action(obs, target, grasp_yaw, GRIPPER_OPEN)
 
     # grasp: close in place
     if PHASE == "grasp":
-        if _state["t"] - _state["t0"] >= GRASP_STEPS:
+        if _closing(obs):
             PHASE = "lift"
-        return action(obs, grip_point, grasp_yaw, 1)
+        return action(obs, grip_point, grasp_yaw, GRIPPER_CLOSE)
 
     # place target: the grasped offset, in the nut's frame, rotated by the nut's yaw at placing (its
     # current yaw plus the turn still to go), so the eef heads for where it will hold the nut over the peg
@@ -157,7 +209,7 @@ def get_action(obs):
         target[2] = top + CARRY_Z + offset[2]
         if nut_pos[2] > top + CARRY_Z - 0.02:
             PHASE = "carry"
-        return action(obs, target, psi, 1)
+        return action(obs, target, psi, _holding())
 
     # carry: nut centre over the peg, handle turned toward the robot
     if PHASE == "carry":
@@ -165,7 +217,7 @@ def get_action(obs):
         target[2] = top + CARRY_Z + offset[2]
         if np.linalg.norm((peg - nut_pos)[:2]) < 0.004 and abs(carry_yaw - psi) < YAW_TOL:
             PHASE = "lower"
-        return action(obs, target, carry_yaw, 1)
+        return action(obs, target, carry_yaw, _holding())
 
     # lower: slide the nut down over the peg
     if PHASE == "lower":
@@ -173,13 +225,13 @@ def get_action(obs):
         target[2] = top - 2 * RELEASE_DZ + offset[2]
         if nut_pos[2] < top - RELEASE_DZ:
             PHASE, _state["t0"] = "release", _state["t"]
-        return action(obs, target, carry_yaw, 1)
+        return action(obs, target, carry_yaw, _holding())
 
     # release: open, then back off upwards
     if PHASE == "release":
         if _state["t"] - _state["t0"] >= RELEASE_STEPS:
             PHASE = "done"
-        return action(obs, eef, psi, -1)
+        return action(obs, eef, psi, GRIPPER_OPEN)
 
     # done: move up and away from the nut
-    return action(obs, eef + [0, 0, 0.05], psi, -1)
+    return action(obs, eef + [0, 0, 0.05], psi, GRIPPER_OPEN)

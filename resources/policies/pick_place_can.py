@@ -1,7 +1,9 @@
-"""Reference policy: PickPlaceCan (Panda, OSC_POSE, control_freq 20, horizon 500).
+"""Reference policy: PickPlaceCan (OSC_POSE, control_freq 20, horizon 500), robot-generic.
 
-Measured: 50/50 seeds 0-49 succeeded (100%, Wilson 95% CI 92.9-100%), mean 147 steps to success,
+Measured on the Panda: 50/50 seeds 0-49 succeeded (100%, Wilson 95% CI 92.9-100%), mean 147 steps to success,
 1.2 s of simulation per episode on this shared 2-core machine, 2026-12-13, robosuite 1.5.2, mujoco 3.9.0.
+Other robots: the README's "Reference policies across robots" table; roboscribe://reference/pick_place_can/<robot> is
+this file with the robot-constants block below rendered from that robot's card.
 
 Phases: reach -> descend -> grasp -> lift -> carry -> lower -> release -> retreat
 (-> reach again if the can slipped out of the gripper on the way).
@@ -18,7 +20,25 @@ open, and go straight up. Success = can inside its quadrant and the eef more tha
 import numpy as np
 
 ENV = "PickPlaceCan"
-ROBOT = "Panda"
+# --- robot constants: from roboscribe://robots/Panda (another robot's file: roboscribe://reference/<name>/<robot>) ---
+ROBOT = "Panda"                          # robosuite robot (the env is made with it)
+GRIPPER = "PandaGripper"                 # its default gripper
+GRIPPER_OPEN = -1.0                      # gripper action that opens the pads
+GRIPPER_CLOSE = 1.0                      # gripper action that closes them
+CLOSE_STEPS = 13                         # steps of GRIPPER_CLOSE from open to closed on nothing
+OPEN_STEPS = 14                          # steps of GRIPPER_OPEN from closed back open (None: it does not reopen)
+CLOSE_LIMIT_STEPS = None                 # steps of GRIPPER_CLOSE on nothing after which a finger joint leaves its range (None: never)
+GAP_OPEN_M = 0.079                       # pad-to-pad gap when open (m)
+GAP_CLOSED_M = 0.0                       # pad-to-pad gap closed on nothing (m)
+PAD_CENTRE_BELOW_SITE_M = -0.004         # pad centre below robot0_eef_pos along the approach axis (m; negative = above)
+PAD_SPAN_BELOW_SITE_M = (-0.012, 0.004)  # [top, bottom] of the pads below robot0_eef_pos (m)
+FINGERTIP_BELOW_SITE_M = 0.009           # lowest point of the open fingers below robot0_eef_pos (m)
+PALM_ABOVE_SITE_M = 0.031                # underside of the hand above robot0_eef_pos (m)
+FINGER_AXIS_IN_HAND = (0.0, -1.0, 0.0)   # axis the pads close along, in the robot0_eef_quat frame
+ARM_DOF = 7                              # arm joints (robot0_joint_pos has this many)
+JAMMED_JOINTS = ()                       # arm joints that barely move when commanded (the arm reaches less than its limits suggest)
+LAST_JOINT_RANGE_RAD = (-2.9, 2.9)       # limits of the wrist's last joint (rad; None: continuous)
+# --- end robot constants ---
 CONTROLLER = "OSC_POSE"
 HORIZON = 500
 EXTRA_OBS = ["target_bin_pos"]
@@ -30,16 +50,24 @@ FLOOR_DZ = 0.02  # bin floor top above target_bin_pos z (m)
 KP_POS = 10.0  # action per metre of position error
 KP_ORI = 2.0  # action per radian of orientation error
 HOVER = 0.10  # reach this far above the can's centre before descending (m)
-GRASP_DZ = 0.015  # eef above the can's origin when closing: the hand is 3.1 cm above the eef (m)
+CAN_HALF = 0.04  # the can's half height (m)
+# eef above the can's origin when closing: pads at its centre, but the palm over its top and the fingertips
+# off the floor
+GRASP_DZ = max(PAD_CENTRE_BELOW_SITE_M, CAN_HALF - PALM_ABOVE_SITE_M + 0.005, FINGERTIP_BELOW_SITE_M - CAN_HALF + 0.006)
 XY_TOL = 0.01  # xy error to leave reach (m)
 Z_TOL = 0.01  # z error to close the gripper (m)
-GRASP_STEPS = 15  # steps with the gripper closing before lifting
+GRASP_MIN = 4  # close at least this many steps
+STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
+# close at most this many steps, and before fingers that leave their range under a held close do so
+GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - 5)
+EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
 CARRY_DZ = 0.20  # carry the can's centre this far above target_bin_pos z (m)
 PLACE_SHIFT = np.array([-0.045, -0.06])  # aim this far from the quadrant centre, toward the robot: the centre
 #   (0.20, 0.40) is ~0.87 m from the robot base at carry height, beyond the Panda's reach pointing down (m)
 CARRY_TOL = 0.01  # xy error over the target to start lowering (m)
 RELEASE_GAP = 0.02  # open when the can's bottom is this far above the bin floor (m)
-RELEASE_STEPS = 10  # steps with the gripper opening before retreating
+# steps with the gripper opening before retreating: a slow gripper needs a share of its full opening time
+RELEASE_STEPS = 10 if OPEN_STEPS is None else max(10, min(OPEN_STEPS // 3, 50))
 SLIP_DIST = 0.03  # can moved this far from where it sat in the gripper at grasp time = lost it (m)
 
 _s = {}
@@ -49,7 +77,26 @@ def reset():
     global PHASE
     PHASE = "reach"
     _s.clear()
-    _s.update(count=0, grasp_pos=None, rel=np.zeros(3))
+    _s.update(count=0, grasp_pos=None, rel=np.zeros(3), still=0, q=None, peak=0.0, held=0)
+
+
+def _closing(obs):
+    """One step of the close; True once the fingers have stopped on the object (or GRASP_MAX ran out)."""
+    q = np.array(obs["robot0_gripper_qpos"])
+    dq = np.abs(q - _s["q"]).max()
+    _s["q"], _s["count"], _s["peak"] = q, _s["count"] + 1, max(_s["peak"], dq)
+    _s["still"] = _s["still"] + 1 if dq < STOP_FRACTION * _s["peak"] else 0
+    # fingers that leave their range under a held close (linkages) creep as they tighten: give them their time
+    stopped = CLOSE_LIMIT_STEPS is None and _s["count"] >= GRASP_MIN and _s["still"] >= 2
+    return _s["count"] >= GRASP_MAX or stopped
+
+
+def _holding():
+    """The gripper command while holding: fingers that leave their range under a held close are eased off."""
+    if CLOSE_LIMIT_STEPS is None:
+        return GRIPPER_CLOSE
+    _s["held"] += 1
+    return GRIPPER_OPEN if _s["held"] <= EASE_STEPS else 0.0
 
 
 def _quat2mat(q):
@@ -67,6 +114,9 @@ def _action(obs, pos_err, grip, psi=0.0):
     c, s = np.cos(psi), np.sin(psi)
     Rd = np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
     ori_err = 0.5 * sum(np.cross(R[:, i], Rd[:, i]) for i in range(3))
+    if JAMMED_JOINTS:
+        # an arm short of a joint cannot point straight down everywhere: steer only the yaw, let the hand tilt
+        ori_err = (ori_err @ R[:, 2]) * R[:, 2]
     pos = np.clip(KP_POS * np.asarray(pos_err), -1, 1)
     rot = np.clip(KP_ORI * ori_err, -1, 1)
     return np.concatenate([pos, rot, [grip]])
@@ -89,7 +139,7 @@ def get_action(obs):
             err[:2] *= 0.2
         if np.linalg.norm(err[:2]) < XY_TOL and abs(err[2]) < 0.02:
             PHASE = "descend"
-        return _action(obs, err, -1)
+        return _action(obs, err, GRIPPER_OPEN)
 
     # descend
     if PHASE == "descend":
@@ -97,42 +147,42 @@ def get_action(obs):
         if abs(err[2]) < Z_TOL:
             PHASE, _s["count"], _s["grasp_pos"] = "grasp", 0, eef.copy()
             _s["rel"] = obj - eef
-        return _action(obs, err, -1)
+            _s.update(still=0, peak=0.0, held=0, q=np.array(obs["robot0_gripper_qpos"]))
+        return _action(obs, err, GRIPPER_OPEN)
 
     # grasp
     if PHASE == "grasp":
-        _s["count"] += 1
-        if _s["count"] >= GRASP_STEPS:
+        if _closing(obs):
             PHASE = "lift"
-        return _action(obs, _s["grasp_pos"] - eef, 1)
+        return _action(obs, _s["grasp_pos"] - eef, GRIPPER_CLOSE)
 
     # lift: straight up out of bin1
     if PHASE == "lift":
         err = np.array([0, 0, carry_z - obj[2]])
         if err[2] < 0.03:
             PHASE = "carry"
-        return _action(obs, err, 1)
+        return _action(obs, err, _holding())
 
     # carry: steer the can over its target quadrant
     if PHASE == "carry":
         err = np.array([goal[0] - obj[0], goal[1] - obj[1], carry_z - obj[2]])
         if np.linalg.norm(err[:2]) < CARRY_TOL:
             PHASE = "lower"
-        return _action(obs, err, 1)
+        return _action(obs, err, _holding())
 
     # lower
     if PHASE == "lower":
         err = np.array([goal[0] - obj[0], goal[1] - obj[1], release_z - obj[2]])
         if abs(err[2]) < 0.01:
             PHASE, _s["count"] = "release", 0
-        return _action(obs, err, 1)
+        return _action(obs, err, _holding())
 
     # release
     if PHASE == "release":
         _s["count"] += 1
         if _s["count"] >= RELEASE_STEPS:
             PHASE = "retreat"
-        return _action(obs, [0, 0, 0], -1)
+        return _action(obs, [0, 0, 0], GRIPPER_OPEN)
 
     # retreat
-    return _action(obs, [0, 0, 0.5], -1)
+    return _action(obs, [0, 0, 0.5], GRIPPER_OPEN)
