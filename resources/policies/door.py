@@ -1,9 +1,8 @@
 """Reference policy: Door (OSC_POSE, control_freq 20, horizon 500), robot-generic.
 
-Measured on the Panda: 50/50 seeds 0-49 succeeded (100%, Wilson 95% CI 92.9-100%), mean 113 steps to success
-(107-118), 0.8-1.5 s per episode on this shared 2-core machine, 2026-12-13, robosuite 1.5.2, mujoco 3.9.0.
-Other robots: the README's "Reference policies across robots" table; roboscribe://reference/door/<robot> is
-this file with the robot-constants block below rendered from that robot's card.
+Measured: success per robot over seeds 0-49 (Wilson 95% interval) is the README's "Reference policies across
+robots" table, by bench/reference_policies.py --robots all; roboscribe://reference/door/<robot> is this
+file with the robot-constants block below rendered from that robot's card.
 
 Phases: approach -> insert -> grasp -> turn_latch -> pull -> done.
 Strategy: the handle is a horizontal bar on a latch that turns about door_latch_axis (the door's normal,

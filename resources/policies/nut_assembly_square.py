@@ -1,9 +1,8 @@
 """Reference policy: NutAssemblySquare (OSC_POSE, control_freq 20, horizon 500), robot-generic.
 
-Measured on the Panda: 50/50 seeds 0-49 succeeded (100%, Wilson 95% CI 92.9-100%), mean 155 steps to success
-(139-187), 1.6-2.5 s per episode on this shared 2-core machine, 2026-12-13, robosuite 1.5.2, mujoco 3.9.0.
-Other robots: the README's "Reference policies across robots" table; roboscribe://reference/nut_assembly_square/<robot>
-is this file with the robot-constants block below rendered from that robot's card.
+Measured: success per robot over seeds 0-49 (Wilson 95% interval) is the README's "Reference policies across
+robots" table, by bench/reference_policies.py --robots all; roboscribe://reference/nut_assembly_square/<robot> is this
+file with the robot-constants block below rendered from that robot's card.
 
 Phases: reach -> descend -> grasp -> lift -> carry -> lower -> release -> done.
 Strategy: the handle sticks out along the nut's local +x and the fingers close along the eef's local y,

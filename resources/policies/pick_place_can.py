@@ -1,15 +1,14 @@
 """Reference policy: PickPlaceCan (OSC_POSE, control_freq 20, horizon 500), robot-generic.
 
-Measured on the Panda: 50/50 seeds 0-49 succeeded (100%, Wilson 95% CI 92.9-100%), mean 147 steps to success,
-1.2 s of simulation per episode on this shared 2-core machine, 2026-12-13, robosuite 1.5.2, mujoco 3.9.0.
-Other robots: the README's "Reference policies across robots" table; roboscribe://reference/pick_place_can/<robot> is
-this file with the robot-constants block below rendered from that robot's card.
+Measured: success per robot over seeds 0-49 (Wilson 95% interval) is the README's "Reference policies across
+robots" table, by bench/reference_policies.py --robots all; roboscribe://reference/pick_place_can/<robot> is this
+file with the robot-constants block below rendered from that robot's card.
 
 Phases: reach -> descend -> grasp -> lift -> carry -> lower -> release -> retreat
 (-> reach again if the can slipped out of the gripper on the way).
 Strategy: the can (5 cm across, 8 cm tall, origin at its centre) starts anywhere in bin1; its target is
 the centre of its bin2 quadrant (scene fact target_bin_pos), ~0.87 m from the robot's base at carry
-height, beyond the Panda's reach pointing down, so the can is put down PLACE_SHIFT from it, toward the
+height, beyond a 7-joint arm's reach pointing down, so the can is put down PLACE_SHIFT from it, toward the
 robot (still 5 cm inside the quadrant). Grasp the can from above 1.5 cm over its centre (round, so no
 yaw; the hand is 3.1 cm above the eef and would land on the can's top from lower), lift it straight up
 until its centre is CARRY_DZ above the bin base (clear of the 10 cm bin walls and the bin2 dividers),
@@ -63,7 +62,7 @@ GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 
 EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
 CARRY_DZ = 0.20  # carry the can's centre this far above target_bin_pos z (m)
 PLACE_SHIFT = np.array([-0.045, -0.06])  # aim this far from the quadrant centre, toward the robot: the centre
-#   (0.20, 0.40) is ~0.87 m from the robot base at carry height, beyond the Panda's reach pointing down (m)
+#   (0.20, 0.40) is ~0.87 m from the robot base at carry height, beyond a 7-joint arm's reach pointing down (m)
 CARRY_TOL = 0.01  # xy error over the target to start lowering (m)
 RELEASE_GAP = 0.02  # open when the can's bottom is this far above the bin floor (m)
 # steps with the gripper opening before retreating: a slow gripper needs a share of its full opening time

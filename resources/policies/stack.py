@@ -1,9 +1,8 @@
 """Reference policy: Stack (OSC_POSE, control_freq 20, horizon 500), robot-generic.
 
-Measured on the Panda: 50/50 seeds 0-49 succeeded (100%, Wilson 95% CI 92.9-100%), mean 110 steps to success,
-0.9 s of simulation per episode on this shared 2-core machine, 2026-12-13, robosuite 1.5.2, mujoco 3.9.0.
-Other robots: the README's "Reference policies across robots" table; roboscribe://reference/stack/<robot> is
-this file with the robot-constants block below rendered from that robot's card.
+Measured: success per robot over seeds 0-49 (Wilson 95% interval) is the README's "Reference policies across
+robots" table, by bench/reference_policies.py --robots all; roboscribe://reference/stack/<robot> is this
+file with the robot-constants block below rendered from that robot's card.
 
 Phases: reach -> descend -> grasp -> lift -> carry -> lower -> release -> retreat
 (-> reach again if cubeA slipped out of the gripper before it was over cubeB).
