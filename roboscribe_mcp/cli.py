@@ -211,9 +211,15 @@ def test(
     from roboscribe_mcp.sim.policy_files import load_policy_file
     from roboscribe_mcp.sim.requests import build_request
 
+    from roboscribe_mcp.sim.robot_cards import rendered_for_robot
+
     request = build_request(env, robot, controller, horizon, episodes, seed_start=seed_start, frames=frames,
                             step_timeout_s=step_timeout)
     source = load_policy_file(policy)
+    code, note = rendered_for_robot(source.code, robot)
+    if note is not None:
+        err.print(f"{policy.name}: {note}.", highlight=False, markup=False)
+        source = source.model_copy(update={"code": code})
     with Engine(workers=workers) as engine:
         report = _run_with_progress(engine, source, request)
         if video is not None:

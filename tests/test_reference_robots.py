@@ -19,6 +19,7 @@ from roboscribe_mcp.sim.robot_cards import (
     ROBOT_BLOCK_START,
     load_robot_card,
     policy_constants_block,
+    rendered_for_robot,
     with_robot_constants,
 )
 
@@ -95,3 +96,13 @@ def test_lift_reference_rendered_for_the_ur5e_lifts_the_cube(tmp_path: Path) -> 
         report = engine.evaluate(PolicySource(code=code, filename="lift_UR5e.py"),
                                  EvalRequest(config=cfg, seeds=[3, 7], episodes=2))
     assert report.succeeded == 2, report.diagnosis
+
+
+def test_testing_a_shipped_reference_on_another_robot_renders_its_constants_and_says_so() -> None:
+    code = (resources_dir() / "policies" / "lift.py").read_text(encoding="utf-8")
+    rendered, note = rendered_for_robot(code, "ur5e")
+    assert note == "the file's robot constants are for the Panda; testing it with them rendered from the UR5e's card"
+    assert rendered == with_robot_constants(code, load_robot_card("UR5e"))
+    assert rendered_for_robot(code, "Panda") == (code, None)
+    wipe = (resources_dir() / "policies" / "wipe.py").read_text(encoding="utf-8")
+    assert rendered_for_robot(wipe, "UR5e") == (wipe, None)  # not robot-generic: run as written

@@ -241,6 +241,24 @@ def with_robot_constants(source: str, card: RobotCard) -> str:
     return source[:start] + policy_constants_block(card) + source[end:]
 
 
+def rendered_for_robot(code: str, robot: str) -> tuple[str, str | None]:
+    """`code` to run on `robot`, and a note when it was changed: a robot-generic file written for another robot
+    (its ROBOT constant) gets its robot-constants block rendered from `robot`'s card."""
+    written_for = _literal_robot(code)
+    if written_for is None or written_for == resolve_robot(robot) or ROBOT_BLOCK_START not in code:
+        return code, None
+    name = resolve_robot(robot)
+    return (with_robot_constants(code, load_robot_card(name)),
+            f"the file's robot constants are for the {written_for}; testing it with them rendered from the {name}'s card")
+
+
+def _literal_robot(code: str) -> str | None:
+    for line in code.splitlines():
+        if line.startswith("ROBOT = "):
+            return line.split("=", 1)[1].split("#", 1)[0].strip().strip("\"'")
+    return None
+
+
 # --- measuring ----------------------------------------------------------------------------------------------------
 
 def _r(x: float, nd: int = 3) -> float:
