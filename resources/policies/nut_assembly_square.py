@@ -68,8 +68,8 @@ STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this s
 # close at most this many steps, and before fingers that leave their range under a held close do so
 GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - 5)
 EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
-# steps with the gripper opening before retreating: a slow gripper needs a share of its full opening time
-RELEASE_STEPS = 15 if OPEN_STEPS is None else max(15, min(OPEN_STEPS // 3, 50))
+# steps with the gripper opening before retreating: a slow gripper needs half its full opening time
+RELEASE_STEPS = 15 if OPEN_STEPS is None else max(15, min(OPEN_STEPS // 2, 80))
 
 PHASE = "reach"
 _state = {}

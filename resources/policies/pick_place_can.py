@@ -65,8 +65,8 @@ PLACE_SHIFT = np.array([-0.045, -0.06])  # aim this far from the quadrant centre
 #   (0.20, 0.40) is ~0.87 m from the robot base at carry height, beyond a 7-joint arm's reach pointing down (m)
 CARRY_TOL = 0.01  # xy error over the target to start lowering (m)
 RELEASE_GAP = 0.02  # open when the can's bottom is this far above the bin floor (m)
-# steps with the gripper opening before retreating: a slow gripper needs a share of its full opening time
-RELEASE_STEPS = 10 if OPEN_STEPS is None else max(10, min(OPEN_STEPS // 3, 50))
+# steps with the gripper opening before retreating: a slow gripper needs half its full opening time
+RELEASE_STEPS = 10 if OPEN_STEPS is None else max(10, min(OPEN_STEPS // 2, 80))
 SLIP_DIST = 0.03  # can moved this far from where it sat in the gripper at grasp time = lost it (m)
 
 _s = {}

@@ -62,8 +62,8 @@ STACK_DZ = 0.045  # cubeA centre above cubeB centre when stacked: 0.02 + 0.025 (
 CARRY_DZ = 0.10  # carry cubeA's centre this far above cubeB's centre (m)
 CARRY_TOL = 0.006  # xy error of cubeA over cubeB to start lowering (m)
 PLACE_GAP = 0.005  # lower cubeA's bottom to this gap above cubeB's top before opening (m)
-# steps with the gripper opening before retreating: a slow gripper needs a share of its full opening time
-RELEASE_STEPS = 10 if OPEN_STEPS is None else max(10, min(OPEN_STEPS // 3, 50))
+# steps with the gripper opening before retreating: a slow gripper needs half its full opening time
+RELEASE_STEPS = 10 if OPEN_STEPS is None else max(10, min(OPEN_STEPS // 2, 80))
 SLIP_DIST = 0.04  # cubeA farther than this from the eef while carrying = lost it (m)
 
 _s = {}

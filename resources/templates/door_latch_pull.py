@@ -1,6 +1,6 @@
 """Template: turn a latch handle, then pull a door open about its hinge (runs as a Door policy).
 
-Copy, then adapt the lines marked `# TUNE:`. As it stands it is a working Door policy (Panda, OSC_POSE,
+Copy, then adapt the lines marked `# TUNE:`. As it stands it is a working Door policy (OSC_POSE,
 control_freq 20, horizon 500; the reference, resources/policies/door.py, measured 50/50 seeds).
 
 Phases: approach -> insert -> grasp -> turn_latch -> pull -> done.
@@ -22,7 +22,25 @@ the action's rotation part is the axis-angle of R_goal R^T, scaled.
 import numpy as np
 
 ENV = "Door"
-ROBOT = "Panda"
+# --- robot constants: from roboscribe://robots/Panda (another robot's file: roboscribe://reference/<name>/<robot>) ---
+ROBOT = "Panda"                          # robosuite robot (the env is made with it)
+GRIPPER = "PandaGripper"                 # its default gripper
+GRIPPER_OPEN = -1.0                      # gripper action that opens the pads
+GRIPPER_CLOSE = 1.0                      # gripper action that closes them
+CLOSE_STEPS = 13                         # steps of GRIPPER_CLOSE from open to closed on nothing
+OPEN_STEPS = 14                          # steps of GRIPPER_OPEN from closed back open (None: it does not reopen)
+CLOSE_LIMIT_STEPS = None                 # steps of GRIPPER_CLOSE on nothing after which a finger joint leaves its range (None: never)
+GAP_OPEN_M = 0.079                       # pad-to-pad gap when open (m)
+GAP_CLOSED_M = 0.0                       # pad-to-pad gap closed on nothing (m)
+PAD_CENTRE_BELOW_SITE_M = -0.004         # pad centre below robot0_eef_pos along the approach axis (m; negative = above)
+PAD_SPAN_BELOW_SITE_M = (-0.012, 0.004)  # [top, bottom] of the pads below robot0_eef_pos (m)
+FINGERTIP_BELOW_SITE_M = 0.009           # lowest point of the open fingers below robot0_eef_pos (m)
+PALM_ABOVE_SITE_M = 0.031                # underside of the hand above robot0_eef_pos (m)
+FINGER_AXIS_IN_HAND = (0.0, -1.0, 0.0)   # axis the pads close along, in the robot0_eef_quat frame
+ARM_DOF = 7                              # arm joints (robot0_joint_pos has this many)
+JAMMED_JOINTS = ()                       # arm joints that barely move when commanded (the arm reaches less than its limits suggest)
+LAST_JOINT_RANGE_RAD = (-2.9, 2.9)       # limits of the wrist's last joint (rad; None: continuous)
+# --- end robot constants ---
 CONTROLLER = "OSC_POSE"
 HORIZON = 500
 EXTRA_OBS = ["door_hinge_pos", "door_hinge_axis", "door_latch_axis", "door_latch_pos"]
@@ -32,7 +50,11 @@ KP_ROT = 3.0         # action per radian of orientation error (1.0 = 0.5 rad ste
 GRASP_R = 0.10       # TUNE: grasp the bar this far from the latch pivot (the handle site is at 0.125 m)
 BACKOFF = 0.08       # TUNE: pre-grasp distance out from the bar along the latch axis (m)
 POS_TOL, ROT_TOL = 0.008, 0.05
-GRASP_STEPS = 10
+GRASP_MIN = 4  # close at least this many steps
+STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
+# close at most this many steps, and before fingers that leave their range under a held close do so
+GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - 5)
+EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
 LATCH_STEP = 0.25    # TUNE: turn the latch target this far ahead of handle_qpos each step (rad)
 LATCH_OPEN = 1.35    # TUNE: |handle_qpos| at which the latch has cleared the frame (it catches below ~1.25)
 LATCH_HOLD = 1.45    # TUNE: keep |handle_qpos| at this while pulling (joint limit 1.57)
@@ -46,7 +68,26 @@ def reset():
     global PHASE
     PHASE = "approach"
     _state.clear()
-    _state["t"] = 0
+    _state.update(t=0, count=0, still=0, q=None, peak=0.0, held=0)
+
+
+def _closing(obs):
+    """One step of the close; True once the fingers have stopped on the object (or GRASP_MAX ran out)."""
+    q = np.array(obs["robot0_gripper_qpos"])
+    dq = np.abs(q - _state["q"]).max()
+    _state["q"], _state["count"], _state["peak"] = q, _state["count"] + 1, max(_state["peak"], dq)
+    _state["still"] = _state["still"] + 1 if dq < STOP_FRACTION * _state["peak"] else 0
+    # fingers that leave their range under a held close (linkages) creep as they tighten: give them their time
+    stopped = CLOSE_LIMIT_STEPS is None and _state["count"] >= GRASP_MIN and _state["still"] >= 2
+    return _state["count"] >= GRASP_MAX or stopped
+
+
+def _holding():
+    """The gripper command while holding: fingers that leave their range under a held close are eased off."""
+    if CLOSE_LIMIT_STEPS is None:
+        return GRIPPER_CLOSE
+    _state["held"] += 1
+    return GRIPPER_OPEN if _state["held"] <= EASE_STEPS else 0.0
 
 
 def quat_to_mat(q):
@@ -117,28 +158,29 @@ def get_action(obs):
         target = grasp - BACKOFF * n
         if np.linalg.norm(target - eef) < 2 * POS_TOL and rot_err < ROT_TOL:
             PHASE = "insert"
-        return action(obs, target, R_bar, -1)
+        return action(obs, target, R_bar, GRIPPER_OPEN)
 
     # insert: move in along the latch axis until the bar is between the fingers
     if PHASE == "insert":
         if np.linalg.norm(grasp - eef) < POS_TOL:
             PHASE, _state["t0"] = "grasp", _state["t"]
-        return action(obs, grasp, R_bar, -1)
+            _state.update(count=0, still=0, peak=0.0, held=0, q=np.array(obs["robot0_gripper_qpos"]))
+        return action(obs, grasp, R_bar, GRIPPER_OPEN)
 
     # grasp: close in place
     if PHASE == "grasp":
-        if _state["t"] - _state["t0"] >= GRASP_STEPS:
+        if _closing(obs):
             # the latch opens turned either way; turning by +a about the latch axis (the eef's own z) turns
             # joint 7 by about +a, so turn away from the end of joint 7's +-2.9 rad range it is nearer to
-            PHASE, _state["dir"] = "turn_latch", (-1.0 if obs["robot0_joint_pos"][6] > 0 else 1.0)
-        return action(obs, grasp, R_bar, 1)
+            PHASE, _state["dir"] = "turn_latch", (-1.0 if obs["robot0_joint_pos"][ARM_DOF - 1] > 0 else 1.0)
+        return action(obs, grasp, R_bar, GRIPPER_CLOSE)
 
     # turn_latch: roll the wrist about the latch axis, the grasp point riding the bar's arc
     if PHASE == "turn_latch":
         if _state["dir"] * q_latch > LATCH_OPEN:
             PHASE = "pull"
         target, R_goal = turned(grasp, R_bar, pivot, n, _state["dir"] * LATCH_STEP)
-        return action(obs, target, R_goal, 1)
+        return action(obs, target, R_goal, _holding())
 
     # pull: keep the latch turned, carry the grasp point along the door's arc about the hinge
     hold = np.clip(_state["dir"] * LATCH_HOLD - q_latch, -LATCH_STEP, LATCH_STEP)
@@ -148,4 +190,4 @@ def get_action(obs):
     target, R_goal = hinge + Rh @ (target - hinge), Rh @ R_goal
     if q_hinge > 0.3:   # TUNE: the env's success angle
         PHASE = "done"
-    return action(obs, target, R_goal, 1)
+    return action(obs, target, R_goal, _holding())

@@ -1,14 +1,14 @@
 """Template: grasp an object by a handle, put it over and onto a target (runs as NutAssemblySquare).
 
 Copy, then adapt the lines marked `# TUNE:`. As it stands it is a working NutAssemblySquare policy
-(Panda, OSC_POSE, control_freq 20, horizon 500; the tuned reference, resources/policies/
+(OSC_POSE, control_freq 20, horizon 500; the tuned reference, resources/policies/
 nut_assembly_square.py, measured 50/50 seeds). For the round nut use "RoundNut", "peg2_pos",
 "RoundNut_handle_pos" and GRASP_OUT = 0.012.
 
 Phases: reach -> descend -> grasp -> lift -> carry -> lower -> release -> done.
 The geometry, all recomputed every step from the current obs (closed loop):
 - object yaw from robosuite's (x, y, z, w) quaternion: yaw = atan2(2(wz + xy), 1 - 2(y^2 + z^2));
-- the Panda's fingers close along the eef's local y, the eef yaw is the heading of its local x axis; to
+- the fingers close along the eef's local y, the eef yaw is the heading of its local x axis; to
   close across a handle that sticks out along the object's local +x, eef yaw = object yaw, modulo pi
   (the gripper is symmetric under a half turn): take the smallest turn that keeps joint 7 in range;
 - the grasped offset, expressed in the object's frame, offset = Rz(yaw)^T (eef - obj_pos), is rotated by
@@ -21,7 +21,25 @@ import numpy as np
 ENV = "NutAssemblySquare"   # TUNE: env
 # The tasks this pattern serves (set OBJ, TARGET and HANDLE for the round nut: RoundNut, peg2_pos).
 APPLIES_TO = ("NutAssemblySquare", "NutAssemblyRound", "NutAssembly")
-ROBOT = "Panda"
+# --- robot constants: from roboscribe://robots/Panda (another robot's file: roboscribe://reference/<name>/<robot>) ---
+ROBOT = "Panda"                          # robosuite robot (the env is made with it)
+GRIPPER = "PandaGripper"                 # its default gripper
+GRIPPER_OPEN = -1.0                      # gripper action that opens the pads
+GRIPPER_CLOSE = 1.0                      # gripper action that closes them
+CLOSE_STEPS = 13                         # steps of GRIPPER_CLOSE from open to closed on nothing
+OPEN_STEPS = 14                          # steps of GRIPPER_OPEN from closed back open (None: it does not reopen)
+CLOSE_LIMIT_STEPS = None                 # steps of GRIPPER_CLOSE on nothing after which a finger joint leaves its range (None: never)
+GAP_OPEN_M = 0.079                       # pad-to-pad gap when open (m)
+GAP_CLOSED_M = 0.0                       # pad-to-pad gap closed on nothing (m)
+PAD_CENTRE_BELOW_SITE_M = -0.004         # pad centre below robot0_eef_pos along the approach axis (m; negative = above)
+PAD_SPAN_BELOW_SITE_M = (-0.012, 0.004)  # [top, bottom] of the pads below robot0_eef_pos (m)
+FINGERTIP_BELOW_SITE_M = 0.009           # lowest point of the open fingers below robot0_eef_pos (m)
+PALM_ABOVE_SITE_M = 0.031                # underside of the hand above robot0_eef_pos (m)
+FINGER_AXIS_IN_HAND = (0.0, -1.0, 0.0)   # axis the pads close along, in the robot0_eef_quat frame
+ARM_DOF = 7                              # arm joints (robot0_joint_pos has this many)
+JAMMED_JOINTS = ()                       # arm joints that barely move when commanded (the arm reaches less than its limits suggest)
+LAST_JOINT_RANGE_RAD = (-2.9, 2.9)       # limits of the wrist's last joint (rad; None: continuous)
+# --- end robot constants ---
 CONTROLLER = "OSC_POSE"
 HORIZON = 500
 OBJ = "SquareNut"                     # TUNE: obs prefix of the object (<OBJ>_pos, <OBJ>_quat)
@@ -30,7 +48,7 @@ HANDLE = "SquareNut_handle_pos"       # TUNE: scene fact: the handle to grasp
 EXTRA_OBS = [TARGET, HANDLE]
 
 PLACE_YAW = np.pi      # TUNE: object yaw over the target: the handle toward the robot keeps the eef short
-                       # of the target (at +x or +-y the Panda is near full stretch there and gets stuck)
+                       # of the target (at +x or +-y a 7-joint arm is near full stretch there and gets stuck)
 GRASP_OUT = 0.008      # TUNE: grasp this far beyond the handle site, along the handle, clear of the body (m)
 GRASP_DZ = 0.003       # TUNE: grip site height above the handle centre when closing (m)
 TARGET_TOP = 0.10      # TUNE: height of the target's top above TARGET (peg half height) (m)
@@ -38,10 +56,17 @@ CARRY_Z = 0.08         # TUNE: object-centre clearance above the target's top wh
 RELEASE_DZ = 0.02      # TUNE: open once the object's centre is this far below the target's top (m)
 HOVER = 0.08           # reach height above the grasp point (m)
 KP_POS, KP_ROT = 10.0, 4.0   # action per metre / per radian of error (1.0 = 5 cm / 0.5 rad goal step)
-Q7_LIMIT = 2.8         # Panda joint 7 range is +-2.9 rad; it changes by minus the eef yaw change
+# the wrist's last joint turns with the eef yaw; keep it this far inside its range (rad)
+Q7_LIMIT = (max(abs(v) for v in LAST_JOINT_RANGE_RAD) - 0.1) if LAST_JOINT_RANGE_RAD else np.inf
 MAX_TURN = 1.0         # largest yaw step asked of the wrist at once (rad)
 POS_TOL, YAW_TOL = 0.006, 0.05
-GRASP_STEPS, RELEASE_STEPS = 12, 15
+GRASP_MIN = 4  # close at least this many steps
+STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
+# close at most this many steps, and before fingers that leave their range under a held close do so
+GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - 5)
+EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
+# steps with the gripper opening before retreating: a slow gripper needs half its full opening time
+RELEASE_STEPS = 15 if OPEN_STEPS is None else max(15, min(OPEN_STEPS // 2, 80))
 
 PHASE = "reach"
 _state = {}
@@ -51,7 +76,26 @@ def reset():
     global PHASE
     PHASE = "reach"
     _state.clear()
-    _state["t"] = 0
+    _state.update(t=0, count=0, still=0, q=None, peak=0.0, held=0)
+
+
+def _closing(obs):
+    """One step of the close; True once the fingers have stopped on the object (or GRASP_MAX ran out)."""
+    q = np.array(obs["robot0_gripper_qpos"])
+    dq = np.abs(q - _state["q"]).max()
+    _state["q"], _state["count"], _state["peak"] = q, _state["count"] + 1, max(_state["peak"], dq)
+    _state["still"] = _state["still"] + 1 if dq < STOP_FRACTION * _state["peak"] else 0
+    # fingers that leave their range under a held close (linkages) creep as they tighten: give them their time
+    stopped = CLOSE_LIMIT_STEPS is None and _state["count"] >= GRASP_MIN and _state["still"] >= 2
+    return _state["count"] >= GRASP_MAX or stopped
+
+
+def _holding():
+    """The gripper command while holding: fingers that leave their range under a held close are eased off."""
+    if CLOSE_LIMIT_STEPS is None:
+        return GRIPPER_CLOSE
+    _state["held"] += 1
+    return GRIPPER_OPEN if _state["held"] <= EASE_STEPS else 0.0
 
 
 def quat_to_mat(q):
@@ -96,7 +140,7 @@ def eef_yaw(obs):
 def wrist_turn(obs, dyaw, period):
     """The turn equivalent to dyaw modulo `period` (pi: gripper symmetry; pi/2: a square object's) that
     is smallest while keeping joint 7 in range."""
-    q7 = obs["robot0_joint_pos"][6]
+    q7 = obs["robot0_joint_pos"][ARM_DOF - 1]
     turns = [wrap(dyaw, period) + k * period for k in range(-3, 4)]
     return min(turns, key=lambda a: (max(0.0, abs(q7 - a) - Q7_LIMIT), abs(a)))
 
@@ -127,19 +171,20 @@ def get_action(obs):
         goal = grip_point + [0, 0, HOVER]
         if np.linalg.norm(goal - eef) < 2 * POS_TOL and abs(grasp_yaw - psi) < YAW_TOL:
             PHASE = "descend"
-        return action(obs, goal, grasp_yaw, -1)
+        return action(obs, goal, grasp_yaw, GRIPPER_OPEN)
 
     # descend: straight down, tracking the handle
     if PHASE == "descend":
         if np.linalg.norm(grip_point - eef) < POS_TOL:
             PHASE, _state["t0"] = "grasp", _state["t"]
-        return action(obs, grip_point, grasp_yaw, -1)
+            _state.update(count=0, still=0, peak=0.0, held=0, q=np.array(obs["robot0_gripper_qpos"]))
+        return action(obs, grip_point, grasp_yaw, GRIPPER_OPEN)
 
     # grasp: close in place
     if PHASE == "grasp":
-        if _state["t"] - _state["t0"] >= GRASP_STEPS:
+        if _closing(obs):
             PHASE = "lift"
-        return action(obs, grip_point, grasp_yaw, 1)
+        return action(obs, grip_point, grasp_yaw, GRIPPER_CLOSE)
 
     # place geometry: grasped offset in the object's frame, rotated by the yaw it will have at placing
     turn = wrist_turn(obs, PLACE_YAW - obj_yaw, 2 * np.pi)   # TUNE: period pi/2 if any square yaw will do
@@ -152,27 +197,27 @@ def get_action(obs):
         goal = np.array([eef[0], eef[1], top + CARRY_Z + offset[2]])
         if obj_pos[2] > top + CARRY_Z - 0.02:
             PHASE = "carry"
-        return action(obs, goal, psi, 1)
+        return action(obs, goal, psi, _holding())
 
     # carry: object centre over the target, turning to PLACE_YAW
     if PHASE == "carry":
         goal = over_target + [0, 0, top + CARRY_Z + offset[2] - over_target[2]]
         if np.linalg.norm((target_pos - obj_pos)[:2]) < 0.004 and abs(turn) < YAW_TOL:
             PHASE = "lower"
-        return action(obs, goal, psi + turn, 1)
+        return action(obs, goal, psi + turn, _holding())
 
     # lower: down over the target
     if PHASE == "lower":
         goal = over_target + [0, 0, top - 2 * RELEASE_DZ + offset[2] - over_target[2]]
         if obj_pos[2] < top - RELEASE_DZ:
             PHASE, _state["t0"] = "release", _state["t"]
-        return action(obs, goal, psi + turn, 1)
+        return action(obs, goal, psi + turn, _holding())
 
     # release: open in place
     if PHASE == "release":
         if _state["t"] - _state["t0"] >= RELEASE_STEPS:
             PHASE = "done"
-        return action(obs, eef, psi, -1)
+        return action(obs, eef, psi, GRIPPER_OPEN)
 
     # done: back off upwards
-    return action(obs, eef + [0, 0, 0.05], psi, -1)
+    return action(obs, eef + [0, 0, 0.05], psi, GRIPPER_OPEN)

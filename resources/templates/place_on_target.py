@@ -1,6 +1,6 @@
 """Template: grasp an object, carry it above a target, lower, release, retreat (runs as Stack).
 
-Copy, then adapt the lines marked `# TUNE:`. As it stands it is a working Stack policy (Panda, OSC_POSE,
+Copy, then adapt the lines marked `# TUNE:`. As it stands it is a working Stack policy (OSC_POSE,
 control_freq 20, horizon 500; the tuned reference, resources/policies/stack.py, measured 50/50 seeds).
 For PickPlace<Obj>: OBJ = "Can" (or Milk, Bread, Cereal), TARGET = "target_bin_pos" (a scene fact, so
 EXTRA_OBS = [TARGET]), PLACE_DZ = 0.02 (floor) + the object's origin height above its bottom + 0.02
@@ -27,14 +27,32 @@ import numpy as np
 
 ENV = "Stack"  # TUNE: env
 APPLIES_TO = ("Stack", "PickPlaceCan", "PickPlaceMilk", "PickPlaceBread", "PickPlaceCereal")
-ROBOT = "Panda"
+# --- robot constants: from roboscribe://robots/Panda (another robot's file: roboscribe://reference/<name>/<robot>) ---
+ROBOT = "Panda"                          # robosuite robot (the env is made with it)
+GRIPPER = "PandaGripper"                 # its default gripper
+GRIPPER_OPEN = -1.0                      # gripper action that opens the pads
+GRIPPER_CLOSE = 1.0                      # gripper action that closes them
+CLOSE_STEPS = 13                         # steps of GRIPPER_CLOSE from open to closed on nothing
+OPEN_STEPS = 14                          # steps of GRIPPER_OPEN from closed back open (None: it does not reopen)
+CLOSE_LIMIT_STEPS = None                 # steps of GRIPPER_CLOSE on nothing after which a finger joint leaves its range (None: never)
+GAP_OPEN_M = 0.079                       # pad-to-pad gap when open (m)
+GAP_CLOSED_M = 0.0                       # pad-to-pad gap closed on nothing (m)
+PAD_CENTRE_BELOW_SITE_M = -0.004         # pad centre below robot0_eef_pos along the approach axis (m; negative = above)
+PAD_SPAN_BELOW_SITE_M = (-0.012, 0.004)  # [top, bottom] of the pads below robot0_eef_pos (m)
+FINGERTIP_BELOW_SITE_M = 0.009           # lowest point of the open fingers below robot0_eef_pos (m)
+PALM_ABOVE_SITE_M = 0.031                # underside of the hand above robot0_eef_pos (m)
+FINGER_AXIS_IN_HAND = (0.0, -1.0, 0.0)   # axis the pads close along, in the robot0_eef_quat frame
+ARM_DOF = 7                              # arm joints (robot0_joint_pos has this many)
+JAMMED_JOINTS = ()                       # arm joints that barely move when commanded (the arm reaches less than its limits suggest)
+LAST_JOINT_RANGE_RAD = (-2.9, 2.9)       # limits of the wrist's last joint (rad; None: continuous)
+# --- end robot constants ---
 CONTROLLER = "OSC_POSE"
 HORIZON = 500
 OBJ = "cubeA"  # TUNE: obs prefix of the object to move (<OBJ>_pos, <OBJ>_quat)
 TARGET = "cubeB_pos"  # TUNE: obs key or scene fact of the place target
 EXTRA_OBS = []  # TUNE: list TARGET here when it is a scene fact
 TARGET_SHIFT = np.zeros(3)  # TUNE: aim this far from TARGET (PickPlaceCan: [-0.045, -0.06, 0]: its quadrant's
-#   centre is ~0.87 m from the robot base at carry height, beyond the Panda's reach pointing down) (m)
+#   centre is ~0.87 m from the robot base at carry height, beyond a 7-joint arm's reach pointing down) (m)
 
 KP_POS = 10.0  # TUNE: action per metre of position error (1.0 = 5 cm goal step)
 KP_ORI = 2.0  # TUNE: action per radian of orientation error (1.0 = 0.5 rad goal step)
@@ -42,13 +60,18 @@ YAW_PERIOD = np.pi / 2  # TUNE: object symmetry about z: pi/2 cube, pi box, None
 HOVER = 0.08  # TUNE: reach this far above the object's origin (m)
 GRASP_DZ = 0.0  # TUNE: eef above the object's origin when closing (m)
 XY_TOL, Z_TOL, YAW_TOL = 0.01, 0.01, 0.1  # reach / descend thresholds (m, m, rad)
-GRASP_STEPS = 15  # TUNE: steps with the gripper closing before lifting
+GRASP_MIN = 4  # close at least this many steps
+STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
+# close at most this many steps, and before fingers that leave their range under a held close do so
+GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - 5)
+EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
 CARRY_DZ = 0.10  # TUNE: carry the object's origin this far above the target (m)
 CARRY_TOL = 0.006  # TUNE: xy error over the target to start lowering (m)
 PLACE_DZ = 0.05  # TUNE: open when the object's origin is this far above the target: Stack 0.045
 #   (cube half sizes 0.02 + 0.025) + 5 mm gap (m)
 PLACE_TOL = 0.003  # z error at which to open (m)
-RELEASE_STEPS = 10  # TUNE: steps with the gripper opening before retreating
+# TUNE: steps with the gripper opening before retreating: a slow gripper needs half its opening time
+RELEASE_STEPS = 10 if OPEN_STEPS is None else max(10, min(OPEN_STEPS // 2, 80))
 SLIP_DIST = 0.03  # object moved this far from where it sat in the gripper = lost it (m)
 
 PHASE = "reach"
@@ -59,7 +82,26 @@ def reset():
     global PHASE
     PHASE = "reach"
     _s.clear()
-    _s.update(count=0, grasp_pos=None, rel=None, psi=0.0)
+    _s.update(count=0, grasp_pos=None, rel=None, psi=0.0, still=0, q=None, peak=0.0, held=0)
+
+
+def _closing(obs):
+    """One step of the close; True once the fingers have stopped on the object (or GRASP_MAX ran out)."""
+    q = np.array(obs["robot0_gripper_qpos"])
+    dq = np.abs(q - _s["q"]).max()
+    _s["q"], _s["count"], _s["peak"] = q, _s["count"] + 1, max(_s["peak"], dq)
+    _s["still"] = _s["still"] + 1 if dq < STOP_FRACTION * _s["peak"] else 0
+    # fingers that leave their range under a held close (linkages) creep as they tighten: give them their time
+    stopped = CLOSE_LIMIT_STEPS is None and _s["count"] >= GRASP_MIN and _s["still"] >= 2
+    return _s["count"] >= GRASP_MAX or stopped
+
+
+def _holding():
+    """The gripper command while holding: fingers that leave their range under a held close are eased off."""
+    if CLOSE_LIMIT_STEPS is None:
+        return GRIPPER_CLOSE
+    _s["held"] += 1
+    return GRIPPER_OPEN if _s["held"] <= EASE_STEPS else 0.0
 
 
 def quat_to_mat(q):
@@ -89,8 +131,8 @@ def action(obs, pos_err, psi, grip):
     c, s = np.cos(psi), np.sin(psi)
     R_goal = np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
     ori_err = 0.5 * sum(np.cross(R[:, i], R_goal[:, i]) for i in range(3))
-    pos = np.clip(KP_POS * np.asarray(pos_err, dtype=float), -1, 1)
-    rot = np.clip(KP_ORI * ori_err, -1, 1)
+    pos = np.clip(KP_POS * np.asarray(pos_err, dtype=float), -1, _holding())
+    rot = np.clip(KP_ORI * ori_err, -1, _holding())
     return np.concatenate([pos, rot, [grip]])
 
 
@@ -120,7 +162,7 @@ def get_action(obs):
         yaw_err = 0.0 if YAW_PERIOD is None else abs(wrap(psi - yaw_of(obs["robot0_eef_quat"]), np.pi))
         if np.linalg.norm(err[:2]) < XY_TOL and abs(err[2]) < 0.02 and yaw_err < YAW_TOL:
             PHASE = "descend"
-        return action(obs, err, psi, -1)
+        return action(obs, err, psi, GRIPPER_OPEN)
 
     # descend
     if PHASE == "descend":
@@ -128,42 +170,42 @@ def get_action(obs):
         if abs(err[2]) < Z_TOL:
             PHASE, _s["count"] = "grasp", 0
             _s["grasp_pos"], _s["rel"], _s["psi"] = eef.copy(), obj - eef, psi
-        return action(obs, err, psi, -1)
+            _s.update(still=0, peak=0.0, held=0, q=np.array(obs["robot0_gripper_qpos"]))
+        return action(obs, err, psi, GRIPPER_OPEN)
 
     # grasp
     if PHASE == "grasp":
-        _s["count"] += 1
-        if _s["count"] >= GRASP_STEPS:
+        if _closing(obs):
             PHASE = "lift"
-        return action(obs, _s["grasp_pos"] - eef, _s["psi"], 1)
+        return action(obs, _s["grasp_pos"] - eef, _s["psi"], GRIPPER_CLOSE)
 
     # lift: straight up to the carry height
     if PHASE == "lift":
         err = np.array([0.0, 0.0, target[2] + CARRY_DZ - obj[2]])
         if err[2] < 0.02:
             PHASE = "carry"
-        return action(obs, err, _s["psi"], 1)
+        return action(obs, err, _s["psi"], _holding())
 
     # carry: steer the object over the target
     if PHASE == "carry":
         err = target + [0, 0, CARRY_DZ] - obj
         if np.linalg.norm(err[:2]) < CARRY_TOL and abs(err[2]) < 0.02:
             PHASE = "lower"
-        return action(obs, err, _s["psi"], 1)
+        return action(obs, err, _s["psi"], _holding())
 
     # lower
     if PHASE == "lower":
         err = target + [0, 0, PLACE_DZ] - obj
         if abs(err[2]) < PLACE_TOL:
             PHASE, _s["count"] = "release", 0
-        return action(obs, err, _s["psi"], 1)
+        return action(obs, err, _s["psi"], _holding())
 
     # release
     if PHASE == "release":
         _s["count"] += 1
         if _s["count"] >= RELEASE_STEPS:
             PHASE = "retreat"
-        return action(obs, [0, 0, 0], _s["psi"], -1)
+        return action(obs, [0, 0, 0], _s["psi"], GRIPPER_OPEN)
 
     # retreat
-    return action(obs, [0, 0, 0.5], _s["psi"], -1)
+    return action(obs, [0, 0, 0.5], _s["psi"], GRIPPER_OPEN)
