@@ -47,6 +47,7 @@ EXTRA_OBS = ["door_hinge_pos", "door_hinge_axis", "door_latch_axis", "door_latch
 KP_POS = 10.0        # action per metre of position error (1.0 = 5 cm step)
 KP_ROT = 3.0         # action per radian of orientation error (1.0 = 0.5 rad step)
 GRASP_R = 0.10       # grasp the bar this far from the latch pivot (the handle site is at 0.125 m)
+FINGERTIP_CLEAR = 0.01  # fingertips at least this far off the door (m)
 BACKOFF = 0.08       # pre-grasp distance out from the bar along the latch axis (m)
 POS_TOL, ROT_TOL = 0.008, 0.05
 GRASP_MIN = 4  # close at least this many steps
@@ -127,7 +128,10 @@ def handle_frame(obs):
     d = obs["handle_pos"] - pivot
     d_n = (d @ n) * n                   # the bar stands out from the door along -n
     b = (d - d_n) / np.linalg.norm(d - d_n)   # bar direction, pivot -> free end
-    grasp = pivot + d_n + GRASP_R * b
+    # the grip site goes this far into the door past the bar, so the pads' centre closes on it, the fingertips
+    # kept FINGERTIP_CLEAR off the door
+    depth = min(-PAD_CENTRE_BELOW_SITE_M, abs(d @ n) - FINGERTIP_BELOW_SITE_M - FINGERTIP_CLEAR)
+    grasp = pivot + d_n + GRASP_R * b + depth * n
     R_bar = np.column_stack([b, np.cross(n, b), n])
     # the gripper is symmetric under a half turn about its axis: take the nearer of the two frames
     R = quat_to_mat(obs["robot0_eef_quat"])
