@@ -39,14 +39,6 @@ KNOWN_ELSEWHERE = {
     'geometry Cereal_height: PickPlace says 0.13, PickPlaceCereal says 0.15',
     'geometry Milk_centre_above_bottom: PickPlace says 0.085, PickPlaceMilk says 0.061',
     'geometry Milk_height: PickPlace says 0.16, PickPlaceMilk says 0.144',
-    # the templates (helper "matrix")
-    "Panda close time: template reach_grasp_lift says 'closing takes ~10 steps'; the Panda robot card gripper.steps_to_close is 13",
-    "latch unlock angle: template door_latch_pull says 'catches below ~1.25'; the Door card latch_unlock_angle is 1.2",
-    "latch unlock angle: template door_latch_pull says 'catches the frame below ~1.25'; the Door card latch_unlock_angle is 1.2",
-    "template door_latch_pull says 'resources/policies/': a client reads roboscribe://reference/<name>",
-    "template nut_on_peg says 'resources/policies/': a client reads roboscribe://reference/<name>",
-    "template place_on_target says 'resources/policies/': a client reads roboscribe://reference/<name>",
-    "template reach_grasp_lift says 'resources/policies/': a client reads roboscribe://reference/<name>",
 }
 
 

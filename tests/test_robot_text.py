@@ -55,12 +55,8 @@ def what_a_user_reads(robot: str) -> dict[str, str]:
         env_card = registry.get_card(env, robot)
         texts[f"env card {env}"] = env_card.model_dump_json()
         texts[f"design_phases {env}"] = prompting.design_phases("do the task", env_card, robot)
-        write = prompting.write_policy("do the task", env_card, robot, "OSC_POSE", "1. reach")
-        for template in prompting.templates_for(env):
-            # The templates become robot-generic in another part of this issue (their constants block generated
-            # from the card); what this checks is everything around them.
-            write = write.replace(prompting.template_for(template.stem, robot).rstrip(), "")
-        texts[f"write_policy {env}"] = write
+        # write_policy inlines the env's templates with their robot-constants block rendered for this robot.
+        texts[f"write_policy {env}"] = prompting.write_policy("do the task", env_card, robot, "OSC_POSE", "1. reach")
         texts[f"revise_policy {env}"] = prompting.revise_policy("0/1 succeeded", "def get_action(obs): ...", env_card, robot)
     texts["design_phases without env"] = prompting.design_phases("do the task", None, robot)
     return texts
@@ -120,4 +116,5 @@ def test_prompts_inline_only_their_env_familys_constraints() -> None:
     assert "## Lift" in body and "## The Panda with its PandaGripper" in body
     assert "## Door" not in body and "## Nut assembly" not in body and "## Wipe" not in body
     assert "roboscribe://constraints/door/Panda" in body
-    assert len(body.encode("utf-8")) < 24_000  # 34 KB when it inlined every section
+    # 34 KB when it inlined every section; about 25.5 KB with the robot-generic template and its constants block
+    assert len(body.encode("utf-8")) < 27_000

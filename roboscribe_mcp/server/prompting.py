@@ -12,7 +12,7 @@ from pathlib import Path
 from string import Template
 
 from roboscribe_mcp.errors import UnknownConstraintSection
-from roboscribe_mcp.models.common import DEFAULT_ROBOT
+from roboscribe_mcp.models.common import DEFAULT_ROBOT, SUPPORTED_ROBOTS
 from roboscribe_mcp.models.env import EnvCard
 from roboscribe_mcp.paths import resources_dir
 from roboscribe_mcp.sim import robot_cards, robot_text
@@ -158,8 +158,12 @@ def templates_for(env: str) -> list[Path]:
 
 
 def template_for(name: str, robot: str) -> str:
-    """The text of template `name` as a policy for `robot` starts from (for now the shipped file as it is)."""
-    return py_files("templates")[name].read_text(encoding="utf-8")
+    """The text of template `name` as a policy for `robot` starts from: its robot-constants block rendered from
+    `robot`'s card (a file without one, or a robot without a card, as shipped)."""
+    text = py_files("templates")[name].read_text(encoding="utf-8")
+    if robot_cards.ROBOT_BLOCK_START not in text or robot not in SUPPORTED_ROBOTS:
+        return text
+    return robot_cards.with_robot_constants(text, robot_cards.load_robot_card(robot))
 
 
 def reference_section(env: str, robot: str) -> str:
