@@ -74,6 +74,13 @@ def _target_bin_pos(env) -> np.ndarray:
     return np.array(env.target_bin_placements[env.object_id])
 
 
+_BIN1 = SceneFact(
+    "bin1_pos",
+    "m",
+    "centre of bin1, where the objects start, at its base height (z 0.8); the walls' inner faces are at "
+    "x +-0.19 m and y +-0.24 m from this centre, the floor top 0.02 m and the wall tops 0.1 m above this z",
+    lambda env: np.array(env.bin1_pos, dtype=float),
+)
 _PICK_PLACE_SINGLE = (
     SceneFact(
         "target_bin_pos",
@@ -83,13 +90,7 @@ _PICK_PLACE_SINGLE = (
         "and the eef at least 0.043 m from the object (released)",
         _target_bin_pos,
     ),
-    SceneFact(
-        "bin1_pos",
-        "m",
-        "centre of bin1, where the objects start, at its base height (z 0.8); the walls' inner faces are at "
-        "x +-0.19 m and y +-0.24 m from this centre, the floor top 0.02 m and the wall tops 0.1 m above this z",
-        lambda env: np.array(env.bin1_pos, dtype=float),
-    ),
+    _BIN1,
 )
 
 
@@ -102,7 +103,7 @@ def _object_target(obj: str) -> SceneFact:
     )
 
 
-_PICK_PLACE_ALL = tuple(_object_target(o) for o in ("Milk", "Bread", "Cereal", "Can"))
+_PICK_PLACE_ALL = tuple(_object_target(o) for o in ("Milk", "Bread", "Cereal", "Can")) + (_BIN1,)
 _TOOL_HANG = (
     SceneFact("stand_mount_pos", "m", "world position of the stand's mount, where the frame's tip goes in", _site_pos("stand_mount_site")),
     SceneFact("frame_tip_pos", "m", "world position of the frame's insertion tip (goes into the stand)", _site_pos("frame_tip_site")),
