@@ -35,7 +35,7 @@ PARAMS = {
     "Cereal": dict(top=0.075, radius=0.052, grasp=0.052, hover=0.13, period=np.pi, center=0.5, shift=(0.0, 0.0)),
     # the Can quadrant's centre is ~0.87 m from the robot base at carry height, beyond the Panda's reach pointing
     # down: aim toward the robot, still 5 cm inside the quadrant
-    "Can": dict(top=0.04, radius=0.026, grasp=0.015, hover=0.10, period=0.0, center=None, shift=(-0.045, -0.06)),
+    "Can": dict(top=0.04, radius=0.026, grasp=0.015, hover=0.10, period=0.0, center=0.5, shift=(-0.045, -0.06)),
 }
 QUADRANT_HALF = np.array([0.0975, 0.1225])  # success box half sizes around <Obj>_target_pos, x and y (m)
 SUCCESS_TOP_DZ = 0.1  # an object counts only with its centre below target z + this (m)
@@ -45,7 +45,11 @@ CLEARANCE = 0.04  # carried object's bottom above the walls and the placed objec
 MIN_CARRY_DZ = 0.20  # carry an object's origin at least this far above the bins' base z (m)
 BIN_INNER = np.array([0.19, 0.24])  # bin1 walls' inner faces, x and y from bin1_pos (m)
 HAND_HALF = (0.104, 0.032)  # Panda hand half length along the finger axis, half width across it (m)
+HAND_DZ = 0.031  # Panda hand's underside above the eef (m)
+WALL_GAP = 0.005  # the hand's underside above the wall tops when grasping in a corner (m)
+TOP_GRIP = 0.006  # ... but never with the eef higher than this below the object's top (m)
 WALL_MARGIN = 0.01  # keep the hand's footprint this far inside bin1's walls if a face-aligned yaw can (m)
+RETREAT_DZ = 0.06  # after a release, rise until the eef is this far above the placed object's top (m)
 TRANSIT = np.array([0.0, 0.0, 1.10])  # waypoint between the bins on the way back to bin1 (world, m)
 TRANSIT_TOL = 0.05  # distance to TRANSIT to go on to the next object (m)
 KP_POS = 10.0  # action per metre of position error
@@ -60,6 +64,7 @@ RELEASE_STEPS = 10  # steps with the gripper opening before retreating
 SLIP_DIST = 0.03  # object moved this far from where it sat in the gripper at grasp time = lost it (m)
 MAX_TRIES = 3  # grasp attempts on one object before trying the others first
 TIP_COS = 0.7  # an object whose body z axis is further than this (cos) from vertical lies on its side
+YAW_SLACK = 0.02  # a round object's grasp yaw: clearance beyond this buys nothing (m)
 LYING_GRASP_DZ = 0.005  # eef above a lying object's origin when closing (m)
 
 _s = {}
@@ -123,8 +128,9 @@ def _grasp_yaw(name, obs):
     if lying is not None:
         return lying
     if p["period"] == 0.0:
-        options = list(np.linspace(-np.pi / 2, np.pi / 2, 12, endpoint=False))
-        return max(options, key=lambda a: _hand_margin(a, name, obs))
+        # yaws in center +- 90 deg; past YAW_SLACK of clearance the one nearest center, for joint 7's sake
+        options = p["center"] + np.linspace(-np.pi / 2, np.pi / 2, 12, endpoint=False)
+        return max(options, key=lambda a: min(_hand_margin(a, name, obs), YAW_SLACK) - 0.001 * abs(a - p["center"]))
     obj_yaw = _yaw(obs[name + "_quat"])
     if p["center"] is not None:
         return _wrap(obj_yaw - p["center"], p["period"]) + p["center"]
@@ -228,6 +234,11 @@ def get_action(obs):
     # descend
     if step == "descend":
         grasp_dz = p["grasp"] if _lying_yaw(name, obs) is None else LYING_GRASP_DZ
+        if _hand_margin(psi, name, obs) < 0:
+            # in a corner of bin1 no yaw keeps the hand inside the walls: close with the hand just over the wall
+            # tops, the pads on the object's top edge (it never gets this low otherwise)
+            wall_z = obs["bin1_pos"][2] + WALL_TOP_DZ + WALL_GAP - HAND_DZ
+            grasp_dz = max(grasp_dz, min(wall_z - obj[2], p["top"] - TOP_GRIP))
         err = obj + [0, 0, grasp_dz] - eef
         if abs(err[2]) < Z_TOL:
             # the origin's height over the floor, measured here: an object lying on its side rests lower
@@ -275,9 +286,10 @@ def get_action(obs):
             _set("retreat")
         return _action(obs, [0, 0, 0], -1, _s["psi"])
 
-    # retreat: straight up until the fingers clear every placed object, then transit
-    err = np.array([0.0, 0.0, carry_z + 0.05 - eef[2]])
-    if err[2] < 0.02:
+    # retreat: straight up only until the fingers clear the object just placed: rising to carry height over the
+    # far row straightens the elbow (joint 4 to -0.36 rad of its -0.07 limit) and the transit then stalls
+    err = np.array([0.0, 0.0, obj[2] + p["top"] + RETREAT_DZ - eef[2]])
+    if err[2] < 0.01:
         _s["tries"] = 0
         _set("transit")
     return _action(obs, err, -1, _s["psi"])

@@ -104,10 +104,40 @@ def _object_target(obj: str) -> SceneFact:
 
 
 _PICK_PLACE_ALL = tuple(_object_target(o) for o in ("Milk", "Bread", "Cereal", "Can")) + (_BIN1,)
+def _stand_cavity_pos(env) -> np.ndarray:
+    d, m = env.sim.data, env.sim.model
+    site = m.site_name2id("stand_mount_site")
+    x, y = env.stand_args["mount_location"]
+    return np.array(d.site_xpos[site] + d.site_xmat[site].reshape(3, 3) @ np.array([x, y, 0.0]))
+
+
+def _hook_axis(env) -> np.ndarray:
+    s, m = env.sim.data.site_xpos, env.sim.model
+    axis = s[m.site_name2id("frame_intersection_site")] - s[m.site_name2id("frame_hang_site")]
+    return axis / np.linalg.norm(axis)
+
+
+def _hook_nub_top_pos(env) -> np.ndarray:
+    d, m = env.sim.data, env.sim.model
+    geom = m.geom_name2id("frame_hook_frame")
+    up = d.geom_xmat[geom].reshape(3, 3)[:, 2]
+    return np.array(d.geom_xpos[geom] + up * m.geom_size[geom][2])
+
+
 _TOOL_HANG = (
-    SceneFact("stand_mount_pos", "m", "world position of the stand's mount, where the frame's tip goes in", _site_pos("stand_mount_site")),
+    SceneFact("stand_mount_pos", "m", "world position of the stand's centre top (stand_mount_site); the cavity the frame's "
+              "tip goes into is not here but 4.5 cm to +y of it: use stand_cavity_pos", _site_pos("stand_mount_site")),
+    SceneFact("stand_cavity_pos", "m", "world centre of the mount cavity's opening, at the stand's top: a square tube "
+              "1.0 cm across inside its walls (1.2 cm outside), 15 cm deep; the frame's rod (0.75 cm) goes in tip first",
+              _stand_cavity_pos),
     SceneFact("frame_tip_pos", "m", "world position of the frame's insertion tip (goes into the stand)", _site_pos("frame_tip_site")),
-    SceneFact("frame_hang_pos", "m", "world position of the free end of the frame's hook (the tool's hole goes over it)", _site_pos("frame_hang_site")),
+    SceneFact("frame_hang_pos", "m", "world position of the free end of the frame's hook, on the arm's centre line (the "
+              "tool's hole goes over it); a 1.2 cm nub stands on the arm's top at this end: see frame_hook_nub_top_pos",
+              _site_pos("frame_hang_site")),
+    SceneFact("frame_hook_axis", "unit vector", "world direction along the hook arm, from its free end (frame_hang_pos) to "
+              "the corner over the rod; the tool's hole must end 5-100% of the way along it", _hook_axis),
+    SceneFact("frame_hook_nub_top_pos", "m", "world centre of the top face of the nub (0.75 x 0.75 cm, 1.2 cm tall) on the "
+              "hook's free end: the hole must pass over this point to get onto the arm", _hook_nub_top_pos),
     SceneFact("tool_hole_pos", "m", "world position of the centre of the tool's hanging hole", _site_pos("tool_hole1_center")),
 )
 
