@@ -181,3 +181,39 @@ def test_every_card_lists_exactly_the_scene_facts_and_probes_the_worker_provides
         card = get_card(summary.name)
         assert card.scene_facts == [f.name for f in scene.scene_facts(card.name)], card.name
         assert card.probes == [p.name for p in scene.probes(card.name)], card.name
+
+
+def _geometry(card: str) -> dict:
+    return {g.name: g.value for g in get_card(card).geometry}
+
+
+def test_tool_hang_card_cavity_hook_and_hole_figures_match_the_live_model(live):
+    env, _ = live("ToolHang")
+    m, d = env.sim.model, env.sim.data
+    geo = _geometry("ToolHang")
+    facts = scene.compute_extra_obs(env, scene.scene_facts("ToolHang"))
+    assert np.allclose(facts["stand_cavity_pos"], geo["stand_cavity_pos"], atol=1e-3)
+    assert np.allclose(facts["stand_cavity_pos"] - facts["stand_mount_pos"], [0.0, 0.045, 0.0], atol=1e-4)
+    walls = [m.geom_name2id(f"stand_wall{i}") for i in range(4)]
+    spacing = d.geom_xpos[walls[2]][1] - d.geom_xpos[walls[0]][1]
+    thickness = 2 * m.geom_size[walls[0]][0]
+    assert math.isclose(spacing - thickness, geo["stand_cavity_opening"], abs_tol=2e-4)
+    assert math.isclose(spacing + thickness, geo["stand_mount_width"], abs_tol=2e-4)
+    nub = m.geom_name2id("frame_hook_frame")
+    assert math.isclose(2 * m.geom_size[nub][2], geo["hook_nub_height"], abs_tol=2e-4)
+    hole = d.site_xpos[m.site_name2id("tool_hole1_center")]
+    flats = []
+    for i in range(8):
+        g = m.geom_name2id(f"tool_hole1_hc_{i}")
+        radial = d.geom_xpos[g] - hole
+        radial /= np.linalg.norm(radial)
+        flats.append(np.linalg.norm(d.geom_xpos[g] - hole) - np.abs(d.geom_xmat[g].reshape(3, 3).T @ radial) @ m.geom_size[g])
+    assert math.isclose(2 * min(flats), geo["tool_hole_across_flats"], abs_tol=2e-4)
+    lo, hi = env.sim.model.jnt_range[m.joint_name2id("robot0_joint6")]
+    assert math.isclose(hi, geo["panda_joint6_upper_limit"], abs_tol=5e-3)
+
+
+def test_four_object_pick_place_offers_bin1_pos_at_the_source_bin(live):
+    env, _ = live("PickPlace")
+    facts = scene.compute_extra_obs(env, scene.resolve_extra_obs("PickPlace", ["bin1_pos"]))
+    assert np.allclose(facts["bin1_pos"], _geometry("PickPlace")["bin1_pos"], atol=1e-3)

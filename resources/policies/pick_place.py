@@ -2,16 +2,20 @@
 
 Measured: pending.
 
-Phases, per object: reach -> descend -> grasp -> lift -> carry -> lower -> release -> retreat -> transit
-(-> reach again if the object slipped out of the gripper; after MAX_TRIES misses it goes to the back of the queue).
-Strategy: the four single-object references run one after another, each with its own grasp (PARAMS: the
-origin's height above the object's bottom, the grasp height, the yaw rule), in PICK_ORDER: the far-row
-quadrants (y > 0.28: Can, Cereal) first, so nothing placed stands between bin1 and a later target, and the
-short Can before the tall Cereal. An object already inside its quadrant's success box is skipped. Each
-object is carried with its bottom CLEARANCE above the highest top among the objects already in bin2 (and
-above the 10 cm walls), then lowered inside its quadrant (scene facts <Obj>_target_pos) and released. After
-a release the hand rises straight up over the placed objects, then goes to TRANSIT, a waypoint between the
-bins: going straight from the far row back into bin1 swings the elbow (joint 4) toward its limit.
+Phases, per object: reach -> descend -> grasp -> lift -> carry -> lower -> release -> retreat -> transit, each
+named with the object ("lift Milk") (-> reach again if the object slipped out of the gripper; after MAX_TRIES
+misses the object goes to the back of the pick order).
+Strategy: the four single-object references one after another, each with its own grasp (PARAMS), in
+PICK_ORDER: tallest first (Cereal, then Milk), since a tall box next to the hand is what gets knocked over,
+then Can and Bread. An object already inside its quadrant's success box is skipped. The grasp yaw keeps the
+20 cm hand off bin1's walls and off the objects still there (the round can takes whichever yaw clears them);
+in a corner of bin1, where no yaw does, the hand is tilted so its end over the nearer wall rises above it.
+An object knocked onto its side is grasped across its long axis, at its centre. Each object is lifted until
+its bottom is CLEARANCE above the wall tops and every other object's top (in bin1 as in bin2: a box carried
+lower sweeps a standing carton over), carried over its quadrant (scene facts <Obj>_target_pos), lowered
+and released. After a release the hand rises only until it clears the object just placed, then goes to
+TRANSIT, a waypoint between the bins: rising to carry height over the far row straightens the elbow (joint 4
+at -0.36 rad, its limit -0.07) and the OSC stalls there.
 Success = all four objects inside their quadrants with the eef more than 4.3 cm from each, at one step.
 """
 
@@ -22,13 +26,14 @@ ROBOT = "Panda"
 CONTROLLER = "OSC_POSE"
 HORIZON = 1500
 EXTRA_OBS = ["Milk_target_pos", "Bread_target_pos", "Cereal_target_pos", "Can_target_pos", "bin1_pos"]
-PHASE = "reach Can"
+PHASE = "reach Cereal"
 
 PICK_ORDER = ("Cereal", "Milk", "Can", "Bread")
-# per object: top = its top above its origin; radius = its footprint's radius; grasp = eef
-# above the origin when closing (the Panda hand is 3.1 cm above the eef); hover = eef above the origin before
-# descending; period/center = the grasp yaw rule (period 0: round, the yaw that clears the neighbours); shift = aim this far from the
-# quadrant centre (m). Figures from the single-object references, each 98-100% over 50 seeds.
+# per object: top = its top above its origin standing up; radius = its footprint's radius; grasp = eef above the
+# origin when closing (the Panda hand is 3.1 cm above the eef); hover = eef above the origin before descending;
+# period/center = grasp yaw taken mod period in center +- 90 deg (joint 7 winds up 0.5-0.9 rad on the swing to
+# bin2); period 0 = round, any yaw; shift = aim this far from the quadrant centre (m). From the single-object
+# references (98-100% over 50 seeds each).
 PARAMS = {
     "Milk": dict(top=0.083, radius=0.03, grasp=0.06, hover=0.13, period=np.pi, center=0.5, shift=(0.0, 0.0)),
     "Bread": dict(top=0.025, radius=0.032, grasp=0.0, hover=0.08, period=np.pi / 2, center=None, shift=(0.0, 0.0)),
@@ -45,9 +50,8 @@ CLEARANCE = 0.04  # carried object's bottom above the walls and the placed objec
 MIN_CARRY_DZ = 0.20  # carry an object's origin at least this far above the bins' base z (m)
 BIN_INNER = np.array([0.19, 0.24])  # bin1 walls' inner faces, x and y from bin1_pos (m)
 HAND_HALF = (0.104, 0.032)  # Panda hand half length along the finger axis, half width across it (m)
-HAND_DZ = 0.031  # Panda hand's underside above the eef (m)
-WALL_GAP = 0.005  # the hand's underside above the wall tops when grasping in a corner (m)
-TOP_GRIP = 0.006  # ... but never with the eef higher than this below the object's top (m)
+CORNER_TILT = 0.45  # in a corner of bin1, tilt the hand this much so its end over the nearer wall clears the wall top (rad)
+CORNER_GRASP_DZ = 0.01  # ... and close this much higher, so the lower finger stays off the floor (m)
 WALL_MARGIN = 0.01  # keep the hand's footprint this far inside bin1's walls if a face-aligned yaw can (m)
 RETREAT_DZ = 0.06  # after a release, rise until the eef is this far above the placed object's top (m)
 TRANSIT = np.array([0.0, 0.0, 1.10])  # waypoint between the bins on the way back to bin1 (world, m)
@@ -74,7 +78,7 @@ def reset():
     global PHASE
     _s.clear()
     _s.update(order=list(PICK_ORDER), name=PICK_ORDER[0], tries=0, count=0, grasp_pos=None, rel=np.zeros(3), psi=0.0,
-              rest=0.0)
+              rest=0.0, tilt=0.0)
     _set("reach")
 
 
@@ -169,11 +173,35 @@ def _lying_yaw(name, obs):
     return _wrap(psi - center, np.pi) + center
 
 
-def _action(obs, pos_err, grip, psi):
-    """P-control on a position error; gripper held pointing straight down at yaw psi."""
+def _corner(name, obs):
+    """(yaw, tilt) for an object in a corner of bin1, where no yaw keeps the low hand inside the walls: fingers on
+    the pair of faces whose axis points most at the nearest wall, the hand tilted about its across axis so the
+    end over that wall rises above it; None elsewhere."""
+    psi = _grasp_yaw(name, obs)
+    if _lying_yaw(name, obs) is not None or _hand_margin(psi, name, obs) >= 0:
+        return None
+    obj, bin_pos = obs[name + "_pos"], obs["bin1_pos"]
+    offset = obj[:2] - bin_pos[:2]
+    k = int(np.argmin(BIN_INNER - np.abs(offset)))
+    wall = np.zeros(2)
+    wall[k] = np.sign(offset[k])  # toward the nearest wall
+    faces = [_wrap(_yaw(obs[name + "_quat"]), np.pi / 2) + a for a in (0.0, np.pi / 2)]
+    psi = max(faces, key=lambda a: abs(np.array([np.sin(a), -np.cos(a)]) @ wall))
+    center = PARAMS[name]["center"] or 0.0
+    psi = _wrap(psi - center, np.pi) + center
+    along = np.array([np.sin(psi), -np.cos(psi)])
+    # tilting by +t about the eef x axis lowers the finger axis' (eef y) positive end
+    return psi, -CORNER_TILT if along @ wall > 0 else CORNER_TILT
+
+
+def _action(obs, pos_err, grip, psi, tilt=0.0):
+    """P-control on a position error; gripper pointing straight down at yaw psi (tilted by `tilt` about its x axis)."""
     R = _quat2mat(obs["robot0_eef_quat"])
     c, s = np.cos(psi), np.sin(psi)
     Rd = np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
+    if tilt:
+        ct, st = np.cos(tilt), np.sin(tilt)
+        Rd = Rd @ np.array([[1.0, 0.0, 0.0], [0.0, ct, -st], [0.0, st, ct]])
     ori_err = 0.5 * sum(np.cross(R[:, i], Rd[:, i]) for i in range(3))
     pos = np.clip(KP_POS * np.asarray(pos_err), -1, 1)
     rot = np.clip(KP_ORI * ori_err, -1, 1)
@@ -202,7 +230,10 @@ def get_action(obs):
     p = PARAMS[name]
     obj = obs[name + "_pos"]
     goal = obs[name + "_target_pos"] + np.append(p["shift"], 0.0)
-    psi = _grasp_yaw(name, obs)
+    psi, tilt = _grasp_yaw(name, obs), 0.0
+    corner = _corner(name, obs)
+    if corner is not None:
+        psi, tilt = corner
 
     if step in ("lift", "carry", "lower") and np.linalg.norm(obj - eef - _s["rel"]) > SLIP_DIST:
         _s["tries"] += 1
@@ -229,30 +260,27 @@ def get_action(obs):
         yaw_err = abs(_wrap(psi - _yaw(obs["robot0_eef_quat"]), period))
         if np.linalg.norm(err[:2]) < XY_TOL and abs(err[2]) < 0.02 and yaw_err < YAW_TOL:
             _set("descend")
-        return _action(obs, err, -1, psi)
+        return _action(obs, err, -1, psi, tilt)
 
     # descend
     if step == "descend":
         grasp_dz = p["grasp"] if _lying_yaw(name, obs) is None else LYING_GRASP_DZ
-        if _hand_margin(psi, name, obs) < 0:
-            # in a corner of bin1 no yaw keeps the hand inside the walls: close with the hand just over the wall
-            # tops, the pads on the object's top edge (it never gets this low otherwise)
-            wall_z = obs["bin1_pos"][2] + WALL_TOP_DZ + WALL_GAP - HAND_DZ
-            grasp_dz = max(grasp_dz, min(wall_z - obj[2], p["top"] - TOP_GRIP))
+        if tilt:
+            grasp_dz += CORNER_GRASP_DZ
         err = obj + [0, 0, grasp_dz] - eef
         if abs(err[2]) < Z_TOL:
             # the origin's height over the floor, measured here: an object lying on its side rests lower
             rest = obj[2] - obs["bin1_pos"][2] - FLOOR_DZ
-            _s.update(count=0, grasp_pos=eef.copy(), psi=psi, rel=obj - eef, rest=rest)
+            _s.update(count=0, grasp_pos=eef.copy(), psi=psi, rel=obj - eef, rest=rest, tilt=tilt)
             _set("grasp")
-        return _action(obs, err, -1, psi)
+        return _action(obs, err, -1, psi, tilt)
 
     # grasp
     if step == "grasp":
         _s["count"] += 1
         if _s["count"] >= GRASP_STEPS:
             _set("lift")
-        return _action(obs, _s["grasp_pos"] - eef, 1, _s["psi"])
+        return _action(obs, _s["grasp_pos"] - eef, 1, _s["psi"], _s["tilt"])
 
     carry_z = _carry_z(name, obs)
 
@@ -261,14 +289,14 @@ def get_action(obs):
         err = np.array([0, 0, carry_z - obj[2]])
         if err[2] < 0.03:
             _set("carry")
-        return _action(obs, err, 1, _s["psi"])
+        return _action(obs, err, 1, _s["psi"], _s["tilt"])
 
     # carry: steer the object over its quadrant
     if step == "carry":
         err = np.array([goal[0] - obj[0], goal[1] - obj[1], carry_z - obj[2]])
         if np.linalg.norm(err[:2]) < CARRY_TOL:
             _set("lower")
-        return _action(obs, err, 1, _s["psi"])
+        return _action(obs, err, 1, _s["psi"], _s["tilt"])
 
     # lower
     if step == "lower":
@@ -277,14 +305,14 @@ def get_action(obs):
         if abs(err[2]) < 0.01:
             _s["count"] = 0
             _set("release")
-        return _action(obs, err, 1, _s["psi"])
+        return _action(obs, err, 1, _s["psi"], _s["tilt"])
 
     # release
     if step == "release":
         _s["count"] += 1
         if _s["count"] >= RELEASE_STEPS:
             _set("retreat")
-        return _action(obs, [0, 0, 0], -1, _s["psi"])
+        return _action(obs, [0, 0, 0], -1, _s["psi"], _s["tilt"])
 
     # retreat: straight up only until the fingers clear the object just placed: rising to carry height over the
     # far row straightens the elbow (joint 4 to -0.36 rad of its -0.07 limit) and the transit then stalls
