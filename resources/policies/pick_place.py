@@ -107,15 +107,15 @@ def _wrap(angle, period):
     return (angle + period / 2) % period - period / 2
 
 
-def _hand_margin(psi, name, obs):
-    """Smallest gap between the hand's footprint at yaw psi over `name` and bin1's walls or the other objects
-    still in bin1 (m)."""
+def _hand_margin(psi, name, obs, others=True):
+    """Smallest gap between the hand's footprint at yaw psi over `name` and bin1's walls or (with `others`) the
+    other objects still in bin1 (m)."""
     obj, bin_pos = obs[name + "_pos"], obs["bin1_pos"]
     along = np.array([np.sin(psi), -np.cos(psi)])  # the finger axis (eef y) in the world's xy
     across = np.array([np.cos(psi), np.sin(psi)])
     extent = HAND_HALF[0] * np.abs(along) + HAND_HALF[1] * np.abs(across)
     margin = np.min(BIN_INNER - np.abs(obj[:2] - bin_pos[:2]) - extent)
-    for other in PARAMS:
+    for other in PARAMS if others else ():
         d = obs[other + "_pos"][:2] - obj[:2]
         if other == name or np.any(np.abs(obs[other + "_pos"][:2] - bin_pos[:2]) > BIN_INNER):
             continue
@@ -177,8 +177,10 @@ def _corner(name, obs):
     """(yaw, tilt) for an object in a corner of bin1, where no yaw keeps the low hand inside the walls: fingers on
     the pair of faces whose axis points most at the nearest wall, the hand tilted about its across axis so the
     end over that wall rises above it; None elsewhere."""
-    psi = _grasp_yaw(name, obs)
-    if _lying_yaw(name, obs) is not None or _hand_margin(psi, name, obs) >= 0:
+    # only for the box with two graspable face pairs (the bread): the other grasps are not made for a tilted hand
+    if PARAMS[name]["period"] != np.pi / 2 or _lying_yaw(name, obs) is not None:
+        return None
+    if _hand_margin(_grasp_yaw(name, obs), name, obs, others=False) >= 0:
         return None
     obj, bin_pos = obs[name + "_pos"], obs["bin1_pos"]
     offset = obj[:2] - bin_pos[:2]
