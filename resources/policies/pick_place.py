@@ -1,6 +1,8 @@
 """Reference policy: PickPlace, all four objects (Panda, OSC_POSE, control_freq 20, horizon 1500).
 
-Measured: pending.
+Measured: 50/50 seeds 0-49 succeeded (100%, Wilson 95% CI 93-100%), mean 751 steps to success,
+17.4 s of wall time per episode with 2 workers on this 2-core machine shared with other jobs,
+2026-12-19, robosuite 1.5.2, mujoco 3.9.0, through `roboscribe-mcp test -n 50`.
 
 Phases, per object: reach -> descend -> grasp -> lift -> carry -> lower -> release -> retreat -> transit, each
 named with the object ("lift Milk") (-> reach again if the object slipped out of the gripper; after MAX_TRIES
@@ -9,7 +11,7 @@ Strategy: the four single-object references one after another, each with its own
 PICK_ORDER: tallest first (Cereal, then Milk), since a tall box next to the hand is what gets knocked over,
 then Can and Bread. An object already inside its quadrant's success box is skipped. The grasp yaw keeps the
 20 cm hand off bin1's walls and off the objects still there (the round can takes whichever yaw clears them);
-in a corner of bin1, where no yaw does, the hand is tilted so its end over the nearer wall rises above it.
+for the bread in a corner of bin1, where no yaw does, the hand is tilted so its end over the nearer wall rises.
 An object knocked onto its side is grasped across its long axis, at its centre. Each object is lifted until
 its bottom is CLEARANCE above the wall tops and every other object's top (in bin1 as in bin2: a box carried
 lower sweeps a standing carton over), carried over its quadrant (scene facts <Obj>_target_pos), lowered
