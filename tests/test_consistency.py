@@ -23,23 +23,8 @@ PICK_PLACE_OBJECTS = ("Milk", "Bread", "Cereal", "Can")
 # Geometry that rightly differs between envs (each env places its table, robot and objects its own way).
 PER_ENV_GEOMETRY = {"table_top_z", "robot_base_pos", "cube_spawn_x_range", "cube_spawn_y_range",
                     *(f"{layout}_robot{i}_base_pos" for layout in ("opposed", "parallel") for i in (0, 1))}
-# Conflicts in files this part of the work may not edit: the four-object PickPlace card's object sizes (robosuite's
-# site offsets, not the collision shape) and the templates' figures. The owners fix them; this list then shrinks.
-KNOWN_ELSEWHERE = {
-    # the four-object PickPlace card (helper "places")
-    "Bread height: env card PickPlace says 'bread, 7.5 cm tall'; the PickPlaceBread card Bread_height is 0.048",
-    "Can height: env card PickPlace says 'can, 10 cm tall'; the PickPlaceCan card Can_height is 0.08",
-    "Cereal height: env card PickPlace says 'cereal box, 13 cm tall'; the PickPlaceCereal card Cereal_height is 0.15",
-    "Milk height: env card PickPlace says 'milk carton, 16 cm tall'; the PickPlaceMilk card Milk_height is 0.144",
-    'geometry Bread_centre_above_bottom: PickPlace says 0.045, PickPlaceBread says 0.023',
-    'geometry Bread_height: PickPlace says 0.075, PickPlaceBread says 0.048',
-    'geometry Can_centre_above_bottom: PickPlace says 0.06, PickPlaceCan says 0.04',
-    'geometry Can_height: PickPlace says 0.1, PickPlaceCan says 0.08',
-    'geometry Cereal_centre_above_bottom: PickPlace says 0.1, PickPlaceCereal says 0.075',
-    'geometry Cereal_height: PickPlace says 0.13, PickPlaceCereal says 0.15',
-    'geometry Milk_centre_above_bottom: PickPlace says 0.085, PickPlaceMilk says 0.061',
-    'geometry Milk_height: PickPlace says 0.16, PickPlaceMilk says 0.144',
-}
+# Conflicts known and not yet fixed (none now): a new entry here needs a reason, and the test below fails once it is fixed.
+KNOWN_ELSEWHERE: set[str] = set()
 
 
 def _geometry(env: str, name: str):

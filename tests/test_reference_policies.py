@@ -28,8 +28,8 @@ def engine(tmp_path_factory):
 def test_every_env_with_a_card_and_a_reference_policy_is_covered():
     stems = {p.stem for p in FILES}
     for required in ("lift", "stack", "pick_place_can", "pick_place_milk", "pick_place_bread", "pick_place_cereal",
-                     "nut_assembly_square", "nut_assembly_round", "nut_assembly", "door", "wipe", "two_arm_lift",
-                     "two_arm_handover"):
+                     "nut_assembly_square", "nut_assembly_round", "nut_assembly", "door", "wipe", "pick_place",
+                     "two_arm_lift", "two_arm_handover"):
         assert required in stems
 
 
