@@ -288,6 +288,9 @@ def record(
     seed_start: Annotated[int, typer.Option(help="Seed of the first attempt.")] = 0,
     valid_fraction: Annotated[float, typer.Option(min=0, max=0.9, help="Share of demos in mask/valid.")] = 0.1,
     subtasks: Annotated[Optional[str], typer.Option(help="MimicGen signals as SIGNAL:PHASE pairs, e.g. grasp:lift,place:release (default: one per phase).")] = None,
+    verify: Annotated[str, typer.Option(help=(
+        "all: replay every kept demo from its initial state and compare its states; none: no replay (faster; "
+        "demos marked verified=false)."))] = "all",
     workers: Workers = None,
     resume: Annotated[bool, typer.Option(help="Continue an interrupted recording, or append to the file (env_args must match).")] = False,
     ray: Annotated[Optional[str], typer.Option("--ray", metavar="ADDRESS|local", help=(
@@ -303,13 +306,16 @@ def record(
 
     if noise_kind not in ("gaussian", "uniform"):
         raise BadRequest(f"--noise-kind is gaussian or uniform; got {noise_kind!r}")
+    if verify not in ("all", "none"):
+        raise BadRequest(f"--verify is all or none; got {verify!r}")
     try:
         entries = tuple(int(x) for x in noise_entries.split(",")) if noise_entries else None
     except ValueError:
         raise BadRequest(f"--noise-entries takes action indices separated by commas, e.g. 0,1,2; got {noise_entries!r}") from None
     request = build_request(env, robot, controller, horizon, 1)
     spec = RecordSpec(cameras=tuple(c.strip() for c in cameras.split(",") if c.strip()) if cameras else (), size=size,
-                      depth=depth, noise=ActionNoise(noise_kind, action_noise, entries), keep_failures=keep_all)
+                      depth=depth, noise=ActionNoise(noise_kind, action_noise, entries), keep_failures=keep_all,
+                      verify=verify)
     options = RecordOptions(out=output, demos=demos, max_attempts=max_attempts, seed_start=seed_start, spec=spec,
                             workers=workers, resume=resume, valid_fraction=valid_fraction,
                             subtasks=parse_subtasks(subtasks), ray=ray)

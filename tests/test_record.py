@@ -286,3 +286,95 @@ def test_object_poses_are_the_scene_objects_root_body_poses_as_4x4_matrices(tmp_
             # The model file's XML keeps about 6 significant digits of the frame's placement.
             assert np.allclose(poses[name][t], _sim_pose(env, body), atol=1e-5), (name, t)
     env.close()
+
+
+def _demos(path: Path) -> tuple[dict, list[dict]]:
+    """The file's data attributes and each demo's arrays and attributes, in demo order."""
+
+    def arrays(group) -> dict:
+        return {k: arrays(v) if isinstance(v, h5py.Group) else v[:] for k, v in group.items()}
+
+    with h5py.File(path) as f:
+        data = f["data"]
+        names = sorted(data, key=lambda n: int(n.split("_")[1]))
+        return dict(data.attrs), [{**arrays(data[n]), "attrs": dict(data[n].attrs)} for n in names]
+
+
+def _assert_same_arrays(single: dict, replayed: dict, skip: tuple[str, ...] = ()) -> None:
+    for key in ("states", "actions", "rewards", "dones"):
+        if key in replayed:
+            assert np.allclose(single[key], replayed[key], atol=1e-6, rtol=0), key
+    for part in ("obs", "next_obs"):
+        keys = sorted(k for k in replayed[part] if k not in skip)
+        assert sorted(single[part]) == keys
+        for key in keys:
+            assert np.allclose(single[part][key], replayed[part][key], atol=1e-6, rtol=0), (part, key)
+    info, other = single["datagen_info"], replayed["datagen_info"]
+    for key in ("eef_pose", "target_pose", "gripper_action"):
+        assert np.allclose(info[key], other[key], atol=1e-6, rtol=0), key
+    assert sorted(info["object_poses"]) == sorted(other["object_poses"])
+    for name, poses in other["object_poses"].items():
+        assert np.allclose(info["object_poses"][name], poses, atol=1e-6, rtol=0), name
+
+
+@pytest.mark.slow
+def test_a_single_pass_lift_demo_equals_the_replayed_one_and_the_policy_acted_as_in_any_episode(lift_file, tmp_path):
+    # lift_file has cameras: its episodes collected nothing and its arrays come from the replay.
+    out, summary = _lift(tmp_path, spec=RecordSpec())
+    assert (summary.kept, summary.tried) == (2, 2)
+    attrs, single = _demos(out)
+    _, replayed = _demos(lift_file)
+    assert attrs["verify"] == "every demo replayed from its initial state, its states compared (max abs <= 1e-06)"
+    for one, other in zip(single, replayed):
+        # The extra sim.forward of the single pass left the trajectory bit-identical, and the policy saw what it sees in test.
+        assert one["attrs"]["verified"] and one["attrs"]["replay_max_state_error"] == 0.0
+        assert np.array_equal(one["actions"], other["actions"]) and np.array_equal(one["states"], other["states"])
+        assert one["attrs"]["phases"] == other["attrs"]["phases"]
+        _assert_same_arrays(one, other, skip=("agentview_image", "agentview_depth"))
+
+
+@pytest.mark.slow
+def test_a_single_pass_door_demo_with_scene_facts_equals_a_replay_of_it_and_verify_none_marks_it_unverified(tmp_path):
+    import importlib.util
+
+    from roboscribe_mcp.sim import scene
+    from roboscribe_mcp.sim.policy_files import load_policy_file
+    from roboscribe_mcp.sim.registry import get_card
+    from roboscribe_mcp.sim.worker import recording, robot_signals
+    from roboscribe_mcp.sim.worker.envs import make_env
+
+    path = Path(__file__).parent.parent / "resources" / "policies" / "door.py"
+    module_spec = importlib.util.spec_from_file_location("door_policy", path)
+    module = importlib.util.module_from_spec(module_spec)
+    module_spec.loader.exec_module(module)
+    request = build_request("Door", horizon=40, episodes=1)
+    out = tmp_path / "door.hdf5"
+    record(load_policy_file(path), request,
+           RecordOptions(out=out, demos=2, workers=1, spec=RecordSpec(keep_failures=True, verify="none")))
+    attrs, single = _demos(out)
+    assert attrs["verify"] == "not verified: no demo was replayed"
+    assert [d["attrs"]["verified"] for d in single] == [False, False]
+    assert all("replay_max_state_error" not in d["attrs"] for d in single)
+    assert "door_hinge_pos" in single[0]["obs"] and sorted(single[0]["datagen_info"]["object_poses"]) == ["Door", "door"]
+    env = make_env(request.config)
+    facts = scene.resolve_extra_obs("Door", module.EXTRA_OBS)
+    traced = [(o.name, o.pos_key) for o in get_card("Door").trace_objects]
+    gripper_idx = robot_signals.build_tables(env).gripper_action_idx
+    for demo in single:
+        replayed = recording.replay(env, int(demo["attrs"]["seed"]), demo["states"][0], demo["actions"], demo["states"],
+                                    facts, RecordSpec(), traced, gripper_idx)
+        assert replayed["max_state_error"] == 0.0
+        _assert_same_arrays(demo, replayed)
+    env.close()
+
+
+def test_the_cli_refuses_a_verify_mode_it_does_not_know(tmp_path):
+    from typer.testing import CliRunner
+
+    from roboscribe_mcp.cli import app
+
+    policy = Path(__file__).parent / "policies" / "lift_basic.py"
+    result = CliRunner().invoke(app, ["record", str(policy), "--env", "Lift", "-o", str(tmp_path / "d.hdf5"), "--verify", "some"])
+    assert result.exit_code == 2
+    assert "--verify is all or none; got 'some'" in " ".join(result.output.split())
+    assert list(tmp_path.iterdir()) == []

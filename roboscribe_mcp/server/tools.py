@@ -461,13 +461,16 @@ async def record_demos(
         "policy's PHASE first begins); default one signal per phase"))] = None,
     max_attempts: Annotated[int | None, Field(ge=1, description="most episodes to try (default 3 per demo wanted plus 10)")] = None,
     seed_start: SeedStart = 0,
+    verify: Annotated[Literal["all", "none"], Field(description=(
+        "all: replay every kept demo from its initial state and compare its states; none: skip that replay (about "
+        "twice as fast without cameras; demos get verified=false)"))] = "all",
     resume: Annotated[bool, Field(description=(
         "continue an interrupted or cancelled recording into output, or append to the finished file (its env_args "
         "must match)"))] = False,
 ) -> Annotated[CallToolResult, JobStatus]:
     """Record a policy's successful episodes as a robomimic/MimicGen HDF5 dataset, as a job.
 
-    Each kept demo is replayed from its saved initial state and its states checked; the file has data/demo_N with
+    Each kept demo is replayed from its saved initial state and its states checked (verify='none' skips it); the file has data/demo_N with
     states, actions, rewards, dones, obs, next_obs and MimicGen's datagen_info, plus mask/train and mask/valid. It is
     written under a temporary name and renamed at the end, so a cancelled or failed recording never leaves a half
     file under output. Files go into {recordings}; one call records at most {max_record_demos} demos. The call returns at once with a job_id: poll it with get_test_result(job_id) (it waits up to
@@ -487,7 +490,7 @@ async def record_demos(
         check_target(target, resume)
         spec = RecordSpec(cameras=tuple(cameras or ()), size=size, depth=depth,
                           noise=ActionNoise(noise_kind, action_noise, tuple(noise_entries) if noise_entries else None),
-                          keep_failures=keep_all)
+                          keep_failures=keep_all, verify=verify)
         options = RecordOptions(out=target, demos=demos, max_attempts=max_attempts, seed_start=seed_start, spec=spec,
                                 resume=resume, valid_fraction=valid_fraction, subtasks=parse_subtasks(subtasks))
         record = st.jobs.submit_recording(policy, request, options)

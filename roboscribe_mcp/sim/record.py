@@ -1,8 +1,9 @@
 """`roboscribe-mcp record`: a working policy's episodes as a robomimic (and MimicGen) HDF5 dataset.
 
 Caller side: it runs in the CLI's process and never imports MuJoCo. Episodes run on the same worker pool and in the
-same policy sandbox as test_policy; a worker replays each kept episode from its saved initial state, checks the
-states, and sends back the arrays (sim/worker/recording.py). Here they are ordered by seed (so the dataset does not
+same policy sandbox as test_policy; a worker collects each episode's arrays as it runs (with cameras, from a replay
+of a kept one), replays a kept one from its saved initial state to check its states unless `verify` is "none", and
+sends back the arrays (sim/worker/recording.py). Here they are ordered by seed (so the dataset does not
 depend on the number of workers) and written to `.partial-<name>` beside the target, flushed after every demo, and
 renamed onto the target at the end: an interrupted, crashed or failed recording never leaves a file under the target
 name, and `resume` continues from the partial file (or appends to a finished one) once its env_args match.
@@ -40,6 +41,9 @@ COMPRESSION = dict(chunks=True, compression="gzip", compression_opts=4)
 DISK_MARGIN = 8 * 1024**2
 # The recording's own bookkeeping on `data` (robomimic ignores it): what --resume continues from.
 STATE_ATTR = "roboscribe_record"
+# How a file's demos were verified (data attribute "verify"), by RecordSpec.verify.
+VERIFY_MODES = {"all": "every demo replayed from its initial state, its states compared (max abs <= {tol:g})",
+                "none": "not verified: no demo was replayed"}
 # How often a recording waiting for its next episode checks whether it was cancelled.
 _CANCEL_POLL_S = 0.2
 
@@ -186,7 +190,7 @@ def _mismatch(found: dict, wanted: dict) -> str | None:
 class _Writer:
     """The partial HDF5 file: demos appended in seed order, bookkeeping flushed after each seed."""
 
-    def __init__(self, path: Path, args: dict, resume: bool) -> None:
+    def __init__(self, path: Path, args: dict, resume: bool, verify: str = "all") -> None:
         import h5py
 
         self.path = path
@@ -197,6 +201,11 @@ class _Writer:
         for name in [n for n in data if "num_samples" not in data[n].attrs]:
             del data[name]
         self.data = data
+        mode = VERIFY_MODES[verify].format(tol=STATE_TOLERANCE)
+        before = data.attrs.get("verify")
+        if before is not None and before != mode:
+            mode = "mixed: each demo's attribute verified says whether it was replayed"
+        data.attrs["verify"] = mode
         self.state = json.loads(data.attrs.get(STATE_ATTR, "{}")) or {"tried": 0, "next_seed": None, "failures": {}}
 
     @property
@@ -249,7 +258,9 @@ class _Writer:
         group.attrs["action_noise"] = json.dumps({"kind": spec.noise.kind, "scale": spec.noise.scale,
                                                   "entries": list(spec.noise.entries) if spec.noise.entries is not None else "all but the gripper",
                                                   "seeded_by": "the demo's seed"})
-        group.attrs["replay_max_state_error"] = rec["max_state_error"]
+        group.attrs["verified"] = bool(rec["verified"])
+        if rec["verified"]:
+            group.attrs["replay_max_state_error"] = rec["max_state_error"]
         group.attrs["num_samples"] = steps
         return demo
 
@@ -338,7 +349,7 @@ def record(policy: PolicySource, request: EvalRequest, options: RecordOptions,
     started = time.perf_counter()
     try:
         args = env_args(cfg.env, pool.call(env_kwargs_message(cfg, spec))["kwargs"])
-        writer = open_partial(target, args, options.resume)
+        writer = open_partial(target, args, options.resume, spec.verify)
         summary = _collect(writer, pool, run_one, results, job_id, policy, request, options, on_progress, started,
                            target, cancel)
     except BaseException as exc:
@@ -384,7 +395,7 @@ def judge(run: EpisodeRun, horizon: int, card) -> tuple[EpisodeResult, tuple[str
     rec = run.recording
     if rec is None:
         return result, (result.failure_class or result.outcome, result.evidence or result.error or result.outcome)
-    if rec["max_state_error"] > STATE_TOLERANCE:
+    if rec["verified"] and rec["max_state_error"] > STATE_TOLERANCE:
         return result, ("replay_mismatch", f"replaying its actions strayed {rec['max_state_error']:.2g} from its states")
     return result, None
 
@@ -394,7 +405,7 @@ def env_kwargs_message(cfg, spec: RecordSpec) -> dict:
     return {"op": "env_kwargs", "args": dict(cfg=cfg, cameras=spec.cameras, size=spec.size, depth=spec.depth)}
 
 
-def open_partial(target: Path, args: dict, resume: bool) -> _Writer:
+def open_partial(target: Path, args: dict, resume: bool, verify: str = "all") -> _Writer:
     """The partial file of a recording into `target`: new, or (resuming) the partial or finished file once its env_args match."""
     partial = partial_path(target)
     source = partial if partial.exists() else target if target.exists() else None
@@ -402,7 +413,7 @@ def open_partial(target: Path, args: dict, resume: bool) -> _Writer:
         _check_resumable(source, args, target)
         if source == target:
             shutil.copyfile(target, partial)
-    return _Writer(partial, args, resume and source is not None)
+    return _Writer(partial, args, resume and source is not None, verify)
 
 
 def attempt_plan(writer: _Writer, options: RecordOptions) -> list[int]:

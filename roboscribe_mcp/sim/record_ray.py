@@ -67,7 +67,7 @@ class ShardRecorder:
 
     def open(self, args: dict) -> None:
         with self.lock:
-            self.writer = _Writer(self.path, args, resume=False)
+            self.writer = _Writer(self.path, args, resume=False, verify=self.options.spec.verify)
 
     def attempt(self, seed: int) -> tuple[int, str | None, tuple[str, str] | None]:
         """(seed, the demo's group in the shard or None, the failure or None)."""
@@ -121,7 +121,7 @@ def record_on_ray(policy: PolicySource, request: EvalRequest, options: RecordOpt
     started = time.perf_counter()
     try:
         args = env_args(request.config.env, ray.get(actors[0].env_kwargs.remote()))
-        writer = open_partial(target, args, options.resume)
+        writer = open_partial(target, args, options.resume, options.spec.verify)
         ray.get([a.open.remote(args) for a in actors])
         summary, accepted = _attempts(ray, actors, writer, request, options, on_progress, started, target, cancel)
         shards = ray.get([a.finish.remote() for a in actors])

@@ -40,7 +40,7 @@ class EpisodeTask:
     episode_timeout_s: float
     limits: SandboxLimits = field(default_factory=SandboxLimits)
     output_limit: int = 8192
-    # Set by `record`: add its noise to the actions, and replay a kept episode into a dataset's arrays.
+    # Set by `record`: add its noise to the actions, and collect (or replay a kept episode into) a dataset's arrays.
     record: recording.RecordSpec | None = None
 
 
@@ -53,7 +53,7 @@ class EpisodeRun:
     init_state: np.ndarray | None = None
     sandbox: SandboxLevel | None = None
     extra_obs: list[str] = field(default_factory=list)
-    # For a recorded episode that was kept: the arrays of recording.replay.
+    # For a recorded episode that was kept: its dataset arrays (recording.DemoArrays.finish).
     recording: dict | None = None
 
 
@@ -91,6 +91,12 @@ def trace_object_keys(env_name: str, obs: dict) -> list[tuple[str, str]]:
         pass
     keys = [k for k in obs if k.endswith("_pos") and not k.startswith("robot") and "_to_" not in k]
     return [(k[: -len("_pos")], k) for k in keys]
+
+
+def _card_objects(env_name: str) -> list:
+    from roboscribe_mcp.sim.registry import get_card
+
+    return list(get_card(env_name).trace_objects)
 
 
 # Robot-scene contact pairs kept per change (every change is kept: at most one row of 4 pairs per step).
@@ -230,6 +236,12 @@ class Episode:
         self.noise = task.record.noise.draw(task.seed, *spec, self.tables.gripper_action_idx) if task.record else None
         # A recorded episode keeps its state before every action, to verify its replay against.
         self.states = np.zeros((spec[0], self.init_state.size)) if task.record else None
+        # Without cameras it collects the dataset's arrays as it goes (dropped if the episode is not kept).
+        self.arrays = None
+        if task.record is not None and task.record.single_pass:
+            traced = [(o.name, o.pos_key) for o in _card_objects(task.config.env)]
+            self.arrays = recording.DemoArrays(env, spec[0], facts, task.record, traced, self.tables.gripper_action_idx)
+        self.last_reward = 0.0
         # Called with (step, obs) before each action: a probe reads the observations it was asked for.
         self.observer: Callable[[int, dict], None] | None = None
 
@@ -246,6 +258,8 @@ class Episode:
             if self.states is not None:
                 self.states[t] = self.env.sim.get_state().flatten()
             self.recorder.record(t, self.obs, action, self.phase, self.env)
+            if self.arrays is not None:
+                self._collect(t, action)
             self.steps = t + 1
             reward = self._step(t, action)
             # Ask for the next action before checking this step, so the policy's compute and its two process
@@ -256,6 +270,26 @@ class Episode:
             if self._succeeded():
                 return Ending("success", steps_to_success=t + 1)
         return Ending("horizon")
+
+    def _collect(self, t: int, action: np.ndarray) -> None:
+        """The dataset arrays of the state before action t (and the end of step t-1).
+
+        Here, just before env.step (whose first call is sim.forward): the extra sim.forward of settled_obs changes
+        nothing the step computes, and the policy's obs, the trace and the success check of step t-1 were all
+        taken before it, as in any episode.
+        """
+        obs = recording.settled_obs(self.env)
+        if t == 0:
+            self.arrays.start(obs)
+        else:
+            self.arrays.after(t - 1, obs, self.last_reward, False)
+        self.arrays.before(t, action)
+
+    def collected(self) -> dict:
+        """A kept single-pass episode's arrays, its last step closed with the state it ended in (unverified)."""
+        last = self.steps - 1
+        self.arrays.after(last, recording.settled_obs(self.env), self.last_reward, True)
+        return self.arrays.finish(self.steps, self.recorder.actions[: self.steps], self.states, None)
 
     def _ask(self) -> None:
         if self.facts:
@@ -311,6 +345,7 @@ class Episode:
 
     def _record(self, t: int, reward: float) -> None:
         self.recorder.record_after(t, self.env, self.obs, reward)
+        self.last_reward = reward
         self.total_reward += reward
         self.max_reward = max(self.max_reward, reward)
 

@@ -142,14 +142,21 @@ class Worker:
             task.record.keep_failures and ending.outcome in ("horizon", "exception", "step_timeout", "episode_timeout")))
         return EpisodeRun(episode.result(ending, output), trace, episode.init_state,
                           level_from_report(sandbox.levels), list(sandbox.extra_obs),
-                          self._replay(task, episode, facts, trace.actions) if kept else None)
+                          self._recording(task, episode, facts, trace.actions) if kept else None)
 
-    def _replay(self, task: EpisodeTask, episode: Episode, facts, actions: np.ndarray) -> dict:
-        """Replay a kept episode from its initial state in an env with the cameras to record: the dataset's arrays."""
+    def _recording(self, task: EpisodeTask, episode: Episode, facts, actions: np.ndarray) -> dict:
+        """A kept episode's dataset arrays: collected in its single pass (then verified by a plain replay with
+        verify "all"), or with cameras from a replay in an env with the renderer."""
         from roboscribe_mcp.sim.registry import get_card
         from roboscribe_mcp.sim.worker.envs import HARD_RESET_ENVS
 
         spec = task.record
+        if episode.arrays is not None:
+            rec = episode.collected()
+            if spec.verify == "all":
+                rec["max_state_error"] = recording.verify(episode.env, task.seed, episode.init_state, actions, rec["states"])
+                rec["verified"] = True
+            return rec
         env = self.env_for(task.config, offscreen=bool(spec.cameras))
         if spec.cameras and type(env).__name__ in HARD_RESET_ENVS:
             # The replay's hard reset builds a new sim and renderer; free the old renderer in its own GL context.

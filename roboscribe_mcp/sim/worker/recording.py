@@ -1,10 +1,11 @@
 """Worker side of `roboscribe-mcp record`: action noise, and replaying a kept episode into a dataset's arrays.
 
-An episode to record runs in the sandbox exactly like one of test_policy (the same warm env, no cameras). If it is
-kept, the worker replays its applied actions from its saved initial state in an env with the requested cameras,
-checks every state against the one the episode went through, and collects what robomimic and MimicGen read:
-states, obs, next_obs, rewards, dones and datagen_info. Rendering only in the replay means failed attempts cost no
-frames.
+An episode to record runs in the sandbox exactly like one of test_policy (the same warm env, no cameras). What
+robomimic and MimicGen read (states, obs, next_obs, rewards, dones, datagen_info) is collected by DemoArrays, each
+observation computed from the state it belongs to. Without cameras the episode collects them itself as it runs
+(a single pass); a kept one is then replayed from its saved initial state only to compare its states (`verify`
+"all"), or not at all ("none"). With cameras the kept episode is replayed in an env with the renderer and the
+replay collects them: failed attempts cost no frames.
 """
 
 from __future__ import annotations
@@ -49,6 +50,13 @@ class RecordSpec:
     depth: bool = False
     noise: ActionNoise = field(default_factory=ActionNoise)
     keep_failures: bool = False
+    # "all": every kept demo is replayed from its initial state and its states compared; "none": no replay.
+    verify: str = "all"
+
+    @property
+    def single_pass(self) -> bool:
+        """Whether the episode itself collects the dataset's arrays (no cameras: nothing needs a renderer)."""
+        return not self.cameras
 
 
 def _pose(pos: np.ndarray, quat_xyzw: np.ndarray) -> np.ndarray:
@@ -110,28 +118,53 @@ def _body_pose(env, body: int) -> np.ndarray:
     return pose
 
 
-def replay(env, seed: int, init_state: np.ndarray, actions: np.ndarray, states: np.ndarray, facts, spec: RecordSpec,
-           traced: list[tuple[str, str]], gripper_idx: np.ndarray) -> dict:
-    """Replay `actions` from `init_state` in `env` (with an offscreen renderer for `spec.cameras`) and collect the
-    dataset arrays.
 
-    Every observation is computed from the state it belongs to, as robomimic regenerates observations from states
-    (what env.step returns has site poses one physics substep old). `states` are the episode's own states before each action; the reply's "max_state_error" says how far the replay
-    strayed from them. `traced` are the card's traced objects (name, position obs key), for object_bodies.
+def settled_obs(env) -> dict:
+    """The observations of the current state (after sim.forward, every observable forced), as robomimic regenerates
+    them from states, leaving the observables' sampling clocks and cache as they were.
+
+    What env.step returns has site poses one physics substep old. Forcing an update advances each observable's
+    clock, which would move when the next env.step samples; restoring it keeps what the policy sees unchanged.
     """
-    from roboscribe_mcp.sim import scene
-    from roboscribe_mcp.sim.worker.envs import reset_with_seed
-
-    reset_with_seed(env, seed)
-    env.sim.set_state_from_flattened(init_state)
+    observables = list(env._observables.values())
+    clocks = [(o._time_since_last_sample, o._sampled, o._current_delay, o._current_observed_value) for o in observables]
+    cache = dict(env._obs_cache)
     env.sim.forward()
     obs = env._get_observations(force_update=True)
-    steps = len(actions)
-    bodies = object_bodies(env, obs, traced)
+    for o, (since, sampled, delay, value) in zip(observables, clocks):
+        o._time_since_last_sample, o._sampled, o._current_delay, o._current_observed_value = since, sampled, delay, value
+    env._obs_cache = cache
+    return obs
 
-    def frame(o: dict) -> dict:
-        if facts:
-            o.update(scene.compute_extra_obs(env, facts))
+
+class DemoArrays:
+    """The dataset arrays of one episode of at most `horizon` steps, preallocated and filled step by step.
+
+    start(obs) with the observations of the initial state, then per step t before(t, obs, action) with the
+    observations of the state the action is applied in, and after(t, reward) once the env has stepped. `traced` are
+    the card's traced objects (name, position obs key), for object_bodies.
+    """
+
+    def __init__(self, env, horizon: int, facts, spec: RecordSpec, traced: list[tuple[str, str]],
+                 gripper_idx: np.ndarray) -> None:
+        self.env, self.horizon, self.facts, self.spec, self.traced = env, horizon, facts, spec, traced
+        self.gripper_idx = gripper_idx
+        self.rewards = np.zeros(horizon)
+        self.dones = np.zeros(horizon, dtype=np.int64)
+        self.eef = np.zeros((horizon, 4, 4))
+        self.target = np.zeros((horizon, 4, 4))
+        self.has_target = True
+        self.frames: dict[str, np.ndarray] = {}
+        self.bodies: dict[str, int] = {}
+        self.poses: dict[str, np.ndarray] = {}
+        self.obs: dict | None = None
+
+    def frame(self, o: dict) -> dict:
+        env, spec = self.env, self.spec
+        if self.facts:
+            from roboscribe_mcp.sim import scene
+
+            o.update(scene.compute_extra_obs(env, self.facts))
         # robomimic names robosuite's object-state "object".
         out = {"object" if k == "object-state" else k: np.atleast_1d(np.asarray(v, dtype=np.float64)) for k, v in o.items()}
         if spec.cameras:
@@ -146,45 +179,98 @@ def replay(env, seed: int, init_state: np.ndarray, actions: np.ndarray, states: 
                 out[f"{camera}_depth"] = _metres(env, depth[::-1]).reshape(spec.size, spec.size, 1)
         return out
 
-    frames = [frame(obs)]
+    def _put(self, t: int, obs: dict) -> None:
+        self.obs = obs
+        for key, value in self.frame(obs).items():
+            if key not in self.frames:
+                self.frames[key] = np.zeros((self.horizon + 1, *value.shape), dtype=value.dtype)
+            self.frames[key][t] = value
+
+    def start(self, obs: dict) -> None:
+        self.bodies = object_bodies(self.env, obs, self.traced)
+        self.poses = {name: np.zeros((self.horizon, 4, 4)) for name in self.bodies}
+        self._put(0, obs)
+
+    def before(self, t: int, action: np.ndarray) -> None:
+        obs = self.obs
+        self.eef[t] = _pose(obs["robot0_eef_pos"], obs["robot0_eef_quat"])
+        for name, body in self.bodies.items():
+            self.poses[name][t] = _body_pose(self.env, body)
+        aim = _target_pose(self.env, self.eef[t], action)
+        self.has_target = self.has_target and aim is not None
+        if aim is not None:
+            self.target[t] = aim
+
+    def after(self, t: int, obs: dict, reward: float, last: bool) -> None:
+        self.rewards[t] = reward
+        # robomimic's convention: done at success and at the last step.
+        self.dones[t] = int(last or bool(self.env._check_success()))
+        self._put(t + 1, obs)
+
+    def finish(self, steps: int, actions: np.ndarray, states: np.ndarray, max_state_error: float | None) -> dict:
+        """The arrays of the first `steps` steps, as the writer stores them (the last done set at `steps`)."""
+        dones = self.dones[:steps].copy()
+        if steps:
+            dones[-1] = 1
+        datagen = {"eef_pose": self.eef[:steps].copy(), "object_poses": {k: v[:steps].copy() for k, v in self.poses.items()},
+                   "gripper_action": actions[:, self.gripper_idx] if self.gripper_idx.size else np.zeros((steps, 1))}
+        if self.has_target:
+            datagen["target_pose"] = self.target[:steps].copy()
+        return {
+            "states": states[:steps].copy(),
+            "verified": max_state_error is not None,
+            "max_state_error": max_state_error,
+            "obs": {k: v[:steps].copy() for k, v in self.frames.items()},
+            "next_obs": {k: v[1:steps + 1].copy() for k, v in self.frames.items()},
+            "rewards": self.rewards[:steps].copy(),
+            "dones": dones,
+            "datagen_info": datagen,
+            "model_file": self.env.sim.model.get_xml(),
+            "success": bool(self.env._check_success()),
+        }
+
+
+def _start(env, seed: int, init_state: np.ndarray) -> None:
+    from roboscribe_mcp.sim.worker.envs import reset_with_seed
+
+    reset_with_seed(env, seed)
+    env.sim.set_state_from_flattened(init_state)
+    env.sim.forward()
+
+
+def verify(env, seed: int, init_state: np.ndarray, actions: np.ndarray, states: np.ndarray) -> float:
+    """How far (max abs over the flattened state) a plain replay of `actions` from `init_state` strays from `states`.
+
+    Nothing but env.step between the states, so a single-pass episode (which also ran sim.forward between its
+    steps to observe each state) is checked against a trajectory that never did.
+    """
+    _start(env, seed, init_state)
+    error = 0.0
+    for t in range(len(actions)):
+        error = max(error, float(np.max(np.abs(env.sim.get_state().flatten() - states[t]))))
+        env.step(actions[t])
+    return error
+
+
+def replay(env, seed: int, init_state: np.ndarray, actions: np.ndarray, states: np.ndarray, facts, spec: RecordSpec,
+           traced: list[tuple[str, str]], gripper_idx: np.ndarray) -> dict:
+    """Replay `actions` from `init_state` in `env` (with an offscreen renderer for `spec.cameras`) and collect the
+    dataset arrays (DemoArrays).
+
+    `states` are the episode's own states before each action; the reply's "max_state_error" says how far the replay
+    strayed from them.
+    """
+    _start(env, seed, init_state)
+    steps = len(actions)
+    arrays = DemoArrays(env, steps, facts, spec, traced, gripper_idx)
+    arrays.start(env._get_observations(force_update=True))
     replayed = np.zeros_like(states)
-    rewards = np.zeros(steps)
-    dones = np.zeros(steps, dtype=np.int64)
-    eef = np.zeros((steps, 4, 4))
-    target = np.zeros((steps, 4, 4))
-    poses = {name: np.zeros((steps, 4, 4)) for name in bodies}
-    has_target = True
     for t in range(steps):
         replayed[t] = env.sim.get_state().flatten()
-        eef[t] = _pose(obs["robot0_eef_pos"], obs["robot0_eef_quat"])
-        for name, body in bodies.items():
-            poses[name][t] = _body_pose(env, body)
-        aim = _target_pose(env, eef[t], actions[t])
-        has_target = has_target and aim is not None
-        if aim is not None:
-            target[t] = aim
+        arrays.before(t, actions[t])
         _, reward, _, _ = env.step(actions[t])
         # After mj_step the positions are new but the derived quantities (site poses) are one substep old.
         env.sim.forward()
-        obs = env._get_observations(force_update=True)
-        rewards[t] = reward
-        # robomimic's convention: done at success and at the last step.
-        dones[t] = int(t == steps - 1 or bool(env._check_success()))
-        frames.append(frame(obs))
-    keys = list(frames[0])
-    stacked = {k: np.stack([f[k] for f in frames]) for k in keys}
-    datagen = {"eef_pose": eef, "object_poses": poses,
-               "gripper_action": actions[:, gripper_idx] if gripper_idx.size else np.zeros((steps, 1))}
-    if has_target:
-        datagen["target_pose"] = target
-    return {
-        "states": replayed,
-        "max_state_error": float(np.max(np.abs(replayed - states))) if steps else 0.0,
-        "obs": {k: v[:-1] for k, v in stacked.items()},
-        "next_obs": {k: v[1:] for k, v in stacked.items()},
-        "rewards": rewards,
-        "dones": dones,
-        "datagen_info": datagen,
-        "model_file": env.sim.model.get_xml(),
-        "success": bool(env._check_success()),
-    }
+        arrays.after(t, env._get_observations(force_update=True), reward, t == steps - 1)
+    error = float(np.max(np.abs(replayed - states))) if steps else 0.0
+    return arrays.finish(steps, actions, replayed, error)
