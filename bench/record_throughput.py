@@ -2,16 +2,17 @@
 
 (a) bare loop: the policy imported in this process, one env made beforehand (with camera observations when
 --cameras is given), each successful episode's states, actions, rewards, dones and obs written to HDF5 with the
-same compression; no sandbox, no verification replay. (b) `record` with 1 worker, (c) with 2 workers: each a fresh
-call, so its worker start and env make are in its time (the figure a user sees), and each kept demo replayed and
-checked. Both are run without cameras and with --cameras, rounds interleaved; the figures are demos per second,
-medians over the rounds, and the ratios b/a and c/a (goal for c/a without cameras: >= 1.7; out of reach on 2
-cores, see the README: the replay makes a kept step cost a worker about 2.1 bare steps). Without cameras (a2)
-also runs two bare loops at once in two processes, half the demos each: a2/a is what two processes gain on this
-machine at the time, the ceiling of c/a before the replay halves it. Each round also prints when a recording's
-first demo arrived and its worker time per kept step.
+same compression; no sandbox, no verification replay. (b) `record` with 1 worker, (c) with 2 workers, each with
+--verify none (the single pass: the episode collects the arrays, nothing is replayed) and --verify all (each kept
+demo also replayed from its initial state and its states compared): each a fresh call, so its worker start and env
+make are in its time (the figure a user sees). Without cameras always, with --cameras (arrays from the replay, so
+verify makes no difference there: --verify all only) when given; rounds interleaved. The figures are demos per
+second, medians over the rounds, and the ratios b/a and c/a (goal for c/a without cameras: >= 1.7). Without
+cameras (a2) also runs two bare loops at once in two processes, half the demos each: a2/a is what two processes
+gain on this machine at the time, the ceiling of c/a. Each recording also prints when its first demo arrived, its
+rate after that one (the rate that a long recording, -n 100, approaches) and its worker time per kept step.
 
-    python bench/record_throughput.py [--demos 12] [--horizon 150] [--rounds 3] [--cameras agentview|''] [--size 84]
+    python bench/record_throughput.py [--demos 40] [--horizon 150] [--rounds 1] [--cameras agentview] [--size 84]
 """
 
 from __future__ import annotations
@@ -93,10 +94,10 @@ def twin_main(policy, env, horizon: int) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--demos", type=int, default=12)
+    parser.add_argument("--demos", type=int, default=40)
     parser.add_argument("--horizon", type=int, default=150)
-    parser.add_argument("--rounds", type=int, default=3)
-    parser.add_argument("--cameras", default="agentview", help="'' to time without cameras only")
+    parser.add_argument("--rounds", type=int, default=1)
+    parser.add_argument("--cameras", default="", help="cameras to time a recording with too, e.g. agentview")
     parser.add_argument("--size", type=int, default=84)
     parser.add_argument("--twin", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -119,8 +120,15 @@ def main() -> None:
     if twin.stdout.readline().strip() != "ready":
         raise RuntimeError("the second bare loop did not start")
     rates: dict[tuple[str, bool], list[float]] = {}
+    firsts: dict[tuple[str, bool], list[float]] = {}
     modes = (False, True) if cameras else (False,)
     notes: list[str] = []
+
+    def recordings(with_cameras: bool) -> list[tuple[str, int, str]]:
+        verifies = ("all",) if with_cameras else ("none", "all")
+        return [(f"record {w}w verify {v}", w, v) for v in verifies for w in (1, 2)]
+
+    load_at_start = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as tmp:
         for round_ in range(args.rounds):
             for with_cameras in modes:
@@ -133,21 +141,24 @@ def main() -> None:
                     twin.stdin.flush()
                     mine, _ = bare_loop(envs[False], policy, args.horizon, half, Path(tmp) / "bare.hdf5")
                     timings["bare x2"] = max(mine, float(twin.stdout.readline()))
-                for workers in (1, 2):
-                    out = Path(tmp) / f"rec{workers}.hdf5"
+                for name, workers, verify in recordings(with_cameras):
+                    out = Path(tmp) / "rec.hdf5"
                     out.unlink(missing_ok=True)
-                    options = RecordOptions(out=out, demos=args.demos, workers=workers,
-                                            spec=RecordSpec(cameras=cameras if with_cameras else (), size=args.size))
+                    spec = RecordSpec(cameras=cameras if with_cameras else (), size=args.size, verify=verify)
+                    options = RecordOptions(out=out, demos=args.demos, workers=workers, spec=spec)
                     started = time.perf_counter()
                     first: list[float] = []
                     summary = record(source, request, options,
                                      lambda p: first.append(time.perf_counter() - started) if not first else None)
-                    timings[f"record {workers}w"] = time.perf_counter() - started
+                    timings[name] = seconds = time.perf_counter() - started
                     with h5py.File(out) as f:
                         kept_steps = int(f["data"].attrs["total"])
-                    notes.append(f"record {workers}w cameras={with_cameras}: first demo after {first[0]:.1f} s, "
-                                 f"{summary.tried} tried, {kept_steps} kept steps, "
-                                 f"{1000 * (timings[f'record {workers}w'] - first[0]) / max(1, kept_steps) * workers:.1f} "
+                    after_first = (args.demos - 1) / max(1e-9, seconds - first[0])
+                    rates.setdefault((f"{name} after first", with_cameras), []).append(after_first)
+                    firsts.setdefault((name, with_cameras), []).append(first[0])
+                    notes.append(f"{name} cameras={with_cameras}: first demo after {first[0]:.1f} s, then "
+                                 f"{after_first:.2f} demos/s; {summary.tried} tried, {kept_steps} kept steps, "
+                                 f"{1000 * (seconds - first[0]) / max(1, kept_steps) * workers:.1f} "
                                  "worker-ms per kept step after the first demo")
                 for name, seconds in timings.items():
                     rates.setdefault((name, with_cameras), []).append(args.demos / seconds)
@@ -159,18 +170,21 @@ def main() -> None:
                 notes.clear()
     twin.stdin.close()
     twin.wait(timeout=30)
-    print(f"\n{platform.machine()}, {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f}; Lift, {args.demos} demos, "
-          f"horizon {args.horizon}, cameras {','.join(cameras)} at {args.size}px; medians of {args.rounds} rounds")
+    print(f"\n{platform.machine()}, {os.cpu_count()} cores, load average {load_at_start:.1f} at the start and "
+          f"{os.getloadavg()[0]:.1f} at the end; Lift, {args.demos} demos, "
+          f"horizon {args.horizon}, cameras {','.join(cameras) or 'none'} at {args.size}px; medians of {args.rounds} rounds")
     for with_cameras in modes:
         bare = statistics.median(rates[("bare", with_cameras)])
         line = [f"{'with' if with_cameras else 'without'} cameras: bare {bare:.2f} demos/s"]
         if not with_cameras:
             rate = statistics.median(rates[("bare x2", False)])
             line.append(f"two bare loops at once {rate:.2f} demos/s ({rate / bare:.2f}x)")
-        for workers in (1, 2):
-            rate = statistics.median(rates[(f"record {workers}w", with_cameras)])
-            line.append(f"record {workers}w {rate:.2f} demos/s ({rate / bare:.2f}x)")
         print("; ".join(line))
+        for name, _, _ in recordings(with_cameras):
+            rate = statistics.median(rates[(name, with_cameras)])
+            after = statistics.median(rates[(f"{name} after first", with_cameras)])
+            print(f"  {name}: {rate:.2f} demos/s ({rate / bare:.2f}x), first demo after "
+                  f"{statistics.median(firsts[(name, with_cameras)]):.1f} s, then {after:.2f} demos/s ({after / bare:.2f}x)")
 
 
 if __name__ == "__main__":
