@@ -261,7 +261,7 @@ class Episode:
             if self.arrays is not None:
                 self._collect(t, action)
             self.steps = t + 1
-            reward = self._step(t, action)
+            reward = self.last_reward = self._step(t, action)
             # Ask for the next action before checking this step, so the policy's compute and its two process
             # wake-ups overlap our bookkeeping; if the episode ends here, the sandbox reads and drops that reply.
             if t + 1 < horizon:
@@ -345,7 +345,6 @@ class Episode:
 
     def _record(self, t: int, reward: float) -> None:
         self.recorder.record_after(t, self.env, self.obs, reward)
-        self.last_reward = reward
         self.total_reward += reward
         self.max_reward = max(self.max_reward, reward)
 
