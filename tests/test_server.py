@@ -410,6 +410,18 @@ async def test_record_demos_runs_as_a_job_and_reports_the_file_demos_and_failure
 
 
 @pytest.mark.slow
+async def test_record_demos_with_verify_none_writes_demos_marked_unverified(client: Client, server_dirs: dict[str, Path]) -> None:
+    started = await client.call_tool("record_demos", {"code": IDLE, "env": "Lift", "demos": 1, "horizon": 20, "keep_all": True,
+                                                      "verify": "none", "output": "unverified.hdf5"})
+    done = await poll(client, started.structured_content["job_id"])
+    assert done["status"] == "done", done["message"]
+    import h5py
+    with h5py.File(server_dirs["recordings"] / "unverified.hdf5") as f:
+        assert f["data"].attrs["verify"] == "not verified: no demo was replayed"
+        assert not f["data/demo_0"].attrs["verified"] and "replay_max_state_error" not in f["data/demo_0"].attrs
+
+
+@pytest.mark.slow
 async def test_a_recording_that_fails_every_attempt_reports_the_failures_by_class(client: Client) -> None:
     started = await client.call_tool("record_demos", {"code": IDLE, "env": "Lift", "demos": 1, "horizon": 20,
                                                       "max_attempts": 2, "output": "idle.hdf5"})
