@@ -85,6 +85,12 @@ async def test_reference_resource_for_a_robot_serves_the_file_with_that_robots_b
             await client.read_resource("roboscribe://reference/lift/Baxter")
         with pytest.raises(MCPError, match="no reference policy named 'lfit'; available: door, lift"):
             await client.read_resource("roboscribe://reference/lfit/UR5e")
+        # The list says which references take a robot, and a Panda-only one says where to adapt it from.
+        listed = {str(r.uri): r.description for r in (await client.list_resources()).resources}
+        assert "robot-generic: roboscribe://reference/lift/<robot>" in listed["roboscribe://reference/lift"]
+        assert "Panda only" in listed["roboscribe://reference/pick_place_milk"]
+        with pytest.raises(MCPError, match="no robot-constants block.*roboscribe://robots/<robot>"):
+            await client.read_resource("roboscribe://reference/pick_place_milk/IIWA")
 
 
 @pytest.mark.slow

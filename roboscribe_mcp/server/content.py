@@ -116,13 +116,15 @@ def _shipped(kind: str, name: str, what: str) -> str:
 
 def reference_policy(name: str) -> str:
     """A reference policy shipped with the server (for the robot in its ROBOT constant, the Panda), its measured
-    success rate in its header; roboscribe://reference/{name}/{robot} is the same policy for another robot."""
+    success rate in its header. The robot-generic ones (marked so in the resource list) are also served for any
+    supported robot as roboscribe://reference/{name}/{robot}; the others are the Panda's only."""
     return _shipped("policies", name, "reference policy")
 
 
 def reference_policy_for_robot(name: str, robot: str) -> str:
-    """A reference policy for one robot: its robot-constants block (gripper sign, timing, gap, pad offsets) is
-    rendered from that robot's card; the success per robot is in the README's table across robots."""
+    """A robot-generic reference policy (the resource list marks which are) for one robot: its robot-constants
+    block (gripper sign, close timing, gap, pad and palm offsets, wrist limits) rendered from that robot's card. A
+    Panda-only reference answers with an error: adapt its gripper and hand figures from roboscribe://robots/{robot}."""
     return robot_cards.with_robot_constants(reference_policy(name), robot_cards.load_robot_card(robot))
 
 
@@ -193,8 +195,11 @@ def concrete_resources(settings: ServerSettings) -> list[MCPResource]:
                                description=f"{robot}: measured joints, gripper, hand geometry, speeds and reach",
                                mime_type="application/json"))
     for stem, path in prompting.py_files("policies").items():
+        generic = robot_cards.ROBOT_BLOCK_START in path.read_text(encoding="utf-8")
+        scope = (f"robot-generic: roboscribe://reference/{stem}/<robot> renders it for any robot" if generic
+                 else "Panda only: take its gripper and hand figures from roboscribe://robots/<robot> for another robot")
         out.append(MCPResource(uri=f"roboscribe://reference/{stem}", name=f"reference policy {stem}",
-                               description=_first_line(path), mime_type=PYTHON))
+                               description=f"{_first_line(path) or stem} ({scope})", mime_type=PYTHON))
     for stem, path in prompting.py_files("templates").items():
         out.append(MCPResource(uri=f"roboscribe://templates/{stem}", name=f"template {stem}",
                                description=_first_line(path), mime_type=PYTHON))

@@ -236,7 +236,8 @@ def with_robot_constants(source: str, card: RobotCard) -> str:
     end = source.find(ROBOT_BLOCK_END, start)
     if start < 0 or end < 0:
         raise NoRobotConstants("this file has no robot-constants block, so it cannot be rendered for another robot; "
-                             "it is written for the robot named in its ROBOT constant")
+                             "it is written for the robot named in its ROBOT constant: adapt its gripper and hand figures (command signs, "
+                             "close timing, grasp heights from the pad and palm offsets) from that robot's card, roboscribe://robots/<robot>")
     end = source.index("\n", end) + 1 if "\n" in source[end:] else len(source)
     return source[:start] + policy_constants_block(card) + source[end:]
 
