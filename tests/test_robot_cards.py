@@ -15,7 +15,7 @@ from roboscribe_mcp.server import ServerSettings, create_server
 from roboscribe_mcp.models.env import ActionInfo, Introspection
 from roboscribe_mcp.server.text import introspection, robot_summary
 from roboscribe_mcp.sim import robot_cards
-from roboscribe_mcp.sim.robot_cards import FAMILIES, card_json, check_card, drifted_fields, load_robot_card, resolve_robot
+from roboscribe_mcp.sim.robot_cards import FAMILIES, card_json, check_card, counted_drift, drifted_fields, load_robot_card, resolve_robot
 
 CARDS = Path(__file__).resolve().parents[1] / "resources" / "robots"
 
@@ -128,6 +128,13 @@ async def test_write_policy_prompt_carries_the_chosen_robots_card(tmp_path: Path
         assert "Sawyer with RethinkGripper" in text and "holding -1 narrows the pads" in text
         with pytest.raises(MCPError, match="write_policy: unsupported robot 'R2D2'; use one of 'Panda', 'Sawyer'"):
             await client.get_prompt("write_policy", {"task": "lift the cube", "env": "Lift", "robot": "R2D2"})
+
+
+def test_drift_leaves_out_only_where_an_unreachable_target_left_the_eef() -> None:
+    drift = ["workspace[4].levels[0].failures[3].error_m[1]: -0.028 -> 0.054",
+             "workspace[4].levels[0].failures[3].target_m[1]: 0.1 -> 0.2",
+             "gripper.gap_open_m: 0.079 -> 0.08"]
+    assert counted_drift(drift) == drift[1:]
 
 
 @pytest.mark.slow

@@ -88,7 +88,8 @@ class ReachFailure(_Strict):
     """A target the eef did not get within tolerance of."""
 
     target_m: Vec3 = Field(description="the eef target in world coordinates")
-    error_m: Vec3 = Field(description="target minus where the eef stopped, world axes")
+    error_m: Vec3 = Field(description="target minus where the eef stopped, world axes (where an arm stalls against its "
+                                      "limits or an object differs between machines; which targets fail does not)")
 
 
 class ReachLevel(_Strict):

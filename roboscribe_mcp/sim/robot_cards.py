@@ -18,6 +18,7 @@ import difflib
 import functools
 import json
 import math
+import re
 import sys
 import time
 from dataclasses import dataclass
@@ -744,12 +745,24 @@ def drifted_fields(old: Any, new: Any, path: str = "") -> list[str]:
     return [] if old == new else [f"{path}: {json.dumps(old)} -> {json.dumps(new)}"]
 
 
+# Where an unreachable target leaves the eef (an arm pressed against its limits or an object) differs between CPUs
+# (seen between two x86_64 VMs: the same failed targets, the stall points up to 0.7 m apart); which targets fail
+# does not, so the drift check compares those and not this.
+_MACHINE_DEPENDENT = re.compile(r"\.failures\[\d+\]\.error_m\[\d+\]: ")
+
+
 def check_card(robot: str) -> list[str]:
-    """Regenerate `robot`'s card and list how it differs from the shipped file (empty when it does not)."""
+    """Regenerate `robot`'s card and list how it differs from the shipped file (empty when it does not), leaving
+    out the machine-dependent stall points of unreachable targets."""
     path = cards_dir() / f"{resolve_robot(robot)}.json"
     shipped = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
     fresh = json.loads(card_json(measure_robot_card(robot)))
-    return drifted_fields(shipped, fresh)
+    return counted_drift(drifted_fields(shipped, fresh))
+
+
+def counted_drift(drift: list[str]) -> list[str]:
+    """The lines of `drift` (drifted_fields' output) that are drift: all but the stall points of unreachable targets."""
+    return [line for line in drift if not _MACHINE_DEPENDENT.search(line)]
 
 
 def main(argv: list[str] | None = None) -> int:
