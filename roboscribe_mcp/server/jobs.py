@@ -43,6 +43,7 @@ class _Listeners:
     _listeners: list[queue.SimpleQueue]
     _lock: threading.Lock
     finished: threading.Event
+    finished_at: float | None
 
     def _publish(self, item: object) -> None:
         with self._lock:
@@ -62,6 +63,12 @@ class _Listeners:
         with self._lock:
             if listener in self._listeners:
                 self._listeners.remove(listener)
+
+    def mark_finished(self) -> None:
+        """Stamp the end, wake whoever waits on `finished`, and tell every listener."""
+        self.finished_at = time.monotonic()
+        self.finished.set()
+        self._publish(_FINISHED)
 
 
 @dataclass
@@ -177,9 +184,7 @@ class RecordingJob(_Listeners):
         except Exception as exc:  # noqa: BLE001 - reported to whoever asks for the job, with its type
             self.error = f"{type(exc).__name__}: {exc}"
         finally:
-            self.finished_at = time.monotonic()
-            self.finished.set()
-            self._publish(_FINISHED)
+            self.mark_finished()
 
     def on_progress(self, progress: RecordProgress) -> None:
         self.last = progress
@@ -305,9 +310,7 @@ class JobTable:
         except Exception as exc:  # noqa: BLE001 - reported to whoever asks for the job, with its type
             record.error = f"{type(exc).__name__}: {exc}"
         finally:
-            record.finished_at = time.monotonic()
-            record.finished.set()
-            record._publish(_FINISHED)
+            record.mark_finished()
 
     def get(self, job_id: str) -> Job:
         self.prune()
