@@ -368,3 +368,63 @@ def test_long_evidence_cut_for_the_diagnosis_keeps_the_robot_side_cause():
     line = next(line for line in text.splitlines() if line.startswith("- cycled"))
     assert line.endswith("xx ...; robot: robot0_joint4 at its lower limit (-3.072 rad) for 138 steps from step 12 to the end")
     assert len(line) < 900
+    scene = "; scene: Milk tipped over from step 37 while not held (phase 'approach')"
+    results[0].evidence = "x" * 2000 + scene + evidence[2000:]
+    text = diagnostics.diagnosis_text(env="Lift", run_id="r1", results=results, succeeded=0, interval=(0, 0.8),
+                                      stats=[], clusters=diagnostics.failure_clusters(results), sandbox_note="s")
+    line = next(line for line in text.splitlines() if line.startswith("- cycled"))
+    assert line.endswith("xx ..." + scene + "; robot: robot0_joint4 at its lower limit (-3.072 rad) for 138 steps from "
+                         "step 12 to the end")
+
+
+def _tilted_quats(n: int, tip_from: int, tip_steps: int, degrees: float) -> np.ndarray:
+    """xyzw quaternions of an object upright until tip_from, rotating about x to `degrees` over tip_steps."""
+    angles = np.zeros(n)
+    angles[tip_from:tip_from + tip_steps] = np.linspace(0, np.radians(degrees), tip_steps)
+    angles[tip_from + tip_steps:] = np.radians(degrees)
+    return np.stack([np.sin(angles / 2), np.zeros(n), np.zeros(n), np.cos(angles / 2)], axis=1)
+
+
+def test_object_tilt_is_measured_from_how_the_object_started():
+    from roboscribe_mcp.sim.trace import object_tilt
+
+    tilt = object_tilt(_tilted_quats(30, 10, 10, 90.0))
+    assert tilt[:10] == pytest.approx(0.0, abs=1e-6) and tilt[-1] == pytest.approx(90.0, abs=1e-4)
+    # A start on its side counts as its own upright: only turning away from it is a tilt.
+    lying = np.array([[np.sin(np.pi / 4), 0, 0, np.cos(np.pi / 4)]] * 30)
+    assert object_tilt(lying) == pytest.approx(np.zeros(30), abs=1e-4)
+    yawed = np.array([[0, 0, np.sin(0.7), np.cos(0.7)]] * 5)
+    assert object_tilt(yawed) == pytest.approx(np.zeros(5), abs=1e-6)
+
+
+def test_an_object_knocked_over_before_it_is_held_is_named_with_when_and_what_touched_it():
+    n = 120
+    milk = np.tile([0.0, -0.2, 0.88], (n, 1))
+    eef = np.tile([0.0, -0.2, 1.1], (n, 1))
+    eef[30:] = milk[30:] + [0.03, 0, 0.02]
+    probes = {"Milk_grasped": np.zeros(n)}
+    trace = _multi_trace(eef, {"Milk": milk}, ["approach"] * 40 + ["grasp"] * (n - 40), probes)
+    trace.object_quats = {"Milk": _tilted_quats(n, 35, 10, 88.0)}
+    trace.contact_steps = np.array([0, 35], dtype=np.int32)
+    trace.contact_pairs = np.array([[[-1, -1]] * 4, [[0, 1]] + [[-1, -1]] * 3], dtype=np.int16)
+    trace.contact_geoms = ["gripper0_finger1_collision", "Milk_g0"]
+    findings = diagnostics.tipped_findings(trace)
+    # Tilted 0, 9.8, 19.6, ... degrees from step 35: more than 10 from step 37, past 45 at step 40.
+    assert findings == [(37, "Milk tipped over from step 37 while not held (phase 'approach', eef 0.036 m from it, "
+                             "touching gripper0_finger1_collision-Milk_g0), past 45 deg at step 40; 88 deg from how "
+                             "it started at the end")]
+    cls, evidence, _ = diagnostics.classify(_failed(trace), trace, horizon=n)
+    assert diagnostics.SCENE_SEPARATOR + "Milk tipped over from step 37" in evidence
+
+
+def test_an_object_turned_while_held_is_not_knocked_over():
+    n = 80
+    frame = np.tile([0.0, 0.0, 0.85], (n, 1))
+    held = np.zeros(n)
+    held[20:] = 1
+    trace = _multi_trace(frame + [0, 0, 0.01], {"frame": frame}, ["stand_up"] * n, {"frame_grasped": held})
+    trace.object_quats = {"frame": _tilted_quats(n, 25, 20, 90.0)}
+    card = get_card("ToolHang")
+    frame_spec = next(o for o in card.trace_objects if o.name == "frame")
+    trace.probes = {frame_spec.grasped_probe: held} if frame_spec.grasped_probe else trace.probes
+    assert diagnostics.tipped_findings(trace, card) == []

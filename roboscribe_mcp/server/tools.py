@@ -334,7 +334,8 @@ async def get_episode_trace(
     episode: Annotated[int, Field(ge=0, description="episode index within the run, as in the report's episodes list")],
     fields: Annotated[list[str] | None, Field(max_length=64, description=(
         "series to return, default all: eef_pos, eef_quat, finger_gap, gripper_cmd, eef_cmd, eef_achieved, joint_pos, "
-        "joint_vel, contact_count, contacts, action, reward, phase, object.<name>, probe.<name>; an unknown name "
+        "joint_vel, contact_count, contacts, action, reward, phase, object.<name>, object_quat.<name>, "
+        "object_tilt.<name>, probe.<name>; an unknown name "
         "gets the list this episode has"))] = None,
     start: Annotated[int, Field(ge=0, description="first step; pass next_start to page on")] = 0,
     end: Annotated[int | None, Field(ge=1, description="one past the last step; default the episode's end")] = None,
@@ -345,7 +346,8 @@ async def get_episode_trace(
     Robot side: joint_pos against the joint limits listed in joints, joint_vel, eef_cmd (the position change the
     action commanded, in m) against eef_achieved (how far the eef really moved that step), gripper_cmd against
     finger_gap (m between the finger pads), contact_count and contacts (robot geom, scene geom). Task side:
-    eef_pos, object.<name>, probe.<name>, reward, phase, action. Use it when a test_policy diagnosis names an
+    eef_pos, object.<name> (position), object_quat.<name> (xyzw) and object_tilt.<name> (degrees its up axis turned
+    from how it started: a knocked-over object reads about 90), probe.<name>, reward, phase, action. Use it when a test_policy diagnosis names an
     episode and you want the numbers: where a joint hit its limit, whether the fingers closed, when the eef stopped.
     A page holds at most {trace_values} numbers; when next_start is set, call again with start=next_start, or ask
     for fewer fields or a larger every.

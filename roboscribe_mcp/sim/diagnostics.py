@@ -13,7 +13,7 @@ import numpy as np
 
 from roboscribe_mcp.models.env import EnvCard, TraceObject
 from roboscribe_mcp.models.eval import OUTPUT_LIMIT_MAX, EpisodeResult, FailureCluster, PhaseSpan, PhaseStat
-from roboscribe_mcp.sim.trace import LEGACY_GRIPPER_UNIT, Trace
+from roboscribe_mcp.sim.trace import LEGACY_GRIPPER_UNIT, Trace, object_tilt
 
 REACH_M = 0.05
 MOVED_M = 0.01
@@ -42,6 +42,12 @@ GRIP_SHRINK_M = 0.002
 GRIP_SHRINK_FRACTION = 0.05
 MAX_ROBOT_FINDINGS = 3
 ROBOT_SEPARATOR = "; robot: "
+# An object not held whose start-up axis turns this far from how it started, for this many steps, tipped over.
+TIPPED_DEG = 45.0
+TIPPED_MIN_STEPS = 5
+# The tip began where the object last stood within this many degrees of how it started.
+UPRIGHT_DEG = 10.0
+SCENE_SEPARATOR = "; scene: "
 MAX_DIAGNOSIS_CHARS = 6000
 OUTPUT_EXCERPT_CHARS = 300
 CLUSTER_EVIDENCE_CHARS = 800
@@ -322,6 +328,9 @@ def classify(result: EpisodeResult, trace: Trace | None, horizon: int,
     if trace is None or trace.actions.shape[0] == 0:
         return "timed_out", "the episode ran no steps", 0
     cls, evidence, step = _classify_trace(trace, horizon, card)
+    tipped = tipped_findings(trace, card)
+    if tipped:
+        evidence += SCENE_SEPARATOR + "; ".join(text for _, text in tipped)
     findings = robot_findings(trace)
     if findings:
         evidence += ROBOT_SEPARATOR + "; ".join(text for _, text in findings)
@@ -486,6 +495,41 @@ def gripper_close_findings(trace: Trace) -> list[tuple[int, str]]:
     return []
 
 
+def tipped_findings(trace: Trace, card: EnvCard | None = None) -> list[tuple[int, str]]:
+    """'Milk tipped over at step 42 while not held (phase 'approach', eef 0.031 m from it, touching ...); 88 deg
+    from how it started at the end', one per traced object that turned over while the gripper did not hold it.
+
+    Tilt is measured from the object's own start (see trace.object_tilt), so a task that stands an object up
+    while holding it (ToolHang's frame) says nothing; without a grasped probe every tip counts.
+    """
+    out = []
+    specs = {spec.name: spec for spec in _objects(trace, card)}
+    for name, quats in trace.object_quats.items():
+        tilt = object_tilt(quats)
+        spec = specs.get(name)
+        held = trace.probes.get(spec.grasped_probe) if spec is not None and spec.grasped_probe else None
+        free = tilt > TIPPED_DEG
+        if held is not None and held.size == free.size:
+            free &= held < 0.5
+        run = next(((a, n) for a, n in _runs(free) if n >= TIPPED_MIN_STEPS), None)
+        if run is None:
+            continue
+        start = run[0]
+        upright = np.flatnonzero(tilt[:start] < UPRIGHT_DEG)
+        began = int(upright[-1]) + 1 if upright.size else 0
+        positions = trace.objects.get(name)
+        distance = f", eef {np.linalg.norm(trace.eef_pos[began] - positions[began]):.3f} m from it" if positions is not None else ""
+        touching = trace.contacts_at(began)
+        touch = ", touching " + ", ".join(f"{robot}-{other}" for robot, other in touching) if touching else ""
+        phase = trace.phase_names[trace.phase_ids[began]]
+        where = f"phase {phase!r}" if phase != "-" else f"step {began}"
+        end = f"{tilt[-1]:.0f} deg from how it started at the end" if tilt[-1] > TIPPED_DEG else \
+            f"upright again ({tilt[-1]:.0f} deg) at the end"
+        out.append((began, f"{name} tipped over from step {began} while not held ({where}{distance}{touch}), "
+                           f"past {TIPPED_DEG:.0f} deg at step {start}; {end}"))
+    return sorted(out)
+
+
 def robot_findings(trace: Trace) -> list[tuple[int, str]]:
     """(step, text) of the robot-side causes a trace shows, at most MAX_ROBOT_FINDINGS, in order of step.
 
@@ -631,12 +675,13 @@ def diagnosis_text(
 
 
 def _clip_evidence(evidence: str) -> str:
-    """Evidence cut to CLUSTER_EVIDENCE_CHARS, keeping its robot-side part (after '; robot: ') whole."""
+    """Evidence cut to CLUSTER_EVIDENCE_CHARS, keeping its scene and robot-side parts (from '; scene: ' or
+    '; robot: ' on) whole."""
     if len(evidence) <= CLUSTER_EVIDENCE_CHARS:
         return evidence
-    head, sep, robot = evidence.partition(ROBOT_SEPARATOR)
-    tail = sep + robot
-    if not sep or len(tail) > CLUSTER_EVIDENCE_CHARS // 2:
+    cuts = [i for i in (evidence.find(SCENE_SEPARATOR), evidence.find(ROBOT_SEPARATOR)) if i >= 0]
+    head, tail = (evidence[:min(cuts)], evidence[min(cuts):]) if cuts else (evidence, "")
+    if not tail or len(tail) > CLUSTER_EVIDENCE_CHARS // 2:
         return evidence[:CLUSTER_EVIDENCE_CHARS]
     return head[: CLUSTER_EVIDENCE_CHARS - len(tail) - 4] + " ..." + tail
 

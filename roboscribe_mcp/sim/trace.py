@@ -26,6 +26,7 @@ class Trace:
     change the action commanded at step t (the OSC delta scaled to metres, base frame) and `eef_achieved` the
     eef's actual displacement over step t. Robot-scene contacts are stored where they change: at
     `contact_steps[i]` the first pairs were `contact_pairs[i]` (indices into `contact_geoms`, -1 for none).
+    `object_quats` holds the xyzw orientation of the traced objects that have one (absent from older traces).
     In a two-arm scene `eef_pos`/`eef_quat` and the robot-side series are the first arm's (robot0, or a bimanual
     robot's right arm) and `eef1_pos`/`eef1_quat` the second arm's end effector.
     """
@@ -39,6 +40,7 @@ class Trace:
     phase_names: list[str]
     objects: dict[str, np.ndarray]
     probes: dict[str, np.ndarray]
+    object_quats: dict[str, np.ndarray] = field(default_factory=dict)
     gripper_unit: str = "m"
     joint_names: list[str] | None = None
     joint_range: np.ndarray | None = None
@@ -87,6 +89,7 @@ class Trace:
         if self.contact_geoms:
             out[f"{prefix}contact_geoms"] = np.array(self.contact_geoms, dtype=str)
         out.update({f"{prefix}obj/{k}": v for k, v in self.objects.items()})
+        out.update({f"{prefix}obj_quat/{k}": v for k, v in self.object_quats.items()})
         out.update({f"{prefix}probe/{k}": v for k, v in self.probes.items()})
         return out
 
@@ -94,6 +97,7 @@ class Trace:
     def from_arrays(cls, arrays, prefix: str) -> "Trace":
         objects = {k[len(prefix) + 4:]: arrays[k] for k in arrays if k.startswith(f"{prefix}obj/")}
         probes = {k[len(prefix) + 6:]: arrays[k] for k in arrays if k.startswith(f"{prefix}probe/")}
+        quats = {k[len(prefix) + 9:]: arrays[k] for k in arrays if k.startswith(f"{prefix}obj_quat/")}
 
         def optional(name: str):
             return arrays[f"{prefix}{name}"] if f"{prefix}{name}" in arrays else None
@@ -110,6 +114,7 @@ class Trace:
             phase_ids=arrays[f"{prefix}phase_ids"],
             phase_names=[str(p) for p in arrays[f"{prefix}phase_names"]],
             objects=objects,
+            object_quats=quats,
             probes=probes,
             gripper_unit=str(unit) if unit is not None else LEGACY_GRIPPER_UNIT,
             joint_names=[str(n) for n in names] if names is not None else None,
@@ -117,6 +122,22 @@ class Trace:
             **{name: optional(name) for name in (*ROBOT_SERIES, *SECOND_EEF_SERIES, "joint_range", "contact_steps",
                                                  "contact_pairs")},
         )
+
+
+def object_tilt(quats: np.ndarray) -> np.ndarray:
+    """Degrees between an object's axis that pointed up at step 0 and its direction at each step (0 while upright
+    as it started, 90 once on its side), from xyzw quaternions; 0 for an empty series."""
+    q = np.asarray(quats, dtype=float)
+    if not q.shape[0]:
+        return np.zeros(0)
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    # Row 2 of each rotation matrix: the world z axis in the object's frame is R^T z, its up direction.
+    rz = np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=1)
+    norms = np.linalg.norm(q, axis=1)
+    rz /= np.maximum(norms, 1e-12)[:, None] ** 2
+    up = rz[0] / max(np.linalg.norm(rz[0]), 1e-12)
+    cos = np.clip(rz @ up / np.maximum(np.linalg.norm(rz, axis=1), 1e-12), -1.0, 1.0)
+    return np.degrees(np.arccos(cos))
 
 
 # A page of get_episode_trace holds at most this many numbers and contact changes; longer requests are cut and
@@ -149,6 +170,8 @@ def _series(trace: Trace) -> dict[str, tuple[np.ndarray, str, list[str]]]:
     }
     out.update({k: v for k, v in optional.items() if v[0] is not None})
     out.update({f"object.{k}": (v, "m", xyz) for k, v in trace.objects.items()})
+    out.update({f"object_quat.{k}": (v, "", ["x", "y", "z", "w"]) for k, v in trace.object_quats.items()})
+    out.update({f"object_tilt.{k}": (object_tilt(v), "deg from its start", []) for k, v in trace.object_quats.items()})
     out.update({f"probe.{k}": (v, "", []) for k, v in trace.probes.items()})
     return out
 

@@ -93,6 +93,22 @@ def trace_object_keys(env_name: str, obs: dict) -> list[tuple[str, str]]:
     return [(k[: -len("_pos")], k) for k in keys]
 
 
+def trace_object_quat_keys(env_name: str, obs: dict, traced: list[tuple[str, str]]) -> list[tuple[str, str]]:
+    """(object name, obs key of its xyzw quaternion) for the traced objects that have one: the card's quat_key,
+    else the `<name>_quat` key beside the position's."""
+    try:
+        declared = {o.name: o.quat_key for o in _card_objects(env_name)}
+    except Exception:  # noqa: BLE001 - a missing or broken card must not stop an evaluation
+        declared = {}
+    out = []
+    for name, pos_key in traced:
+        key = declared.get(name) or (pos_key[: -len("_pos")] + "_quat" if pos_key.endswith("_pos") else None)
+        value = obs.get(key) if key else None
+        if value is not None and np.shape(value) == (4,):
+            out.append((name, key))
+    return out
+
+
 def _card_objects(env_name: str) -> list:
     from roboscribe_mcp.sim.registry import get_card
 
@@ -105,7 +121,8 @@ CONTACT_PAIRS_KEPT = 4
 
 class Recorder:
     def __init__(self, horizon: int, adim: int, objects: list[tuple[str, str]], probes,
-                 tables: robot_signals.RobotTables, eef_prefixes: list[str] | None = None) -> None:
+                 tables: robot_signals.RobotTables, eef_prefixes: list[str] | None = None,
+                 object_quats: list[tuple[str, str]] | None = None) -> None:
         prefixes = eef_prefixes or ["robot0_"]
         # The first arm fills eef_pos/eef_quat (and the robot-side series); a second arm's eef is traced beside it.
         self.eef_key = prefixes[0]
@@ -122,6 +139,8 @@ class Recorder:
         self._phase_index: dict[str, int] = {}
         self.object_keys = objects
         self.objects = {name: np.zeros((horizon, 3)) for name, _ in objects}
+        self.quat_keys = object_quats or []
+        self.object_quats = {name: np.zeros((horizon, 4), dtype=np.float32) for name, _ in self.quat_keys}
         self.probe_fns = probes
         self.probes = {p.name: np.zeros(horizon) for p in probes}
         self.tables = tables
@@ -160,6 +179,8 @@ class Recorder:
         self.phase_ids[t] = self.phase_id(phase)
         for name, key in self.object_keys:
             self.objects[name][t] = obs[key]
+        for name, key in self.quat_keys:
+            self.object_quats[name][t] = obs[key]
         data = env.sim.data._data
         self.joint_pos[t] = data.qpos[tables.qpos_idx]
         self.joint_vel[t] = data.qvel[tables.qvel_idx]
@@ -203,6 +224,7 @@ class Recorder:
             phase_ids=self.phase_ids[:steps].copy(),
             phase_names=list(self.phase_names),
             objects={k: v[:steps].copy() for k, v in self.objects.items()},
+            object_quats={k: v[:steps].copy() for k, v in self.object_quats.items()},
             probes={k: v[:steps].copy() for k, v in self.probes.items()},
             gripper_unit=self.tables.gap_unit,
             joint_names=list(self.tables.joint_names),
@@ -235,8 +257,9 @@ class Episode:
         self.low, self.high = env.action_spec
         self.tables = robot_signals.build_tables(env)
         self.arms = robot_signals.arm_slots(env)
-        self.recorder = Recorder(task.config.horizon, self.low.size, trace_object_keys(task.config.env, self.obs),
-                                  scene.probes(task.config.env), self.tables, [s.prefix for s in self.arms])
+        traced = trace_object_keys(task.config.env, self.obs)
+        self.recorder = Recorder(task.config.horizon, self.low.size, traced, scene.probes(task.config.env), self.tables,
+                                  [s.prefix for s in self.arms], trace_object_quat_keys(task.config.env, self.obs, traced))
         # MuJoCo resets the state itself on a bad qacc/qvel/qpos; any rise in these counts means the simulation
         # went unstable, so the rest of the episode is not physics any more.
         self.warnings_at_start = robot_signals.warning_counts(self.tables, env)
