@@ -428,3 +428,31 @@ def test_an_object_turned_while_held_is_not_knocked_over():
     frame_spec = next(o for o in card.trace_objects if o.name == "frame")
     trace.probes = {frame_spec.grasped_probe: held} if frame_spec.grasped_probe else trace.probes
     assert diagnostics.tipped_findings(trace, card) == []
+
+
+def test_an_object_stood_up_in_the_hand_and_let_go_is_measured_from_where_it_was_let_go():
+    # ToolHang's frame: its grasped probe can read 0 while the fingers hold it, so touching it raised is holding it.
+    n = 160
+    frame = np.tile([0.0, 0.0, 0.82], (n, 1))
+    frame[20:] += [0, 0, 0.3]
+    trace = _multi_trace(frame + [0, 0, 0.01], {"frame": frame}, ["turn"] * 60 + ["insert"] * 20 + ["back"] * (n - 80),
+                         {"frame_grasped": np.zeros(n)})
+    quats = _tilted_quats(n, 25, 20, 90.0)
+    trace.object_quats = {"frame": quats}
+    trace.contact_steps = np.array([0, 15, 70], dtype=np.int32)
+    trace.contact_pairs = np.array([[[-1, -1]] * 2, [[0, 1], [2, 1]], [[-1, -1]] * 2], dtype=np.int16)
+    trace.contact_geoms = ["gripper0_right_finger1_pad_collision", "frame_grip_frame", "gripper0_right_finger2_pad_collision"]
+    assert diagnostics.tipped_findings(trace) == []
+    # Knocked over after it was let go (held until step 69): measured from how it stood then.
+    knocked = _tilted_quats(n, 100, 10, 80.0)
+    trace.object_quats = {"frame": np.array([_quat_mul(k, q) for k, q in zip(knocked, quats)])}
+    [(step, text)] = diagnostics.tipped_findings(trace)
+    assert 100 <= step <= 103 and "from how it was let go at step 69 at the end" in text and "phase 'back'" in text
+
+
+def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """xyzw product a * b."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
+    return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])

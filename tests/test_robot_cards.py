@@ -140,5 +140,6 @@ def test_drift_leaves_out_only_where_an_unreachable_target_left_the_eef() -> Non
 @pytest.mark.slow
 @pytest.mark.parametrize("robot", ["Panda", "Sawyer"])
 def test_regenerated_card_matches_the_shipped_one(robot: str) -> None:
-    """About 2.5 minutes per robot on a loaded 2-core machine (measured 140 s Panda, 148 s Sawyer)."""
-    assert check_card(robot) == [], f"{robot}'s card drifted; rerun python -m {robot_cards.__name__} --robot {robot}"
+    """About 2.5 minutes per robot on a loaded 2-core machine (measured 140 s Panda, 148 s Sawyer) in one process;
+    the workspace sweeps run in two."""
+    assert check_card(robot, workers=2) == [], f"{robot}'s card drifted; rerun python -m {robot_cards.__name__} --robot {robot}"

@@ -50,11 +50,15 @@ GRASP_DZ = max(PAD_CENTRE_BELOW_SITE_M, FINGERTIP_BELOW_SITE_M + TABLE_CLEAR - C
 DIAGONAL = GAP_CLOSED_M > 2 * CUBE_HALF - 0.005
 XY_TOL = 0.01  # xy error to leave reach (m)
 Z_TOL = 0.01  # z error to close the gripper (m)
+GRASP_TOL = 0.004  # position error to close the gripper: an arm that lags while descending settles first (m)
+SETTLE_MAX = 40  # descend steps after which the gripper closes whatever the xy error
 YAW_TOL = 0.1  # yaw error to start descending (rad)
 GRASP_MIN = 4  # close at least this many steps
 STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
 # close at most this many steps, and well before fingers that leave their range under a held close do so
-GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - 5)
+# (a linkage squeezed to within a few steps of that limit lets the cube go when eased off)
+LIMIT_MARGIN = 20
+GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - LIMIT_MARGIN)
 EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
 LIFT_HEIGHT = 0.15  # lift target above the grasp point (m)
 SLIP_DIST = 0.04  # cube farther than this from the eef while lifting = lost it (m)
@@ -133,13 +137,15 @@ def get_action(obs):
         target = cube + [0, 0, HOVER]
         yaw_err = abs((psi - gripper_yaw + np.pi / 4) % (np.pi / 2) - np.pi / 4)
         if np.linalg.norm((target - eef)[:2]) < XY_TOL and abs(target[2] - eef[2]) < 0.02 and yaw_err < YAW_TOL:
-            PHASE = "descend"
+            PHASE, _s["count"] = "descend", 0
         return _action(obs, target, psi, GRIPPER_OPEN)
 
     # descend
     if PHASE == "descend":
         target = cube + [0, 0, GRASP_DZ]
-        if abs(target[2] - eef[2]) < Z_TOL:
+        _s["count"] += 1
+        settled = np.linalg.norm((target - eef)) < GRASP_TOL or _s["count"] > SETTLE_MAX
+        if abs(target[2] - eef[2]) < Z_TOL and settled:
             PHASE, _s["count"], _s["grasp_pos"], _s["psi"] = "grasp", 0, eef.copy(), psi
             _s.update(still=0, peak=0.0, held=0, q=np.array(obs["robot0_gripper_qpos"]))
         return _action(obs, target, psi, GRIPPER_OPEN)

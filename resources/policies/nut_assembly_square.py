@@ -66,7 +66,9 @@ POS_TOL, YAW_TOL = 0.006, 0.05
 GRASP_MIN = 4  # close at least this many steps
 STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
 # close at most this many steps, and before fingers that leave their range under a held close do so
-GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - 5)
+# (a linkage squeezed to within a few steps of that limit lets go when eased off)
+LIMIT_MARGIN = 20
+GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - LIMIT_MARGIN)
 EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
 # steps with the gripper opening before retreating: a slow gripper needs half its full opening time
 RELEASE_STEPS = 15 if OPEN_STEPS is None else max(15, min(OPEN_STEPS // 2, 80))

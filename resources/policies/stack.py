@@ -46,6 +46,8 @@ KP_ORI = 2.0  # action per radian of orientation error
 HOVER = 0.08  # reach this far above cubeA's centre (m)
 XY_TOL = 0.01  # xy error to leave reach (m)
 Z_TOL = 0.01  # z error to close the gripper (m)
+GRASP_TOL = 0.004  # position error to close the gripper: an arm that lags while descending settles first (m)
+SETTLE_MAX = 40  # descend steps after which the gripper closes whatever the xy error
 YAW_TOL = 0.1  # yaw error to start descending (rad)
 CUBE_HALF = 0.02  # cubeA's half size (m)
 TABLE_CLEAR = 0.004  # fingertips at least this far above the table when closing (m)
@@ -56,7 +58,9 @@ DIAGONAL = GAP_CLOSED_M > 2 * CUBE_HALF - 0.005
 GRASP_MIN = 4  # close at least this many steps
 STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
 # close at most this many steps, and before fingers that leave their range under a held close do so
-GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - 5)
+# (a linkage squeezed to within a few steps of that limit lets the cube go when eased off)
+LIMIT_MARGIN = 20
+GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - LIMIT_MARGIN)
 EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
 STACK_DZ = 0.045  # cubeA centre above cubeB centre when stacked: 0.02 + 0.025 (m)
 CARRY_DZ = 0.10  # carry cubeA's centre this far above cubeB's centre (m)
@@ -146,13 +150,15 @@ def get_action(obs):
         err = a + [0, 0, HOVER] - eef
         yaw_err = abs((psi - gripper_yaw + np.pi / 2) % np.pi - np.pi / 2)
         if np.linalg.norm(err[:2]) < XY_TOL and abs(err[2]) < 0.02 and yaw_err < YAW_TOL:
-            PHASE = "descend"
+            PHASE, _s["count"] = "descend", 0
         return _action(obs, err, psi, GRIPPER_OPEN)
 
     # descend
     if PHASE == "descend":
         err = a + [0, 0, GRASP_DZ] - eef
-        if abs(err[2]) < Z_TOL:
+        _s["count"] += 1
+        settled = np.linalg.norm(err) < GRASP_TOL or _s["count"] > SETTLE_MAX
+        if abs(err[2]) < Z_TOL and settled:
             PHASE, _s["count"], _s["grasp_pos"], _s["psi"] = "grasp", 0, eef.copy(), psi
             _s.update(still=0, peak=0.0, held=0, q=np.array(obs["robot0_gripper_qpos"]))
         return _action(obs, err, psi, GRIPPER_OPEN)

@@ -54,7 +54,9 @@ POS_TOL, ROT_TOL = 0.008, 0.05
 GRASP_MIN = 4  # close at least this many steps
 STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
 # close at most this many steps, and before fingers that leave their range under a held close do so
-GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - 5)
+# (a linkage squeezed to within a few steps of that limit lets go when eased off)
+LIMIT_MARGIN = 20
+GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - LIMIT_MARGIN)
 EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
 LATCH_STEP = 0.25    # TUNE: turn the latch target this far ahead of handle_qpos each step (rad)
 LATCH_OPEN = 1.35    # TUNE: |handle_qpos| at which the latch has cleared the frame (it catches below about 1.2)

@@ -61,7 +61,9 @@ YAW_TOL = 0.1  # yaw error to start descending (rad)
 GRASP_MIN = 4  # close at least this many steps
 STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
 # close at most this many steps, and before fingers that leave their range under a held close do so
-GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - 5)
+# (a linkage squeezed to within a few steps of that limit lets go when eased off)
+LIMIT_MARGIN = 20
+GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - LIMIT_MARGIN)
 EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
 LIFT_HEIGHT = 0.15  # TUNE: lift target above the grasp point (m)
 SLIP_DIST = 0.03  # object moved this far from where it sat in the gripper = lost it, reach again (m)

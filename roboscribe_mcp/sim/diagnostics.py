@@ -47,6 +47,8 @@ TIPPED_DEG = 45.0
 TIPPED_MIN_STEPS = 5
 # The tip began where the object last stood within this many degrees of how it started.
 UPRIGHT_DEG = 10.0
+# The gripper touching an object raised this far above where it started holds it.
+HELD_RAISE_M = 0.01
 SCENE_SEPARATOR = "; scene: "
 MAX_DIAGNOSIS_CHARS = 6000
 OUTPUT_EXCERPT_CHARS = 300
@@ -499,31 +501,38 @@ def tipped_findings(trace: Trace, card: EnvCard | None = None) -> list[tuple[int
     """'Milk tipped over at step 42 while not held (phase 'approach', eef 0.031 m from it, touching ...); 88 deg
     from how it started at the end', one per traced object that turned over while the gripper did not hold it.
 
-    Tilt is measured from the object's own start (see trace.object_tilt), so a task that stands an object up
-    while holding it (ToolHang's frame) says nothing; without a grasped probe every tip counts.
+    Tilt is measured from how the object stood at its start or, once it has been held, when it was let go (see
+    trace.object_tilt), so an object turned in the hand and set down on purpose says nothing. An object counts as
+    held while the grasped probe reads 1, or while the gripper touches it with the object raised HELD_RAISE_M
+    above where it started (ToolHang's frame, stood up in the hand, has no probe of its own); a carton knocked
+    over sinks, so it stays free.
     """
     out = []
     specs = {spec.name: spec for spec in _objects(trace, card)}
     for name, quats in trace.object_quats.items():
-        tilt = object_tilt(quats)
+        steps = quats.shape[0]
         spec = specs.get(name)
-        held = trace.probes.get(spec.grasped_probe) if spec is not None and spec.grasped_probe else None
-        free = tilt > TIPPED_DEG
-        if held is not None and held.size == free.size:
-            free &= held < 0.5
+        probe = trace.probes.get(spec.grasped_probe) if spec is not None and spec.grasped_probe else None
+        held = probe > 0.5 if probe is not None and probe.size == steps else np.zeros(steps, dtype=bool)
+        positions = trace.objects.get(name)
+        if positions is not None and positions.shape[0] == steps:
+            held |= trace.gripper_touching(name)[:steps] & (positions[:, 2] > positions[0, 2] + HELD_RAISE_M)
+        since = np.maximum.accumulate(np.where(held, np.arange(steps), 0)) if steps else np.zeros(0, dtype=int)
+        tilt = object_tilt(quats, since)
+        free = (tilt > TIPPED_DEG) & ~held
         run = next(((a, n) for a, n in _runs(free) if n >= TIPPED_MIN_STEPS), None)
         if run is None:
             continue
         start = run[0]
         upright = np.flatnonzero(tilt[:start] < UPRIGHT_DEG)
         began = int(upright[-1]) + 1 if upright.size else 0
-        positions = trace.objects.get(name)
         distance = f", eef {np.linalg.norm(trace.eef_pos[began] - positions[began]):.3f} m from it" if positions is not None else ""
         touching = trace.contacts_at(began)
         touch = ", touching " + ", ".join(f"{robot}-{other}" for robot, other in touching) if touching else ""
         phase = trace.phase_names[trace.phase_ids[began]]
         where = f"phase {phase!r}" if phase != "-" else f"step {began}"
-        end = f"{tilt[-1]:.0f} deg from how it started at the end" if tilt[-1] > TIPPED_DEG else \
+        stood = "how it started" if since[-1] == 0 else f"how it was let go at step {since[-1]}"
+        end = f"{tilt[-1]:.0f} deg from {stood} at the end" if tilt[-1] > TIPPED_DEG else \
             f"upright again ({tilt[-1]:.0f} deg) at the end"
         out.append((began, f"{name} tipped over from step {began} while not held ({where}{distance}{touch}), "
                            f"past {TIPPED_DEG:.0f} deg at step {start}; {end}"))

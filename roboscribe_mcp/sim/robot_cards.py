@@ -5,7 +5,7 @@ the pad geoms, the grip site), drives the gripper open and closed in the air, co
 OSC_POSE and JOINT_POSITION, and sweeps eef targets over each env family's work surface. Everything starts from
 `reset_with_seed(env, 0)`, so a card is the same on every run and a drift test can regenerate and compare it.
 
-    python -m roboscribe_mcp.sim.robot_cards [--robot R ...] [--check]
+    python -m roboscribe_mcp.sim.robot_cards [--robot R ...] [--check] [--workers N]
 
 writes resources/robots/<robot>.json, or with --check fails listing the fields that drifted. robosuite and
 mujoco are imported only inside the measuring functions, so the server can read cards without them.
@@ -672,8 +672,12 @@ def _self_contacts(env) -> list[str]:
     return sorted(pairs)
 
 
-def measure_robot_card(robot: str, control_freq: int = 20) -> RobotCard:
-    """Measure the card of `robot` from the live model (about a minute or two of simulation per robot)."""
+def measure_robot_card(robot: str, control_freq: int = 20, workers: int = 1) -> RobotCard:
+    """Measure the card of `robot` from the live model (about a minute or two of simulation per robot).
+
+    With workers > 1 the env families' workspace sweeps, each its own env and most of the time, run in that many
+    spawned processes while this one measures the joint speeds; the card is the same either way.
+    """
     import mujoco
     import robosuite
 
@@ -698,10 +702,19 @@ def measure_robot_card(robot: str, control_freq: int = 20) -> RobotCard:
         noise = float(arm.initialization_noise["magnitude"])
     finally:
         env.close()
-    joint_speeds, ratios, output_max = _joint_speeds(robot, control_freq)
     # The lowest target height puts the open fingertips 1 cm above the surface (2 cm at least).
     low = max(0.02, math.ceil((gripper.fingertip_below_grip_site_m + 0.01) * 100) / 100)
-    workspace = [_family_card(robot, family, low, control_freq) for family in FAMILIES]
+    if workers > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(min(workers, len(FAMILIES)), mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = [pool.submit(_family_card, robot, family, low, control_freq) for family in FAMILIES]
+            joint_speeds, ratios, output_max = _joint_speeds(robot, control_freq)
+            workspace = [f.result() for f in futures]
+    else:
+        joint_speeds, ratios, output_max = _joint_speeds(robot, control_freq)
+        workspace = [_family_card(robot, family, low, control_freq) for family in FAMILIES]
     return RobotCard(
         robot=robot,
         robosuite_version=robosuite.__version__,
@@ -751,12 +764,12 @@ def drifted_fields(old: Any, new: Any, path: str = "") -> list[str]:
 _MACHINE_DEPENDENT = re.compile(r"\.failures\[\d+\]\.error_m\[\d+\]: ")
 
 
-def check_card(robot: str) -> list[str]:
+def check_card(robot: str, workers: int = 1) -> list[str]:
     """Regenerate `robot`'s card and list how it differs from the shipped file (empty when it does not), leaving
     out the machine-dependent stall points of unreachable targets."""
     path = cards_dir() / f"{resolve_robot(robot)}.json"
     shipped = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
-    fresh = json.loads(card_json(measure_robot_card(robot)))
+    fresh = json.loads(card_json(measure_robot_card(robot, workers=workers)))
     return counted_drift(drifted_fields(shipped, fresh))
 
 
@@ -769,19 +782,20 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m roboscribe_mcp.sim.robot_cards", description=__doc__.split("\n\n")[0])
     parser.add_argument("--robot", action="append", help="robot to measure (repeatable); default: every supported robot")
     parser.add_argument("--check", action="store_true", help="compare with the shipped cards instead of writing them")
+    parser.add_argument("--workers", type=int, default=2, help="processes for the workspace sweeps (default 2)")
     args = parser.parse_args(argv)
     robots = [resolve_robot(r) for r in args.robot] if args.robot else list(SUPPORTED_ROBOTS)
     drift = []
     for robot in robots:
         start = time.perf_counter()
         if args.check:
-            fields = check_card(robot)
+            fields = check_card(robot, workers=args.workers)
             drift += [f"{robot}: {f}" for f in fields]
             status = f"{len(fields)} drifted fields" if fields else "up to date"
         else:
             path = cards_dir() / f"{robot}.json"
             path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(card_json(measure_robot_card(robot)), encoding="utf-8")
+            path.write_text(card_json(measure_robot_card(robot, workers=args.workers)), encoding="utf-8")
             status = f"wrote {path}"
         print(f"{robot}: {status} ({time.perf_counter() - start:.0f} s)", flush=True)
     if drift:

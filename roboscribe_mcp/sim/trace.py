@@ -69,6 +69,19 @@ class Trace:
             return []
         return [(self.contact_geoms[a], self.contact_geoms[b]) for a, b in self.contact_pairs[i] if a >= 0]
 
+    def gripper_touching(self, obj: str) -> np.ndarray:
+        """Per step, whether a recorded contact joins a gripper geom to a geom of `obj` (named with its prefix)."""
+        out = np.zeros(self.steps, dtype=bool)
+        if self.contact_steps is None or self.contact_pairs is None or not self.contact_steps.size:
+            return out
+        prefix = obj.lower()
+        ends = [*self.contact_steps[1:].tolist(), self.steps]
+        for start, end, pairs in zip(self.contact_steps.tolist(), ends, self.contact_pairs):
+            if any(a >= 0 and "gripper" in self.contact_geoms[a] and self.contact_geoms[b].lower().startswith(prefix)
+                   for a, b in pairs):
+                out[int(start):int(end)] = True
+        return out
+
     def to_arrays(self, prefix: str) -> dict[str, np.ndarray]:
         out = {
             f"{prefix}actions": self.actions,
@@ -124,9 +137,9 @@ class Trace:
         )
 
 
-def object_tilt(quats: np.ndarray) -> np.ndarray:
-    """Degrees between an object's axis that pointed up at step 0 and its direction at each step (0 while upright
-    as it started, 90 once on its side), from xyzw quaternions; 0 for an empty series."""
+def object_tilt(quats: np.ndarray, since: np.ndarray | None = None) -> np.ndarray:
+    """Degrees between an object's axis that pointed up at step 0 (or at step since[t]) and its direction at each
+    step t (0 while upright as it started, 90 once on its side), from xyzw quaternions; 0 for an empty series."""
     q = np.asarray(quats, dtype=float)
     if not q.shape[0]:
         return np.zeros(0)
@@ -135,8 +148,9 @@ def object_tilt(quats: np.ndarray) -> np.ndarray:
     rz = np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=1)
     norms = np.linalg.norm(q, axis=1)
     rz /= np.maximum(norms, 1e-12)[:, None] ** 2
-    up = rz[0] / max(np.linalg.norm(rz[0]), 1e-12)
-    cos = np.clip(rz @ up / np.maximum(np.linalg.norm(rz, axis=1), 1e-12), -1.0, 1.0)
+    rz /= np.maximum(np.linalg.norm(rz, axis=1), 1e-12)[:, None]
+    up = rz[np.zeros(q.shape[0], dtype=int) if since is None else np.asarray(since, dtype=int)]
+    cos = np.clip(np.einsum("ij,ij->i", rz, up), -1.0, 1.0)
     return np.degrees(np.arccos(cos))
 
 
