@@ -142,3 +142,31 @@ def test_a_roboscribe_style_policy_class_that_imports_robosuite_utils_runs_uncha
     episode = report.episodes[0]
     assert episode.success, report.diagnosis
     assert [p.name for p in episode.phases] == ["approach", "lower", "close", "lift"]
+
+
+def test_a_cancel_names_its_job_so_an_early_one_is_kept_and_a_late_one_stops_no_other_job():
+    import os
+
+    from roboscribe_mcp.sim.worker.process import PipeFlag
+
+    read_fd, write_fd = os.pipe()
+    try:
+        flag = PipeFlag(read_fd)
+        # Written while the worker was still loading job a's episode: the episode stops at its first step.
+        os.write(write_fd, b"job-a\n")
+        flag.begin("job-a")
+        assert flag.is_set()
+        # Landing after job a's episode ended, it does not stop job b's.
+        flag.begin("job-b")
+        assert not flag.is_set()
+        os.write(write_fd, b"job-")
+        os.write(write_fd, b"b\n")  # a cancel split across two reads
+        assert flag.is_set()
+        flag.begin(None)  # a probe or a render: nothing cancels it
+        assert not flag.is_set()
+        flag.forget("job-a")
+        flag.begin("job-a")
+        assert not flag.is_set()
+    finally:
+        os.close(read_fd)
+        os.close(write_fd)

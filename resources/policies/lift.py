@@ -52,6 +52,7 @@ XY_TOL = 0.01  # xy error to leave reach (m)
 Z_TOL = 0.01  # z error to close the gripper (m)
 GRASP_TOL = 0.004  # position error to close the gripper: an arm that lags while descending settles first (m)
 SETTLE_MAX = 40  # descend steps after which the gripper closes whatever the xy error
+BLOCKED_Z_TOL = 0.02  # after SETTLE_MAX steps, close within this z error: a finger of a tilted hand is on the table (m)
 YAW_TOL = 0.1  # yaw error to start descending (rad)
 GRASP_MIN = 4  # close at least this many steps
 STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
@@ -145,7 +146,7 @@ def get_action(obs):
         target = cube + [0, 0, GRASP_DZ]
         _s["count"] += 1
         settled = np.linalg.norm((target - eef)) < GRASP_TOL or _s["count"] > SETTLE_MAX
-        if abs(target[2] - eef[2]) < Z_TOL and settled:
+        if abs(target[2] - eef[2]) < Z_TOL and settled or _s["count"] > SETTLE_MAX and abs(target[2] - eef[2]) < BLOCKED_Z_TOL:
             PHASE, _s["count"], _s["grasp_pos"], _s["psi"] = "grasp", 0, eef.copy(), psi
             _s.update(still=0, peak=0.0, held=0, q=np.array(obs["robot0_gripper_qpos"]))
         return _action(obs, target, psi, GRIPPER_OPEN)

@@ -135,9 +135,10 @@ class WorkerHandle:
         self.ready = False
         self.loaded.clear()
 
-    def request_cancel(self) -> None:
+    def request_cancel(self, job_id: str) -> None:
+        """Stop the worker's episode of `job_id` at its next step, or at its first if it has not begun."""
         try:
-            os.write(self.cancel_fd, b"x")
+            os.write(self.cancel_fd, job_id.encode() + b"\n")
         except OSError:
             pass
 
@@ -191,7 +192,10 @@ class WorkerHandle:
                 self.process.wait(timeout=5)
             except subprocess.TimeoutExpired:
                 self.process.kill()
-                self.process.wait(timeout=5)
+                try:
+                    self.process.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    pass  # killed but not yet reaped (a machine this loaded is slow to): nothing of it is used again
             self.process = None
         self._close_pipes()
 
@@ -292,7 +296,7 @@ class WorkerPool:
         """Ask the workers running an episode of the job to stop it at its next step."""
         for handle in self._handles:
             if handle.current_job == job_id:
-                handle.request_cancel()
+                handle.request_cancel(job_id)
 
     def places(self) -> dict[str, int]:
         with self._cond:

@@ -82,7 +82,7 @@ class ShardRecorder:
 
     def interrupt(self) -> None:
         """Stop the episode in flight at its next step."""
-        self.handle.request_cancel()
+        self.handle.request_cancel(self.job_id)
 
     def finish(self) -> bytes | None:
         """The shard's bytes (None when it holds no demo); the worker is stopped and the shard folder removed."""

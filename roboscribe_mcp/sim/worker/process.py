@@ -72,6 +72,7 @@ class Worker:
             self.fatal.clear()
         else:
             self.fatal.pop(eval_id, None)
+        self.cancel.forget(eval_id)
 
     def prepare_spare(self, limits: SandboxLimits) -> None:
         """Start the next evaluation's sandbox now, so its interpreter start is off the critical path."""
@@ -129,7 +130,7 @@ class Worker:
             sandbox, facts = self._load(task)
         except EpisodeOver as over:
             return EpisodeRun(EpisodeResult(index=task.index, seed=task.seed, success=False, steps=0, **ending_fields(over.ending)))
-        self.cancel.clear()
+        self.cancel.begin(task.eval_id)
         episode = Episode(task, self.env_for(task.config), sandbox, facts, self.cancel, on_progress)
         ending, sandbox_usable = episode.play()
         if not sandbox_usable:
@@ -186,7 +187,7 @@ class Worker:
                     return {"result": probe_result(cfg, seed, None, [], ended_text(over.ending), False, None)}
             else:
                 sandbox, facts = ScriptedActions(actions), []
-            self.cancel.clear()
+            self.cancel.begin(None)
             episode = Episode(task, env, sandbox, facts, self.cancel, None)
             refused = probe_refusal(episode, actions, fields, jacobian, cfg)
             if refused:
@@ -278,22 +279,45 @@ class Worker:
 
 
 class PipeFlag:
-    """A cancel flag the engine raises by writing a byte to a pipe; cheap to poll every step."""
+    """Cancel flags the engine raises by writing a job id and a newline to a pipe; cheap to poll every step.
+
+    A cancel names its job, so one written while the worker is still loading that job's episode (before `begin`)
+    stops it at its first step, and one that lands after the job's episode ended cannot stop another job's.
+    """
 
     def __init__(self, fd: int) -> None:
         self.fd = fd
-        self._set = False
+        self.current: str | None = None
+        self._cancelled: set[str] = set()
+        self._partial = b""
+
+    def _drain(self) -> None:
+        while select.select([self.fd], [], [], 0)[0]:
+            chunk = os.read(self.fd, 4096)
+            if not chunk:
+                break
+            *ids, self._partial = (self._partial + chunk).split(b"\n")
+            self._cancelled.update(i.decode(errors="replace") for i in ids)
+
+    def begin(self, job_id: str | None) -> None:
+        """The episode about to run belongs to `job_id` (None: a one-off call no cancel names)."""
+        self._drain()
+        self.current = job_id
 
     def is_set(self) -> bool:
-        if not self._set and select.select([self.fd], [], [], 0)[0]:
-            self._set = True
-        return self._set
+        if self.current is None:
+            return False
+        if self.current not in self._cancelled:
+            self._drain()
+        return self.current in self._cancelled
 
-    def clear(self) -> None:
-        while select.select([self.fd], [], [], 0)[0]:
-            if not os.read(self.fd, 4096):
-                break
-        self._set = False
+    def forget(self, job_id: str | None) -> None:
+        """The job is over on this worker (every job's when None)."""
+        self._drain()
+        if job_id is None:
+            self._cancelled.clear()
+        else:
+            self._cancelled.discard(job_id)
 
 
 def serve(conn_in: Connection, conn_out: Connection, cancel: PipeFlag) -> None:
