@@ -1,0 +1,257 @@
+"""Reference policy: ToolHang (OSC_POSE, control_freq 20, horizon 1000).
+
+Phases: frame reach -> frame descend -> frame grasp -> frame lift -> frame turn -> frame over -> frame insert
+-> frame release -> frame back -> tool reach -> tool descend -> tool grasp -> tool lift -> tool over -> tool lower
+-> tool swing -> tool release -> done.
+Strategy: the frame lies flat on the table; its grip (a 2.54 cm box on the rod, 3.4 cm below the corner) is
+grasped from above with the fingers across the rod, then the hand turns a quarter turn about the finger axis so
+the rod stands tip-down with the hook arm pointing at the robot (frame axes = world axes). Every move of a held
+object servos the object itself: the eef is rotated by the object's orientation error (world frame) and moved by
+the object's position error (frame_tip_pos over stand_cavity_pos), so grasp slip does not matter. Standing with
+its arm toward the robot, the hand points along +y (it comes from the frame's side of the table) and the wrist's
+joints stay inside their ranges (pointing along +x, the Panda's joint 6 reaches its 3.75 rad limit). The tip goes
+in slowly until it is within 1.5 cm of the stand's base plate. The tool is grasped at its grip from above, carried
+flat with its handle toward the robot, its hole lowered over the hook's nub (frame_hook_nub_top_pos) to just
+above the arm, then turned handle-down about the horizontal axis across the arm while its hole is servoed onto
+the arm 1.5 cm in from the free end; there it is released and the hand backs away.
+"""
+
+import numpy as np
+
+ENV = "ToolHang"
+# --- robot constants: from roboscribe://robots/Panda (another robot's file: roboscribe://reference/<name>/<robot>) ---
+ROBOT = "Panda"                          # robosuite robot (the env is made with it)
+GRIPPER = "PandaGripper"                 # its default gripper
+GRIPPER_OPEN = -1.0                      # gripper action that opens the pads
+GRIPPER_CLOSE = 1.0                      # gripper action that closes them
+CLOSE_STEPS = 13                         # steps of GRIPPER_CLOSE from open to closed on nothing
+OPEN_STEPS = 14                          # steps of GRIPPER_OPEN from closed back open (None: it does not reopen)
+CLOSE_LIMIT_STEPS = None                 # steps of GRIPPER_CLOSE on nothing after which a finger joint leaves its range (None: never)
+GAP_OPEN_M = 0.079                       # pad-to-pad gap when open (m)
+GAP_CLOSED_M = 0.0                       # pad-to-pad gap closed on nothing (m)
+PAD_CENTRE_BELOW_SITE_M = -0.004         # pad centre below robot0_eef_pos along the approach axis (m; negative = above)
+PAD_SPAN_BELOW_SITE_M = (-0.012, 0.004)  # [top, bottom] of the pads below robot0_eef_pos (m)
+FINGERTIP_BELOW_SITE_M = 0.009           # lowest point of the open fingers below robot0_eef_pos (m)
+PALM_ABOVE_SITE_M = 0.031                # underside of the hand above robot0_eef_pos (m)
+FINGER_AXIS_IN_HAND = (0.0, -1.0, 0.0)   # axis the pads close along, in the robot0_eef_quat frame
+ARM_DOF = 7                              # arm joints (robot0_joint_pos has this many)
+JAMMED_JOINTS = ()                       # arm joints that barely move when commanded (the arm reaches less than its limits suggest)
+LAST_JOINT_RANGE_RAD = (-2.9, 2.9)       # limits of the wrist's last joint (rad; None: continuous)
+# --- end robot constants ---
+CONTROLLER = "OSC_POSE"
+HORIZON = 1000
+EXTRA_OBS = ["stand_cavity_pos", "frame_tip_pos", "frame_hang_pos", "frame_hook_nub_top_pos", "tool_hole_pos"]
+
+KP_POS = 10.0               # action per metre of position error (1.0 = 5 cm step)
+KP_ROT = 3.0                # action per radian of orientation error (1.0 = 0.5 rad step)
+SLOW = 0.3                  # largest position action for the insertions (1.5 cm a step)
+FRAME_GRIP = (0.0, 0.0, -0.0337)   # grip box centre in the frame's corner frame (m): on the rod, below the corner
+GRIP_HALF = 0.0127          # half thickness of the frame's grip box (m)
+HOVER = 0.08                # reach height above a grasp point (m)
+LIFT_Z = 1.25               # frame corner height while turning it upright (m, world)
+TIP_ABOVE = 0.015           # tip height above the cavity's opening before going in (m)
+TIP_DEPTH = 0.13            # go in until the tip is this far below the opening (m); assembled needs < ~0.134
+HOLE_ABOVE_NUB = 0.012      # hole centre over the nub's top before lowering the ring (m)
+RING_HALF = 0.0035          # half thickness of the tool's ring (m)
+ARM_HALF = 0.00375          # half thickness of the hook arm (m)
+HANG_IN = 0.015             # final hole centre: this far along the arm from its free end (m)
+SWING = float(__import__('os').environ.get('SWING', '1.57'))          # handle-down turn of the tool (rad)
+SWING_STEPS = 80
+SWING_ROT = 0.2
+POS_TOL, ROT_TOL = 0.004, 0.05
+GRASP_STEPS = CLOSE_STEPS + 5
+RELEASE_STEPS = 15 if OPEN_STEPS is None else max(15, min(OPEN_STEPS + 4, 80))
+
+# goal orientations, as rotation matrices whose columns are the object's axes in the world
+FRAME_UP = np.eye(3)        # rod tip-down (frame z up), hook arm from its free end toward the rod along +x
+TOOL_FLAT = np.diag([-1.0, -1.0, 1.0])   # tool x (hole -> grip) toward the robot, flat
+
+PHASE = "frame reach"
+_state = {}
+
+
+def reset():
+    global PHASE
+    PHASE = "frame reach"
+    _state.clear()
+    _state.update(t=0, t0=0)
+
+
+def quat_to_mat(q):
+    x, y, z, w = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def axis_angle(R):
+    """Axis-angle vector of rotation matrix R."""
+    angle = np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))
+    if angle < 1e-6:
+        return np.zeros(3)
+    if angle > np.pi - 1e-3:
+        w, v = np.linalg.eigh((R + R.T) / 2)
+        return v[:, np.argmax(w)] * angle
+    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    return v / (2 * np.sin(angle)) * angle
+
+
+def rot_y(a):
+    c, s = np.cos(a), np.sin(a)
+    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def down_hand(x_axis):
+    """Hand orientation pointing straight down with its x axis along the horizontal part of `x_axis`."""
+    x = np.array([x_axis[0], x_axis[1], 0.0])
+    x /= np.linalg.norm(x)
+    z = np.array([0.0, 0.0, -1.0])
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+def action(obs, target_pos, R_goal, grip, limit=1.0, rot_limit=1.0):
+    """Servo the eef to target_pos with orientation R_goal (world); limit, rot_limit: largest actions."""
+    R = quat_to_mat(obs["robot0_eef_quat"])
+    dpos = np.clip(KP_POS * (np.asarray(target_pos) - obs["robot0_eef_pos"]), -limit, limit)
+    drot = np.clip(KP_ROT * axis_angle(R_goal @ R.T), -rot_limit, rot_limit)
+    return np.concatenate([dpos, drot, [grip]])
+
+
+def carry(obs, point, point_goal, R_obj, R_obj_goal, grip, limit=1.0, rot_limit=1.0):
+    """Move a held object: its `point` to point_goal and its orientation R_obj to R_obj_goal."""
+    R = quat_to_mat(obs["robot0_eef_quat"])
+    R_goal = R_obj_goal @ R_obj.T @ R
+    return action(obs, obs["robot0_eef_pos"] + np.asarray(point_goal) - point, R_goal, grip, limit, rot_limit)
+
+
+def rot_err(Ra, Rb):
+    return np.linalg.norm(axis_angle(Ra @ Rb.T))
+
+
+def timer():
+    return _state["t"] - _state["t0"]
+
+
+def goto(phase):
+    global PHASE
+    PHASE, _state["t0"] = phase, _state["t"]
+
+
+def get_action(obs):
+    _state["t"] += 1
+    eef = obs["robot0_eef_pos"]
+    R_eef = quat_to_mat(obs["robot0_eef_quat"])
+    R_frame = quat_to_mat(obs["frame_quat"])
+    tip, cavity = obs["frame_tip_pos"], obs["stand_cavity_pos"]
+    grip_point = obs["frame_pos"] + R_frame @ FRAME_GRIP
+
+    # the frame's grasp: from above, fingers across the rod, hand x along the rod from corner to tip
+    if PHASE.startswith("frame") and PHASE in ("frame reach", "frame descend", "frame grasp"):
+        R_grasp = down_hand(-R_frame[:, 2])
+        target = grip_point + [0, 0, GRIP_HALF * 0.3]
+        if PHASE == "frame reach":
+            above = target + [0, 0, HOVER]
+            if np.linalg.norm(above - eef) < 2 * POS_TOL and rot_err(R_grasp, R_eef) < ROT_TOL:
+                goto("frame descend")
+            return action(obs, above, R_grasp, GRIPPER_OPEN)
+        if PHASE == "frame descend":
+            if np.linalg.norm(target - eef) < POS_TOL:
+                goto("frame grasp")
+            return action(obs, target, R_grasp, GRIPPER_OPEN)
+        if timer() >= GRASP_STEPS:
+            goto("frame lift")
+        return action(obs, target, R_grasp, GRIPPER_CLOSE)
+
+    if PHASE == "frame lift":
+        corner = obs["frame_pos"]
+        goal = np.array([corner[0], corner[1], LIFT_Z])
+        if corner[2] > LIFT_Z - 0.1:
+            goto("frame turn")
+        return carry(obs, corner, goal, R_frame, R_frame, GRIPPER_CLOSE)
+
+    if PHASE == "frame turn":
+        # upright, tip over the cavity but high
+        goal = cavity + [0, 0, 0.06]
+        if rot_err(FRAME_UP, R_frame) < 0.1 and np.linalg.norm((goal - tip)[:2]) < 0.02:
+            goto("frame over")
+        return carry(obs, tip, goal, R_frame, FRAME_UP, GRIPPER_CLOSE)
+
+    if PHASE == "frame over":
+        goal = cavity + [0, 0, TIP_ABOVE]
+        if np.linalg.norm(goal - tip) < 0.002 and rot_err(FRAME_UP, R_frame) < 0.02:
+            goto("frame insert")
+        return carry(obs, tip, goal, R_frame, FRAME_UP, GRIPPER_CLOSE, limit=SLOW)
+
+    if PHASE == "frame insert":
+        goal = cavity - [0, 0, TIP_DEPTH + 0.01]
+        if cavity[2] - tip[2] > TIP_DEPTH or float(obs["frame_is_assembled"]) > 0.5 and timer() > 60:
+            goto("frame release")
+        # keep the corner straight over the tip, so the rod stays vertical in the tube
+        return carry(obs, tip, goal, R_frame, FRAME_UP, GRIPPER_CLOSE, limit=SLOW)
+
+    if PHASE == "frame release":
+        if timer() >= RELEASE_STEPS:
+            goto("frame back")
+        return action(obs, eef, R_eef, GRIPPER_OPEN)
+
+    if PHASE == "frame back":
+        # back away along the approach axis, then up
+        back = grip_point - 0.10 * R_eef[:, 2] + [0, 0, 0.05]
+        if np.linalg.norm(back - eef) < 0.02:
+            goto("tool reach")
+        return action(obs, back, R_eef, GRIPPER_OPEN)
+
+    R_tool = quat_to_mat(obs["tool_quat"])
+    tool, hole = obs["tool_pos"], obs["tool_hole_pos"]
+    hang, nub = obs["frame_hang_pos"], obs["frame_hook_nub_top_pos"]
+    if PHASE in ("tool reach", "tool descend", "tool grasp"):
+        R_grasp = down_hand(-R_tool[:, 0])
+        target = tool + [0, 0, 0.004]
+        if PHASE == "tool reach":
+            above = target + [0, 0, HOVER]
+            if np.linalg.norm(above - eef) < 2 * POS_TOL and rot_err(R_grasp, R_eef) < ROT_TOL:
+                goto("tool descend")
+            return action(obs, above, R_grasp, GRIPPER_OPEN)
+        if PHASE == "tool descend":
+            if np.linalg.norm(target - eef) < POS_TOL:
+                goto("tool grasp")
+            return action(obs, target, R_grasp, GRIPPER_OPEN)
+        if timer() >= GRASP_STEPS:
+            goto("tool lift")
+        return action(obs, target, R_grasp, GRIPPER_CLOSE)
+
+    if PHASE == "tool lift":
+        goal = np.array([hole[0], hole[1], nub[2] + 0.06])
+        if hole[2] > nub[2] + 0.03:
+            goto("tool over")
+        return carry(obs, hole, goal, R_tool, R_tool, GRIPPER_CLOSE)
+
+    if PHASE == "tool over":
+        goal = nub + [0, 0, HOLE_ABOVE_NUB + RING_HALF]
+        if np.linalg.norm(goal - hole) < 0.003 and rot_err(TOOL_FLAT, R_tool) < 0.03:
+            goto("tool lower")
+        return carry(obs, hole, goal, R_tool, TOOL_FLAT, GRIPPER_CLOSE)
+
+    arm_axis = FRAME_UP[:, 0]
+    if PHASE == "tool lower":
+        goal = np.array([nub[0], nub[1], hang[2] + ARM_HALF + RING_HALF + 0.003])
+        if np.linalg.norm(goal - hole) < 0.003:
+            goto("tool swing")
+        return carry(obs, hole, goal, R_tool, TOOL_FLAT, GRIPPER_CLOSE, limit=SLOW)
+
+    if PHASE == "tool swing":
+        goal = hang + HANG_IN * arm_axis
+        R_goal = rot_y(-SWING) @ TOOL_FLAT
+        if rot_err(R_goal, R_tool) < 0.1 and np.linalg.norm(goal - hole) < 0.004 or timer() > SWING_STEPS:
+            goto("tool release")
+        return carry(obs, hole, goal, R_tool, R_goal, GRIPPER_CLOSE, limit=SLOW, rot_limit=SWING_ROT)
+
+    if PHASE == "tool release":
+        if timer() >= RELEASE_STEPS:
+            goto("done")
+        return action(obs, eef, R_eef, GRIPPER_OPEN)
+
+    # done: back away along the approach axis
+    return action(obs, eef - 0.05 * R_eef[:, 2], R_eef, GRIPPER_OPEN)
