@@ -40,7 +40,7 @@ LAST_JOINT_RANGE_RAD = (-2.9, 2.9)       # limits of the wrist's last joint (rad
 # --- end robot constants ---
 CONTROLLER = "OSC_POSE"
 HORIZON = 1000
-EXTRA_OBS = ["stand_cavity_pos", "frame_tip_pos", "frame_hang_pos", "frame_hook_nub_top_pos", "tool_hole_pos"]
+EXTRA_OBS = ["stand_cavity_pos", "frame_tip_pos", "frame_hang_pos", "frame_hook_axis", "frame_hook_nub_top_pos", "tool_hole_pos"]
 
 KP_POS = 10.0               # action per metre of position error (1.0 = 5 cm step)
 KP_ROT = 3.0                # action per radian of orientation error (1.0 = 0.5 rad step)
@@ -55,15 +55,20 @@ HOLE_ABOVE_NUB = 0.012      # hole centre over the nub's top before lowering the
 RING_HALF = 0.0035          # half thickness of the tool's ring (m)
 ARM_HALF = 0.00375          # half thickness of the hook arm (m)
 HANG_IN = 0.015             # final hole centre: this far along the arm from its free end (m)
-SWING = float(__import__('os').environ.get('SWING', '1.57'))          # handle-down turn of the tool (rad)
-SWING_STEPS = 80
-SWING_ROT = 0.2
+import os
+TILT = float(os.environ.get("TILT", "1.05"))    # tilt of the ring about the line across the arm before release (rad)
+TILT_RATE = float(os.environ.get("TILT_RATE", "0.02"))   # rad per step
+TILT_HOLD = 10
+PIVOT_IN = float(os.environ.get("PIVOT_IN", "0.010"))
+RING_CLEAR = 0.002
+CLEAR_Z = 1.25
+GRASP_SIGN = float(os.environ.get("GRASP_SIGN", "-1"))
 POS_TOL, ROT_TOL = 0.004, 0.05
 GRASP_STEPS = CLOSE_STEPS + 5
 RELEASE_STEPS = 15 if OPEN_STEPS is None else max(15, min(OPEN_STEPS + 4, 80))
 
 # goal orientations, as rotation matrices whose columns are the object's axes in the world
-FRAME_UP = np.eye(3)        # rod tip-down (frame z up), hook arm from its free end toward the rod along +x
+FRAME_UP = np.diag([-1.0, -1.0, 1.0]) if os.environ.get("FAR", "1") == "1" else np.eye(3)
 TOOL_FLAT = np.diag([-1.0, -1.0, 1.0])   # tool x (hole -> grip) toward the robot, flat
 
 PHASE = "frame reach"
@@ -101,6 +106,13 @@ def axis_angle(R):
 def rot_y(a):
     c, s = np.cos(a), np.sin(a)
     return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+
+
+def rotation(axis, angle):
+    """Rotation matrix of `angle` about the unit vector `axis` (Rodrigues)."""
+    k = np.asarray(axis, dtype=float)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
 
 
 def down_hand(x_axis):
@@ -200,27 +212,40 @@ def get_action(obs):
         # back away along the approach axis, then up
         back = grip_point - 0.10 * R_eef[:, 2] + [0, 0, 0.05]
         if np.linalg.norm(back - eef) < 0.02:
-            goto("tool reach")
+            goto("tool clear")
         return action(obs, back, R_eef, GRIPPER_OPEN)
 
     R_tool = quat_to_mat(obs["tool_quat"])
     tool, hole = obs["tool_pos"], obs["tool_hole_pos"]
     hang, nub = obs["frame_hang_pos"], obs["frame_hook_nub_top_pos"]
+    u = np.asarray(obs["frame_hook_axis"], dtype=float)      # along the arm, free end -> corner
+    u = np.array([u[0], u[1], 0.0]) / np.linalg.norm(u[:2])
+    w = np.cross(u, [0.0, 0.0, 1.0])                         # tilt axis: turning about it lifts the arm's side
+    hx = {"side": w, "side-": -w, "out": -u}[os.environ.get("HANDLE", "side-")]
+    R_flat = np.column_stack([hx, np.cross([0.0, 0.0, 1.0], hx), [0.0, 0.0, 1.0]])   # tool x (hole -> grip)
+    R_grasp = down_hand(GRASP_SIGN * R_tool[:, 0])
+    grasp = tool + [0, 0, 0.004]
+    if PHASE == "tool clear":
+        # turn the hand back to pointing down high above the tool before going near it
+        above = np.array([grasp[0], grasp[1], CLEAR_Z])
+        if rot_err(R_grasp, R_eef) < 0.3:
+            goto("tool reach")
+        here = np.array([eef[0], eef[1], above[2]])
+        return action(obs, here, R_grasp, GRIPPER_OPEN, limit=0.5, rot_limit=0.5)
+
     if PHASE in ("tool reach", "tool descend", "tool grasp"):
-        R_grasp = down_hand(-R_tool[:, 0])
-        target = tool + [0, 0, 0.004]
         if PHASE == "tool reach":
-            above = target + [0, 0, HOVER]
+            above = grasp + [0, 0, HOVER]
             if np.linalg.norm(above - eef) < 2 * POS_TOL and rot_err(R_grasp, R_eef) < ROT_TOL:
                 goto("tool descend")
             return action(obs, above, R_grasp, GRIPPER_OPEN)
         if PHASE == "tool descend":
-            if np.linalg.norm(target - eef) < POS_TOL:
+            if np.linalg.norm(grasp - eef) < POS_TOL:
                 goto("tool grasp")
-            return action(obs, target, R_grasp, GRIPPER_OPEN)
+            return action(obs, grasp, R_grasp, GRIPPER_OPEN)
         if timer() >= GRASP_STEPS:
             goto("tool lift")
-        return action(obs, target, R_grasp, GRIPPER_CLOSE)
+        return action(obs, grasp, R_grasp, GRIPPER_CLOSE)
 
     if PHASE == "tool lift":
         goal = np.array([hole[0], hole[1], nub[2] + 0.06])
@@ -230,23 +255,28 @@ def get_action(obs):
 
     if PHASE == "tool over":
         goal = nub + [0, 0, HOLE_ABOVE_NUB + RING_HALF]
-        if np.linalg.norm(goal - hole) < 0.003 and rot_err(TOOL_FLAT, R_tool) < 0.03:
+        if np.linalg.norm(goal - hole) < 0.003 and rot_err(R_flat, R_tool) < 0.03:
             goto("tool lower")
-        return carry(obs, hole, goal, R_tool, TOOL_FLAT, GRIPPER_CLOSE)
+        return carry(obs, hole, goal, R_tool, R_flat, GRIPPER_CLOSE)
 
-    arm_axis = FRAME_UP[:, 0]
     if PHASE == "tool lower":
-        goal = np.array([nub[0], nub[1], hang[2] + ARM_HALF + RING_HALF + 0.003])
-        if np.linalg.norm(goal - hole) < 0.003:
-            goto("tool swing")
-        return carry(obs, hole, goal, R_tool, TOOL_FLAT, GRIPPER_CLOSE, limit=SLOW)
+        goal = np.array([nub[0], nub[1], hang[2] + ARM_HALF + RING_HALF + RING_CLEAR])
+        if np.linalg.norm(goal - hole) < 0.002:
+            goto("tool tilt")
+            _state["hole0"] = hole.copy()
+            _state["pivot"] = hole + PIVOT_IN * u - (RING_HALF + RING_CLEAR) * np.array([0, 0, 1.0])
+        return carry(obs, hole, goal, R_tool, R_flat, GRIPPER_CLOSE, limit=SLOW)
 
-    if PHASE == "tool swing":
-        goal = hang + HANG_IN * arm_axis
-        R_goal = rot_y(-SWING) @ TOOL_FLAT
-        if rot_err(R_goal, R_tool) < 0.1 and np.linalg.norm(goal - hole) < 0.004 or timer() > SWING_STEPS:
+    if PHASE == "tool tilt":
+        # turn the ring about the line across the arm through its inner edge on the arm: the far side rises,
+        # the near side drops past the free end and under the arm
+        a = min(TILT, TILT_RATE * timer())
+        Rw = rotation(w, a)
+        pivot = _state["pivot"]
+        goal = pivot + Rw @ (_state["hole0"] - pivot)
+        if timer() > TILT / TILT_RATE + TILT_HOLD:
             goto("tool release")
-        return carry(obs, hole, goal, R_tool, R_goal, GRIPPER_CLOSE, limit=SLOW, rot_limit=SWING_ROT)
+        return carry(obs, hole, goal, R_tool, Rw @ R_flat, GRIPPER_CLOSE, limit=SLOW, rot_limit=0.3)
 
     if PHASE == "tool release":
         if timer() >= RELEASE_STEPS:
@@ -254,4 +284,4 @@ def get_action(obs):
         return action(obs, eef, R_eef, GRIPPER_OPEN)
 
     # done: back away along the approach axis
-    return action(obs, eef - 0.05 * R_eef[:, 2], R_eef, GRIPPER_OPEN)
+    return action(obs, eef - 0.08 * R_eef[:, 2], R_eef, GRIPPER_OPEN, limit=0.3)
