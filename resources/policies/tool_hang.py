@@ -1,19 +1,32 @@
 """Reference policy: ToolHang (OSC_POSE, control_freq 20, horizon 1000).
 
+Measured: MEASURED_LINE
+
 Phases: frame reach -> frame descend -> frame grasp -> frame lift -> frame turn -> frame over -> frame insert
--> frame release -> frame back -> tool reach -> tool descend -> tool grasp -> tool lift -> tool over -> tool lower
--> tool swing -> tool release -> done.
-Strategy: the frame lies flat on the table; its grip (a 2.54 cm box on the rod, 3.4 cm below the corner) is
-grasped from above with the fingers across the rod, then the hand turns a quarter turn about the finger axis so
-the rod stands tip-down with the hook arm pointing at the robot (frame axes = world axes). Every move of a held
-object servos the object itself: the eef is rotated by the object's orientation error (world frame) and moved by
-the object's position error (frame_tip_pos over stand_cavity_pos), so grasp slip does not matter. Standing with
-its arm toward the robot, the hand points along +y (it comes from the frame's side of the table) and the wrist's
-joints stay inside their ranges (pointing along +x, the Panda's joint 6 reaches its 3.75 rad limit). The tip goes
-in slowly until it is within 1.5 cm of the stand's base plate. The tool is grasped at its grip from above, carried
-flat with its handle toward the robot, its hole lowered over the hook's nub (frame_hook_nub_top_pos) to just
-above the arm, then turned handle-down about the horizontal axis across the arm while its hole is servoed onto
-the arm 1.5 cm in from the free end; there it is released and the hand backs away.
+-> frame release -> frame back -> tool clear -> tool reach -> tool descend -> tool grasp -> tool lift -> tool over
+-> tool lower -> tool tilt -> tool release -> done.
+Strategy. Every move of a held object servos the object itself (carry): the eef is turned by the object's orientation
+error and moved by the error of one of its points, so grasp slip does not matter.
+Frame: it lies flat; its grip (a 2.54 cm box on the rod, 3.37 cm below the corner) is grasped from above, fingers
+across the rod, then the frame is turned tip-down with its hook arm pointing away from the robot (frame axes: x,
+from the arm's free end to the corner, along world -x; y along -y; z up), and its tip (frame_tip_pos) goes into
+the cavity (stand_cavity_pos: 4.5 cm to +y of stand_mount_pos, the stand's centre top; 1.0 cm inside its walls,
+for a 0.75 cm rod) until it is 13 cm below the opening. The hand then points along -y, from the stand's +y side.
+The arm's free end is then at x ~ +0.01. With the arm pointing at the robot instead (free end at x ~ -0.17), the
+tool's grasp is so close to the robot's base that the Panda's elbow is folded (joint 4 near -3.0) and joint 6,
+already at ~2.7 with the hand down, reaches its upper limit (3.75 rad) before the ring has turned far enough.
+Tool: grasped from above at its grip (the tool's centre, 9.35 cm from the hole's centre), hand x from the grip
+toward the hole, and carried flat with its handle across the hook arm (tool x, hole -> grip, along -(u x z) for
+u = frame_hook_axis, here world -y), so the hand stays 9.35 cm beside the arm's end, not beyond it, where the arm is
+near full stretch. The hole is centred over the nub's top (frame_hook_nub_top_pos: a 0.75 cm square nub 1.2 cm
+tall on the arm's top at the free end, so the ring cannot be threaded along the arm) and lowered until the
+ring (1.94 cm across its flats, 0.7 cm thick) is 2 mm over the arm. Then the ring is tilted 60 degrees about the
+line across the arm (u x z) through a pivot on the arm's top 1 cm in from the hole's centre, where the ring's
+inner edge lies over the arm: the side over the arm rises, the outer side drops past the free end and under the
+arm, so the arm passes through the hole. That tilt is a pitch of the hand back toward the robot, which joint 6
+makes going down (from ~2.5 to ~0.8 rad, far from both its limits). Released there, the wrench swings down and
+hangs on the arm against the nub, its hole's centre ~0.7 cm in from the free end (the check wants more than 5% of
+the arm's 9.1 cm, 0.46 cm, and the centre within 0.675 cm of the arm's line).
 """
 
 import numpy as np
@@ -54,22 +67,20 @@ TIP_DEPTH = 0.13            # go in until the tip is this far below the opening 
 HOLE_ABOVE_NUB = 0.012      # hole centre over the nub's top before lowering the ring (m)
 RING_HALF = 0.0035          # half thickness of the tool's ring (m)
 ARM_HALF = 0.00375          # half thickness of the hook arm (m)
-HANG_IN = 0.015             # final hole centre: this far along the arm from its free end (m)
-import os
-TILT = float(os.environ.get("TILT", "1.05"))    # tilt of the ring about the line across the arm before release (rad)
-TILT_RATE = float(os.environ.get("TILT_RATE", "0.02"))   # rad per step
-TILT_HOLD = 10
-PIVOT_IN = float(os.environ.get("PIVOT_IN", "0.010"))
-RING_CLEAR = 0.002
-CLEAR_Z = 1.25
-GRASP_SIGN = float(os.environ.get("GRASP_SIGN", "-1"))
+TOOL_GRASP_DZ = 0.004       # grip site above the tool's centre (its grip box's) when closing (m)
+RING_CLEAR = 0.002          # ring underside over the arm's top before tilting (m)
+PIVOT_IN = 0.010            # tilt pivot: this far in along the arm from the hole's centre, on the arm's top (m)
+TILT = 1.05                 # tilt of the ring about the line across the arm before letting go (rad, 60 deg)
+TILT_RATE = 0.02            # tilt goal's rate (rad per step)
+TILT_HOLD = 10              # steps at the full tilt before letting go
+CLEAR_Z = 1.25              # eef height while turning the hand back down after the frame (m, world)
 POS_TOL, ROT_TOL = 0.004, 0.05
 GRASP_STEPS = CLOSE_STEPS + 5
 RELEASE_STEPS = 15 if OPEN_STEPS is None else max(15, min(OPEN_STEPS + 4, 80))
 
-# goal orientations, as rotation matrices whose columns are the object's axes in the world
-FRAME_UP = np.diag([-1.0, -1.0, 1.0]) if os.environ.get("FAR", "1") == "1" else np.eye(3)
-TOOL_FLAT = np.diag([-1.0, -1.0, 1.0])   # tool x (hole -> grip) toward the robot, flat
+# the frame upright, as a rotation matrix whose columns are its axes in the world: rod tip-down (frame z up), the hook
+# arm pointing away from the robot (frame x, from the arm's free end to the corner, along world -x)
+FRAME_UP = np.diag([-1.0, -1.0, 1.0])
 
 PHASE = "frame reach"
 _state = {}
@@ -101,11 +112,6 @@ def axis_angle(R):
         return v[:, np.argmax(w)] * angle
     v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
     return v / (2 * np.sin(angle)) * angle
-
-
-def rot_y(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
 
 
 def rotation(axis, angle):
@@ -160,7 +166,7 @@ def get_action(obs):
     grip_point = obs["frame_pos"] + R_frame @ FRAME_GRIP
 
     # the frame's grasp: from above, fingers across the rod, hand x along the rod from corner to tip
-    if PHASE.startswith("frame") and PHASE in ("frame reach", "frame descend", "frame grasp"):
+    if PHASE in ("frame reach", "frame descend", "frame grasp"):
         R_grasp = down_hand(-R_frame[:, 2])
         target = grip_point + [0, 0, GRIP_HALF * 0.3]
         if PHASE == "frame reach":
@@ -221,17 +227,16 @@ def get_action(obs):
     u = np.asarray(obs["frame_hook_axis"], dtype=float)      # along the arm, free end -> corner
     u = np.array([u[0], u[1], 0.0]) / np.linalg.norm(u[:2])
     w = np.cross(u, [0.0, 0.0, 1.0])                         # tilt axis: turning about it lifts the arm's side
-    hx = {"side": w, "side-": -w, "out": -u}[os.environ.get("HANDLE", "side-")]
-    R_flat = np.column_stack([hx, np.cross([0.0, 0.0, 1.0], hx), [0.0, 0.0, 1.0]])   # tool x (hole -> grip)
-    R_grasp = down_hand(GRASP_SIGN * R_tool[:, 0])
-    grasp = tool + [0, 0, 0.004]
+    # flat, tool x (hole -> grip) across the arm, to -w: the hand stays beside the arm's free end
+    R_flat = np.column_stack([-w, np.cross([0.0, 0.0, 1.0], -w), [0.0, 0.0, 1.0]])
+    R_grasp = down_hand(-R_tool[:, 0])   # hand x from the grip toward the hole
+    grasp = tool + [0, 0, TOOL_GRASP_DZ]
     if PHASE == "tool clear":
-        # turn the hand back to pointing down high above the tool before going near it
-        above = np.array([grasp[0], grasp[1], CLEAR_Z])
+        # rise clear of the frame and turn the hand back to pointing down before going to the tool: turning it on
+        # the way, from pointing sideways, stretches the arm out to its elbow's limit short of the tool
         if rot_err(R_grasp, R_eef) < 0.3:
             goto("tool reach")
-        here = np.array([eef[0], eef[1], above[2]])
-        return action(obs, here, R_grasp, GRIPPER_OPEN, limit=0.5, rot_limit=0.5)
+        return action(obs, [eef[0], eef[1], CLEAR_Z], R_grasp, GRIPPER_OPEN, limit=0.5, rot_limit=0.5)
 
     if PHASE in ("tool reach", "tool descend", "tool grasp"):
         if PHASE == "tool reach":
@@ -268,8 +273,8 @@ def get_action(obs):
         return carry(obs, hole, goal, R_tool, R_flat, GRIPPER_CLOSE, limit=SLOW)
 
     if PHASE == "tool tilt":
-        # turn the ring about the line across the arm through its inner edge on the arm: the far side rises,
-        # the near side drops past the free end and under the arm
+        # turn the ring about the line across the arm through the pivot under its inner edge on the arm: the side
+        # over the arm rises, the outer side drops past the free end and under the arm
         a = min(TILT, TILT_RATE * timer())
         Rw = rotation(w, a)
         pivot = _state["pivot"]
