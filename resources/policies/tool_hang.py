@@ -75,6 +75,7 @@ TILT_RATE = 0.02            # tilt goal's rate (rad per step)
 TILT_HOLD = 10              # steps at the full tilt before letting go
 CLEAR_Z = 1.25              # eef height while turning the hand back down after the frame (m, world)
 POS_TOL, ROT_TOL = 0.004, 0.05
+LOOSEN_STEPS = 60           # steps in a phase after which its tolerances (those through loosen()) have doubled
 GRASP_STEPS = CLOSE_STEPS + 5
 RELEASE_STEPS = 15 if OPEN_STEPS is None else max(15, min(OPEN_STEPS + 4, 80))
 
@@ -150,6 +151,11 @@ def rot_err(Ra, Rb):
 
 def timer():
     return _state["t"] - _state["t0"]
+
+
+def loosen(tol):
+    """A tolerance that doubles every LOOSEN_STEPS steps spent in the phase."""
+    return tol * 2 ** (timer() / LOOSEN_STEPS)
 
 
 def goto(phase):
@@ -260,13 +266,16 @@ def get_action(obs):
 
     if PHASE == "tool over":
         goal = nub + [0, 0, HOLE_ABOVE_NUB + RING_HALF]
-        if np.linalg.norm(goal - hole) < 0.003 and rot_err(R_flat, R_tool) < 0.03:
+        # the servo (proportional only) can settle a few mm off under the wrench's weight: the tolerances grow with
+        # the time spent here; "tool lower" centres the hole over the nub again on the way down
+        if (np.linalg.norm((goal - hole)[:2]) < loosen(0.003) and abs(goal[2] - hole[2]) < loosen(0.006)
+                and rot_err(R_flat, R_tool) < loosen(0.03)):
             goto("tool lower")
         return carry(obs, hole, goal, R_tool, R_flat, GRIPPER_CLOSE)
 
     if PHASE == "tool lower":
         goal = np.array([nub[0], nub[1], hang[2] + ARM_HALF + RING_HALF + RING_CLEAR])
-        if np.linalg.norm(goal - hole) < 0.002:
+        if np.linalg.norm(goal - hole) < loosen(0.002):
             goto("tool tilt")
             _state["hole0"] = hole.copy()
             _state["pivot"] = hole + PIVOT_IN * u - (RING_HALF + RING_CLEAR) * np.array([0, 0, 1.0])
