@@ -1,6 +1,8 @@
 """Reference policy: ToolHang (OSC_POSE, control_freq 20, horizon 1000).
 
-Measured: MEASURED_LINE
+Measured: 50/50 on seeds 0-49 succeeded (100%, Wilson 95% CI 93-100%), mean 466 steps to success (458-478),
+8.3 s of wall time per episode with 1 worker on this 2-core machine shared with other jobs, 2026-12-19,
+robosuite 1.5.2, mujoco 3.9.0, through `roboscribe-mcp test -n 50 --workers 1`.
 
 Phases: frame reach -> frame descend -> frame grasp -> frame lift -> frame turn -> frame over -> frame insert
 -> frame release -> frame back -> tool clear -> tool reach -> tool descend -> tool grasp -> tool lift -> tool over
@@ -63,7 +65,7 @@ GRIP_HALF = 0.0127          # half thickness of the frame's grip box (m)
 HOVER = 0.08                # reach height above a grasp point (m)
 LIFT_Z = 1.25               # frame corner height while turning it upright (m, world)
 TIP_ABOVE = 0.015           # tip height above the cavity's opening before going in (m)
-TIP_DEPTH = 0.13            # go in until the tip is this far below the opening (m); assembled needs < ~0.134
+TIP_DEPTH = 0.13            # go in until the tip is this far below the opening (m); assembled needs ~0.105 (tip within 5 cm of z 0.806)
 HOLE_ABOVE_NUB = 0.012      # hole centre over the nub's top before lowering the ring (m)
 RING_HALF = 0.0035          # half thickness of the tool's ring (m)
 ARM_HALF = 0.00375          # half thickness of the hook arm (m)
