@@ -29,7 +29,7 @@ def test_every_env_with_a_card_and_a_reference_policy_is_covered():
     stems = {p.stem for p in FILES}
     for required in ("lift", "stack", "pick_place_can", "pick_place_milk", "pick_place_bread", "pick_place_cereal",
                      "nut_assembly_square", "nut_assembly_round", "nut_assembly", "door", "wipe", "pick_place",
-                     "two_arm_lift", "two_arm_handover"):
+                     "two_arm_lift", "two_arm_handover", "tool_hang"):
         assert required in stems
 
 

@@ -1,8 +1,9 @@
-"""Reference policy: ToolHang (OSC_POSE, control_freq 20, horizon 1000).
+"""Reference policy: ToolHang (OSC_POSE, control_freq 20, horizon 1000), measured on the Panda only.
 
 Measured: 50/50 on seeds 0-49 succeeded (100%, Wilson 95% CI 93-100%), mean 466 steps to success (458-478),
 8.3 s of wall time per episode with 1 worker on this 2-core machine shared with other jobs, 2026-12-19,
-robosuite 1.5.2, mujoco 3.9.0, through `roboscribe-mcp test -n 50 --workers 1`.
+robosuite 1.5.2, mujoco 3.9.0, through `roboscribe-mcp test -n 50 --workers 1` (bench/reference_policies.py: the
+same 50/50, 7.6 s per episode); seeds 50-99 also 50/50.
 
 Phases: frame reach -> frame descend -> frame grasp -> frame lift -> frame turn -> frame over -> frame insert
 -> frame release -> frame back -> tool clear -> tool reach -> tool descend -> tool grasp -> tool lift -> tool over
