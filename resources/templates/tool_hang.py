@@ -36,9 +36,9 @@ The geometry (scene facts through EXTRA_OBS; all recomputed every step, closed l
   reachable. With the arm pointing at the robot (free end at x ~ -0.17) the wrench is grasped so near the
   robot's base that the elbow is folded (joint 4 near -3.0), joint 6 is ~2.7 with the hand straight down and
   reaches 3.75 before the ring is tilted far enough; with the handle along the arm, beyond a free end away from
-  the robot, the arm is at full stretch (joint 4 at its -0.07 limit). Arm away from the robot, handle across it:
-  the tilt is a pitch of the hand back toward the robot that joint 6 makes going down (~2.5 -> ~0.8 rad).
-  Check robot0_joint_pos against the limits when a tilted pose stalls.
+  the robot, the arm is near full stretch (joint 4 at -0.18, its limit -0.07) and the tilt stalls at ~40 deg.
+  Arm away from the robot, handle across it: the tilt is a pitch of the hand back toward the robot that joint 6
+  makes going down (~2.5 -> ~0.8 rad). Check robot0_joint_pos against the limits when a tilted pose stalls.
 """
 
 import numpy as np
@@ -76,7 +76,7 @@ GRIP_HALF = 0.0127          # half thickness of the frame's grip box (m)
 HOVER = 0.08                # TUNE: reach height above a grasp point (m)
 LIFT_Z = 1.25               # TUNE: frame corner height while turning it upright (m, world)
 TIP_ABOVE = 0.015           # TUNE: tip height above the cavity's opening before going in (m)
-TIP_DEPTH = 0.13            # TUNE: go in until the tip is this far below the opening (m); assembled needs ~0.105 (tip within 5 cm of z 0.806)
+TIP_DEPTH = 0.13            # TUNE: tip depth below the opening to go in to (m); assembled: > ~0.105
 HOLE_ABOVE_NUB = 0.012      # TUNE: hole centre over the nub's top before lowering the ring (m)
 RING_HALF = 0.0035          # half thickness of the tool's ring (m)
 ARM_HALF = 0.00375          # half thickness of the hook arm (m)
@@ -94,7 +94,7 @@ RELEASE_STEPS = 15 if OPEN_STEPS is None else max(15, min(OPEN_STEPS + 4, 80))
 
 # the frame upright, as a rotation matrix whose columns are its axes in the world: rod tip-down (frame z up), the hook
 # arm pointing away from the robot (frame x, from the arm's free end to the corner, along world -x)
-FRAME_UP = np.diag([-1.0, -1.0, 1.0])   # TUNE: the frame upright (np.eye(3) points the arm at the robot: see the docstring)
+FRAME_UP = np.diag([-1.0, -1.0, 1.0])   # TUNE: the frame upright (np.eye(3): arm toward the robot, see above)
 
 PHASE = "frame reach"
 _state = {}
