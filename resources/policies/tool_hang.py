@@ -14,7 +14,8 @@ Frame: it lies flat; its grip (a 2.54 cm box on the rod, 3.37 cm below the corne
 across the rod, then the frame is turned tip-down with its hook arm pointing away from the robot (frame axes: x,
 from the arm's free end to the corner, along world -x; y along -y; z up), and its tip (frame_tip_pos) goes into
 the cavity (stand_cavity_pos: 4.5 cm to +y of stand_mount_pos, the stand's centre top; 1.0 cm inside its walls,
-for a 0.75 cm rod) until it is 13 cm below the opening. The hand then points along -y, from the stand's +y side.
+for a 0.75 cm rod), slowly, until it is 13 cm below the opening or the frame has counted as assembled for 60
+steps. The hand then points along -y, from the stand's +y side.
 The arm's free end is then at x ~ +0.01. With the arm pointing at the robot instead (free end at x ~ -0.17), the
 tool's grasp is so close to the robot's base that the Panda's elbow is folded (joint 4 near -3.0) and joint 6,
 already at ~2.7 with the hand down, reaches its upper limit (3.75 rad) before the ring has turned far enough.
