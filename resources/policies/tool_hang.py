@@ -1,4 +1,4 @@
-"""Reference policy: ToolHang (OSC_POSE, control_freq 20, horizon 1000), measured on the Panda only.
+"""Reference policy: ToolHang (OSC_POSE, control_freq 20, horizon 1000), measured on its shipped robot only.
 
 Measured: 50/50 on seeds 0-49 succeeded (100%, Wilson 95% CI 93-100%), mean 466 steps to success (458-478),
 8.3 s of wall time per episode with 1 worker on this 2-core machine shared with other jobs, 2026-12-19,
@@ -17,7 +17,7 @@ the cavity (stand_cavity_pos: 4.5 cm to +y of stand_mount_pos, the stand's centr
 for a 0.75 cm rod), slowly, until it is 13 cm below the opening or the frame has counted as assembled for 60
 steps. The hand then points along -y, from the stand's +y side.
 The arm's free end is then at x ~ +0.01. With the arm pointing at the robot instead (free end at x ~ -0.17), the
-tool's grasp is so close to the robot's base that the Panda's elbow is folded (joint 4 near -3.0) and joint 6,
+tool's grasp is so close to the robot's base that the elbow is folded (joint 4 near -3.0) and joint 6,
 already at ~2.7 with the hand down, reaches its upper limit (3.75 rad) before the ring has turned far enough.
 Tool: grasped from above at its grip (the tool's centre, 9.35 cm from the hole's centre), hand x from the grip
 toward the hole, and carried flat with its handle across the hook arm (tool x, hole -> grip, along -(u x z) for

@@ -32,8 +32,8 @@ The geometry (scene facts through EXTRA_OBS; all recomputed every step, closed l
   over the arm rises, the outer side drops past the free end and under the arm; let go, the wrench swings down
   and hangs on the arm (the check: fingers off the tool, the hole's centre within 0.675 cm of the arm's line and
   5-100% of the way along it from the free end);
-- the Panda's joint 6 upper limit (3.75 rad; range [-0.0175, 3.7525]) decides which of these poses are
-  reachable. With the arm pointing at the robot (free end at x ~ -0.17) the wrench is grasped so near the
+- joint limits decide which of these poses are reachable; on the robot this file was tuned on (the one its
+  shipped robot-constants block names) it is joint 6's upper limit (3.75 rad; range [-0.0175, 3.7525]). With the arm pointing at the robot (free end at x ~ -0.17) the wrench is grasped so near the
   robot's base that the elbow is folded (joint 4 near -3.0), joint 6 is ~2.7 with the hand straight down and
   reaches 3.75 before the ring is tilted far enough; with the handle along the arm, beyond a free end away from
   the robot, the arm is near full stretch (joint 4 at -0.18, its limit -0.07) and the tilt stalls at ~40 deg.
