@@ -57,7 +57,7 @@ STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this s
 GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - 5)
 # such fingers creep as they tighten: they have stopped on the object once still this many steps (closing on
 # to near their limit, a linkage let the cube go as soon as it was eased)
-SQUEEZE_STEPS = 10
+SQUEEZE_STEPS = 25
 EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
 LATCH_STEP = 0.25    # TUNE: turn the latch target this far ahead of handle_qpos each step (rad)
 LATCH_OPEN = 1.35    # TUNE: |handle_qpos| at which the latch has cleared the frame (it catches below about 1.2)
