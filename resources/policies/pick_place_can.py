@@ -53,7 +53,14 @@ CAN_HALF = 0.04  # the can's half height (m)
 # eef above the can's origin when closing: pads at its centre, but the palm over its top and the fingertips
 # off the floor
 GRASP_DZ = max(PAD_CENTRE_BELOW_SITE_M, CAN_HALF - PALM_ABOVE_SITE_M + 0.005, FINGERTIP_BELOW_SITE_M - CAN_HALF + 0.006)
-XY_TOL = 0.01  # xy error to leave reach (m)
+XY_TOL = 0.01  # xy error to leave reach, and to close the gripper (m)
+# an arm whose OSC stalls short of a small xy error (the fast descent pushes the eef 2-3 cm off the can, and a
+# 1 cm step command no longer moves it) gets this share of its summed xy error added, per step, while
+# descending; at most I_MAX of it (m)
+KI_XY, I_MAX = 0.1, 0.05
+# fingers that open much wider than the can are closed to this gap before descending, so they clear the bin walls
+PRESHAPE_GAP = 0.08
+PRESHAPE_STEPS = 0 if OPEN_STEPS is None else max(0, int((GAP_OPEN_M - PRESHAPE_GAP) / ((GAP_OPEN_M - GAP_CLOSED_M) / CLOSE_STEPS)))
 Z_TOL = 0.01  # z error to close the gripper (m)
 GRASP_MIN = 4  # close at least this many steps
 STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
@@ -78,7 +85,26 @@ def reset():
     global PHASE
     PHASE = "reach"
     _s.clear()
-    _s.update(count=0, grasp_pos=None, rel=np.zeros(3), still=0, q=None, peak=0.0, held=0)
+    _s.update(count=0, grasp_pos=None, rel=np.zeros(3), still=0, q=None, peak=0.0, held=0, i_xy=np.zeros(2), opening=0)
+
+
+def _approach_grip():
+    """The gripper command while reaching and descending: open, then (fingers much wider than the can) narrowed."""
+    if not PRESHAPE_STEPS:
+        return GRIPPER_OPEN
+    _s["opening"] += 1
+    if _s["opening"] <= OPEN_STEPS:
+        return GRIPPER_OPEN
+    return GRIPPER_CLOSE if _s["opening"] <= OPEN_STEPS + PRESHAPE_STEPS else 0.0
+
+
+def _integrated(err):
+    """err with the summed xy error (KI_XY of it per step, at most I_MAX) added, against a stalled OSC."""
+    _s["i_xy"] = _s["i_xy"] + KI_XY * np.asarray(err[:2])
+    n = np.linalg.norm(_s["i_xy"])
+    if n > I_MAX:
+        _s["i_xy"] *= I_MAX / n
+    return np.array([err[0] + _s["i_xy"][0], err[1] + _s["i_xy"][1], err[2]])
 
 
 def _closing(obs):
@@ -132,6 +158,7 @@ def get_action(obs):
 
     if PHASE in ("lift", "carry", "lower") and np.linalg.norm(obj - eef - _s["rel"]) > SLIP_DIST:
         PHASE = "reach"
+        _s.update(i_xy=np.zeros(2), opening=0)
 
     # reach: above the can (rise first if below the hover height, so we never sweep through a wall)
     if PHASE == "reach":
@@ -139,17 +166,17 @@ def get_action(obs):
         if err[2] > 0.03:
             err[:2] *= 0.2
         if np.linalg.norm(err[:2]) < XY_TOL and abs(err[2]) < 0.02:
-            PHASE = "descend"
-        return _action(obs, err, GRIPPER_OPEN)
+            PHASE, _s["i_xy"] = "descend", np.zeros(2)
+        return _action(obs, err, _approach_grip())
 
     # descend
     if PHASE == "descend":
         err = obj + [0, 0, GRASP_DZ] - eef
-        if abs(err[2]) < Z_TOL:
+        if abs(err[2]) < Z_TOL and np.linalg.norm(err[:2]) < XY_TOL:
             PHASE, _s["count"], _s["grasp_pos"] = "grasp", 0, eef.copy()
             _s["rel"] = obj - eef
             _s.update(still=0, peak=0.0, held=0, q=np.array(obs["robot0_gripper_qpos"]))
-        return _action(obs, err, GRIPPER_OPEN)
+        return _action(obs, _integrated(err), _approach_grip())
 
     # grasp
     if PHASE == "grasp":
