@@ -58,6 +58,9 @@ XY_TOL = 0.01  # xy error to leave reach, and to close the gripper (m)
 # 1 cm step command no longer moves it) gets this share of its summed xy error added, per step, while
 # descending; at most I_MAX of it (m)
 KI_XY, I_MAX = 0.1, 0.05
+# the reach aims short of the can by the eef's xy motion over this many steps, so it does not coast past it (an arm
+# that overshoots to a straight elbow can no longer be pulled back by OSC)
+LEAD_STEPS = 3
 # fingers that open much wider than the can are closed to this gap before descending, so they clear the bin walls
 PRESHAPE_GAP = 0.08
 PRESHAPE_STEPS = 0 if OPEN_STEPS is None else max(0, int((GAP_OPEN_M - PRESHAPE_GAP) / ((GAP_OPEN_M - GAP_CLOSED_M) / CLOSE_STEPS)))
@@ -85,7 +88,8 @@ def reset():
     global PHASE
     PHASE = "reach"
     _s.clear()
-    _s.update(count=0, grasp_pos=None, rel=np.zeros(3), still=0, q=None, peak=0.0, held=0, i_xy=np.zeros(2), opening=0)
+    _s.update(count=0, grasp_pos=None, rel=np.zeros(3), still=0, q=None, peak=0.0, held=0, i_xy=np.zeros(2), opening=0,
+              prev=None)
 
 
 def _approach_grip():
@@ -152,6 +156,8 @@ def _action(obs, pos_err, grip, psi=0.0):
 def get_action(obs):
     global PHASE
     eef, obj = obs["robot0_eef_pos"], obs[OBJ + "_pos"]
+    vel = np.zeros(3) if _s["prev"] is None else eef - _s["prev"]
+    _s["prev"] = eef.copy()
     goal = obs["target_bin_pos"] + np.append(PLACE_SHIFT, 0.0)
     carry_z = goal[2] + CARRY_DZ
     release_z = goal[2] + FLOOR_DZ + OBJ_REST_DZ + RELEASE_GAP
@@ -167,6 +173,7 @@ def get_action(obs):
             err[:2] *= 0.2
         if np.linalg.norm(err[:2]) < XY_TOL and abs(err[2]) < 0.02:
             PHASE, _s["i_xy"] = "descend", np.zeros(2)
+        err[:2] -= LEAD_STEPS * vel[:2]
         return _action(obs, err, _approach_grip())
 
     # descend
