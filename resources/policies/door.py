@@ -54,9 +54,6 @@ GRASP_MIN = 4  # close at least this many steps
 STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
 # close at most this many steps, and before fingers that leave their range under a held close do so
 GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - 5)
-# such fingers creep as they tighten: they have stopped on the object once still this many steps (closing on
-# to near their limit, a linkage let the cube go as soon as it was eased)
-SQUEEZE_STEPS = 25
 EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
 LATCH_STEP = 0.25    # turn the latch target this far ahead of handle_qpos each step (rad)
 LATCH_OPEN = 1.35    # |handle_qpos| at which the latch has cleared the frame (it catches below ~1.25)
@@ -80,8 +77,8 @@ def _closing(obs):
     dq = np.abs(q - _state["q"]).max()
     _state["q"], _state["count"], _state["peak"] = q, _state["count"] + 1, max(_state["peak"], dq)
     _state["still"] = _state["still"] + 1 if dq < STOP_FRACTION * _state["peak"] else 0
-    # fingers that leave their range under a held close (linkages) creep as they tighten: count them stopped after SQUEEZE_STEPS still steps
-    stopped = _state["count"] >= GRASP_MIN and _state["still"] >= (2 if CLOSE_LIMIT_STEPS is None else SQUEEZE_STEPS)
+    # fingers that leave their range under a held close (linkages) creep as they tighten: give them their time
+    stopped = CLOSE_LIMIT_STEPS is None and _state["count"] >= GRASP_MIN and _state["still"] >= 2
     return _state["count"] >= GRASP_MAX or stopped
 
 

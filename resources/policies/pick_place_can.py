@@ -69,9 +69,6 @@ GRASP_MIN = 4  # close at least this many steps
 STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
 # close at most this many steps, and before fingers that leave their range under a held close do so
 GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - 5)
-# such fingers creep as they tighten: they have stopped on the object once still this many steps (closing on
-# to near their limit, a linkage let the cube go as soon as it was eased)
-SQUEEZE_STEPS = 25
 EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
 CARRY_DZ = 0.20  # carry the can's centre this far above target_bin_pos z (m)
 PLACE_SHIFT = np.array([-0.045, -0.06])  # aim this far from the quadrant centre, toward the robot: the centre
@@ -118,8 +115,8 @@ def _closing(obs):
     dq = np.abs(q - _s["q"]).max()
     _s["q"], _s["count"], _s["peak"] = q, _s["count"] + 1, max(_s["peak"], dq)
     _s["still"] = _s["still"] + 1 if dq < STOP_FRACTION * _s["peak"] else 0
-    # fingers that leave their range under a held close (linkages) creep as they tighten: count them stopped after SQUEEZE_STEPS still steps
-    stopped = _s["count"] >= GRASP_MIN and _s["still"] >= (2 if CLOSE_LIMIT_STEPS is None else SQUEEZE_STEPS)
+    # fingers that leave their range under a held close (linkages) creep as they tighten: give them their time
+    stopped = CLOSE_LIMIT_STEPS is None and _s["count"] >= GRASP_MIN and _s["still"] >= 2
     return _s["count"] >= GRASP_MAX or stopped
 
 
