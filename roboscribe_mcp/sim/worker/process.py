@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import select
+import threading
 import time
 import traceback
 from collections import OrderedDict
@@ -21,7 +22,7 @@ from roboscribe_mcp.models.common import EnvConfig
 from roboscribe_mcp.models.eval import EpisodeResult
 from roboscribe_mcp.models.trace import ProbeStep
 from roboscribe_mcp.sim import scene
-from roboscribe_mcp.sim.worker import recording, robot_signals
+from roboscribe_mcp.sim.worker import recording, robot_signals, warmup
 from roboscribe_mcp.sim.sandbox.handle import PolicyFailed, Sandbox, SandboxDied, SandboxLimits, SandboxTimeout, level_from_report
 from roboscribe_mcp.sim.worker.episode import (Ending, Episode, EpisodeOver, EpisodeRun, EpisodeTask, ProgressFn,
                                                ending_fields, policy_ending, trace_object_keys)
@@ -48,11 +49,13 @@ class Worker:
     def env_for(self, cfg: EnvConfig, offscreen: bool = False):
         """The warm env for `cfg` (with an offscreen renderer when asked), made on first use; LRU beyond MAX_WARM_ENVS."""
         from roboscribe_mcp.sim.worker.envs import make_env
+        from roboscribe_mcp.sim.worker.fast_step import accelerate
 
         key = (cfg, offscreen)
         env = self.envs.get(key)
         if env is None:
             env = make_env(cfg, offscreen=offscreen)
+            accelerate(env)
             self.envs[key] = env
             while len(self.envs) > MAX_WARM_ENVS:
                 _, old = self.envs.popitem(last=False)
@@ -320,8 +323,8 @@ class PipeFlag:
             self._cancelled.discard(job_id)
 
 
-def serve(conn_in: Connection, conn_out: Connection, cancel: PipeFlag) -> None:
-    """Serve the pool's requests until told to stop or the pool goes away."""
+def serve(conn_in: Connection, conn_out: Connection, cancel: PipeFlag, meshes: threading.Thread | None = None) -> None:
+    """Serve the pool's requests until told to stop or the pool goes away (`meshes`: warmup.begin's thread)."""
     from roboscribe_mcp.sim.worker.envs import quiet_robosuite
     from roboscribe_mcp.sim.introspect import collect_reply
 
@@ -330,6 +333,8 @@ def serve(conn_in: Connection, conn_out: Connection, cancel: PipeFlag) -> None:
     worker.prepare_spare(SandboxLimits())
     quiet_robosuite()
     import robosuite  # noqa: F401 - pay the import once, at start
+
+    warmup.finish(meshes)
 
     conn_out.send({"op": "ready", "pid": os.getpid()})
 
@@ -369,7 +374,7 @@ def serve(conn_in: Connection, conn_out: Connection, cancel: PipeFlag) -> None:
     worker.close_spare()
 
 
-def main(argv: list[str]) -> None:
+def main(argv: list[str], meshes: threading.Thread | None = None) -> None:
     """`python -m roboscribe_mcp.sim.worker IN_FD OUT_FD CANCEL_FD`, started by the pool."""
     import signal
 
@@ -377,5 +382,5 @@ def main(argv: list[str]) -> None:
     # the pipes (which also end a worker whose caller died), so a worker need not print a traceback of its own.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     in_fd, out_fd, cancel_fd = (int(x) for x in argv[:3])
-    serve(Connection(in_fd, writable=False), Connection(out_fd, readable=False), PipeFlag(cancel_fd))
+    serve(Connection(in_fd, writable=False), Connection(out_fd, readable=False), PipeFlag(cancel_fd), meshes)
 

@@ -1,0 +1,68 @@
+"""A fresh worker's one-time costs, paid before its first episode and as far as possible on the other core.
+
+A worker's first env pays for its robot's meshes (MuJoCo processes every mesh on its first compile in a process,
+about 1 s for the Panda and its hand; later compiles reuse them), numba's first call (loading its compiled
+functions, about 0.3 s) and an import of mujoco.viewer and glfw that a worker without a window never uses.
+`begin()` compiles the default robot's model in a thread while the worker imports robosuite (MuJoCo's compiler
+releases the GIL) and defers the viewer's import to its first use; `finish()` makes numba's first call and waits
+for the meshes.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+import threading
+from pathlib import Path
+
+# The default robot (EnvConfig.robot) and its default gripper, by their robosuite asset paths.
+DEFAULT_ROBOT_ASSETS = ("robots/panda/robot.xml", "grippers/panda_gripper.xml")
+
+
+def begin() -> threading.Thread:
+    """Defer mujoco.viewer, and start compiling the default robot's meshes in a thread; returns the thread."""
+    defer_viewer()
+    thread = threading.Thread(target=_compile_assets, args=(DEFAULT_ROBOT_ASSETS,), daemon=True,
+                              name="roboscribe-warm-meshes")
+    thread.start()
+    return thread
+
+
+def finish(meshes: threading.Thread | None) -> None:
+    """After robosuite is imported: numba's first call, then wait for the meshes."""
+    import numpy as np
+    from robosuite.utils import transform_utils
+
+    transform_utils.mat2quat(np.eye(3))
+    if meshes is not None:
+        meshes.join()
+
+
+def defer_viewer() -> None:
+    """Import mujoco.viewer (and glfw with it) on its first use instead of with robosuite."""
+    if "mujoco.viewer" in sys.modules:
+        return
+    import mujoco
+
+    spec = importlib.util.find_spec("mujoco.viewer")
+    if spec is None or spec.loader is None:
+        return
+    spec.loader = importlib.util.LazyLoader(spec.loader)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["mujoco.viewer"] = module
+    spec.loader.exec_module(module)
+    mujoco.viewer = module
+
+
+def _compile_assets(relative_paths: tuple[str, ...]) -> None:
+    import mujoco
+
+    spec = importlib.util.find_spec("robosuite")
+    if spec is None or spec.origin is None:
+        return
+    assets = Path(spec.origin).parent / "models" / "assets"
+    for relative in relative_paths:
+        try:
+            mujoco.MjModel.from_xml_path(str(assets / relative))
+        except Exception:  # noqa: BLE001 - only a warm-up: the env's own compile reports any real problem
+            pass
