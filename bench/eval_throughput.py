@@ -7,7 +7,8 @@ The four run interleaved, --rounds times (default 5), and the ratios are the med
 b/a (goal >= 1.0: per worker at least parity with the bare loop), c/a (goal >= 1.9 on 2 cores), and a2/a, the
 ceiling that c/a is held to on this machine (two vCPUs that share a physical core give much less than 2).
 Then the overhead of an evaluation beyond its episodes: warm (one episode on a warm engine, goal <= 0.2 s)
-and cold (the first evaluation of a fresh engine in a fresh process, goal <= 2 s).
+and cold (the first evaluation of a fresh engine in a fresh process, goal <= 2 s), and the first evaluation on an
+engine whose workers are up (the MCP server starts them at launch, so this is what its first call pays).
 Timings are wall clock: on a machine that others load, run it several times and read the spread.
 
     python bench/eval_throughput.py [--episodes 24] [--horizon 300] [--rounds 5] [--policy PATH] [--env Lift]
@@ -143,6 +144,16 @@ def main() -> None:
     cold_steps, cold_time, _ = engine_run(engine_1, source, one)
     cold_wall = time.perf_counter() - started
 
+    # The MCP server starts its workers at launch, so its first call finds them up: a fresh engine, started, its
+    # worker's first answer awaited (a request that makes no env), then the first evaluation.
+    engine_s = Engine(workers=1, runs_dir=runs / "s")
+    engine_s.start()
+    engine_s.pool.call({"op": "env_kwargs", "args": {"cfg": cfg}})
+    started = time.perf_counter()
+    started_steps, _, _ = engine_run(engine_s, source, one)
+    started_wall = time.perf_counter() - started
+    engine_s.close()
+
     bare = BareLoop(policy_path, cfg)
     bare.run(seeds[:1])
     twin = BareTwin(policy_path, cfg)
@@ -179,7 +190,8 @@ def main() -> None:
     print(f"c/a = {c_over_a:.3f}   (median of {args.rounds}; goal >= 1.9 on 2 cores)")
     print(f"a2/a = {a2_over_a:.3f}  (two bare loops at once: the most 2 workers can reach here; c/a2 = {c_over_a / a2_over_a:.3f})")
     print(f"overhead beyond the episodes, 1 worker: warm {statistics.median(warm):.3f} s (goal <= 0.2 s), "
-          f"cold {cold_wall - cold_steps / a_rate:.2f} s (first evaluation of this process; goal <= 2 s)")
+          f"cold {cold_wall - cold_steps / a_rate:.2f} s (first evaluation of this process, its worker started by it; goal <= 2 s), "
+          f"first evaluation on a started engine (the server's first call) {started_wall - started_steps / a_rate:.2f} s")
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ cameras (a2) also runs two bare loops at once in two processes, half the demos e
 gain on this machine at the time, the ceiling of c/a. Each recording also prints when its first demo arrived, its
 rate after that one (the rate that a long recording, -n 100, approaches) and its worker time per kept step.
 
-    python bench/record_throughput.py [--demos 40] [--horizon 150] [--rounds 1] [--cameras agentview] [--size 84]
+    python bench/record_throughput.py [--demos 100] [--horizon 150] [--rounds 1] [--cameras agentview] [--size 84]
 """
 
 from __future__ import annotations
@@ -94,7 +94,7 @@ def twin_main(policy, env, horizon: int) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--demos", type=int, default=40)
+    parser.add_argument("--demos", type=int, default=100)
     parser.add_argument("--horizon", type=int, default=150)
     parser.add_argument("--rounds", type=int, default=1)
     parser.add_argument("--cameras", default="", help="cameras to time a recording with too, e.g. agentview")

@@ -103,8 +103,6 @@ class Worker:
             _, old = self.sandboxes.popitem(last=False)
             old.close()
         sandbox.load(task.code, task.filename, task.import_timeout_s, task.output_limit)
-        # Start the next spare now: with evaluations interleaved, the next switch should not wait for an interpreter.
-        self.prepare_spare(task.limits)
         return sandbox
 
     def _load(self, task: EpisodeTask) -> tuple[Sandbox, list]:
@@ -138,6 +136,9 @@ class Worker:
         ending, sandbox_usable = episode.play()
         if not sandbox_usable:
             self.sandboxes.pop(task.eval_id, None)  # dead or killed: the next episode loads a fresh one
+        # The next spare, once this evaluation's first episode is over (a fresh worker's start-up is not slowed by
+        # it): with evaluations interleaved, the next switch should not wait for an interpreter.
+        self.prepare_spare(task.limits)
         if self.sandboxes.get(task.eval_id) is sandbox:
             sandbox.collect_output()
         output = sandbox.take_output()

@@ -29,11 +29,22 @@ def begin() -> threading.Thread:
 
 
 def finish(meshes: threading.Thread | None) -> None:
-    """After robosuite is imported: numba's first call, then wait for the meshes."""
+    """After robosuite is imported: numba's first calls (the OSC controller's functions with the array layouts it
+    passes them), then wait for the meshes."""
     import numpy as np
-    from robosuite.utils import transform_utils
+    from robosuite.utils import control_utils, transform_utils
 
     transform_utils.mat2quat(np.eye(3))
+    try:
+        # The controller's mass matrix is Fortran-ordered (robosuite indexes it in two steps), the rest C-ordered.
+        mass = np.asfortranarray(np.eye(7))
+        jacobian = np.ascontiguousarray(np.eye(6, 7))
+        _, _, _, nullspace = control_utils.opspace_matrices(mass, jacobian, np.ascontiguousarray(jacobian[:3]),
+                                                            np.ascontiguousarray(jacobian[3:]))
+        control_utils.nullspace_torques(mass, nullspace, np.zeros(7), np.zeros(7), np.zeros(7))
+        control_utils.orientation_error(np.eye(3), np.eye(3))
+    except Exception:  # noqa: BLE001 - only a warm-up: a robosuite that differs pays these calls in its first step
+        pass
     if meshes is not None:
         meshes.join()
 
