@@ -13,6 +13,7 @@ from __future__ import annotations
 import importlib.util
 import sys
 import threading
+import types
 from pathlib import Path
 
 # The default robot (EnvConfig.robot) and its default gripper, by their robosuite asset paths.
@@ -50,19 +51,36 @@ def finish(meshes: threading.Thread | None) -> None:
 
 
 def defer_viewer() -> None:
-    """Import mujoco.viewer (and glfw with it) on its first use instead of with robosuite."""
+    """Import mujoco.viewer (and glfw with it) on its first use instead of with robosuite, which imports it twice
+    (`from mujoco import viewer`, `import mujoco.viewer`) only to launch a window a worker never opens."""
     if "mujoco.viewer" in sys.modules:
         return
     import mujoco
 
     spec = importlib.util.find_spec("mujoco.viewer")
-    if spec is None or spec.loader is None:
+    if spec is None:
         return
-    spec.loader = importlib.util.LazyLoader(spec.loader)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["mujoco.viewer"] = module
-    spec.loader.exec_module(module)
-    mujoco.viewer = module
+    stub = _Deferred(spec.name)
+    stub.__spec__ = spec
+    sys.modules[spec.name] = stub
+    mujoco.viewer = stub
+
+
+class _Deferred(types.ModuleType):
+    """A stand-in that the import system accepts as the module (it has a spec) and that imports the real module
+    the first time one of its attributes is read, then forwards to it."""
+
+    def __getattr__(self, name: str):
+        real = self.__dict__.get("_real")
+        if real is None:
+            import mujoco
+
+            if sys.modules.get(self.__name__) is self:
+                del sys.modules[self.__name__]
+            real = importlib.import_module(self.__name__)
+            mujoco.viewer = real
+            self.__dict__["_real"] = real
+        return getattr(real, name)
 
 
 def _compile_assets(relative_paths: tuple[str, ...]) -> None:
