@@ -204,6 +204,20 @@ def test_failed_grasps_that_loop_back_to_reach_are_a_cycle_and_say_where_the_obj
     assert "0.80 m below its start: it fell" in evidence
 
 
+def test_a_cycle_counts_the_rounds_the_object_was_held_in_from_one_reach_to_the_next():
+    n = 300
+    cube = np.tile([0.0, 0.0, 0.82], (n, 1))
+    phases = (["reach"] * 40 + ["grasp"] * 20 + ["lift"] * 20) * 3 + ["reach"] * 20 + ["grasp"] * 40
+    grasped = np.zeros(n)
+    grasped[60:75] = 1  # held in the first round's lift, then slipped
+    grasped[270:] = 1  # and in the last round's grasp
+    probes = {"cube_height": cube[:, 2] - 0.8, "cube_grasped": grasped, "gripper_to_cube": np.zeros(n)}
+    trace = _multi_trace(cube.copy(), {"cube": cube}, phases, probes)
+    cls, evidence, _ = diagnostics.classify(_failed(trace), trace, horizon=300, card=get_card("Lift"))
+    assert cls == "cycled"
+    assert "held (cube_grasped=1) during 2 of the 4 rounds" in evidence
+
+
 def test_phase_statistics_give_visits_and_the_length_of_each():
     phases = ["reach"] * 40 + (["grasp"] * 20 + ["lift"] * 10) * 5
     trace = _trace(np.zeros((len(phases), 3)), np.zeros((len(phases), 3)), phases)

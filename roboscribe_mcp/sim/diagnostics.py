@@ -291,7 +291,9 @@ def _cycled_evidence(trace: Trace, spans: list[PhaseSpan], focus: _Focus, cycle:
         if len(visits) > 1 and phase_name != opener[0].name:
             parts.append(f"{phase_name!r} visits lasted {', '.join(str(v.steps) for v in visits[:8])} steps")
     if focus.held is not None:
-        caught = sum(float(focus.held[v.start:v.end].max(initial=0.0)) > 0.5 for v in opener)
+        # A round runs from one entry into the opening phase to the next (the last one to the end of the trace).
+        ends = [v.start for v in opener[1:]] + [len(focus.held)]
+        caught = sum(float(focus.held[v.start:end].max(initial=0.0)) > 0.5 for v, end in zip(opener, ends))
         parts.append(f"{name} was held ({spec.grasped_probe}=1) during {caught} of the {len(opener)} rounds")
     nearest = opener[0].start + int(np.argmin(focus.gaps[opener[0].start:]))
     parts.append(f"the gripper came within {focus.gaps[nearest]:.3f} m of {_where(spec)} (step {nearest})")
