@@ -14,7 +14,11 @@ To place, the grasped offset (eef - nut centre, in the nut's frame) is rotated b
 placing: eef target = peg + Rz(yaw + turn still to go) @ offset puts the nut's centre over the peg.
 Placing yaw is pi (handle toward the robot): any multiple of pi/2 fits the square peg (4-fold symmetry),
 but with the handle at 0 or +-pi/2 the eef sits at or beyond the peg, where the arm is near full
-stretch. Success needs the nut's centre within 3 cm of the peg in x and y, below table + 5 cm, and the
+stretch. An arm with a jammed joint (JAMMED_JOINTS) reaches little sideways and only with the hand tilted: it
+places at whichever of pi and pi -+ pi/2 keeps the eef nearest the vertical plane of its reset pose, steers the
+yaw about world z, levels the hand while carrying beyond a tilt that it relaxes each time the carry stalls (a nut
+held tilted 30 deg wedges on the peg). Any arm closes where its descent stalls (a tilted hand's fingers on the table).
+Success needs the nut's centre within 3 cm of the peg in x and y, below table + 5 cm, and the
 eef more than ~4.2 cm from the nut's centre (holding the handle 6 cm out already is).
 """
 
@@ -54,6 +58,11 @@ LAST_JOINT_LIMIT = (max(abs(v) for v in LAST_JOINT_RANGE_RAD) - 0.1) if LAST_JOI
 MAX_TURN = 1.0             # largest yaw step asked of the wrist at once (rad)
 KP_POS = 10.0              # action per metre of position error (1.0 = 5 cm step)
 KP_ROT = 4.0               # action per radian of orientation error (1.0 = 0.5 rad step)
+# an arm with a jammed joint reaches with the hand tilted; a nut held tilted 30 deg or more wedges on the peg:
+# while carrying, level the hand beyond TILT_MAX, and let it tilt TILT_STEP more each time the carry stalls
+# (the nut's centre no TILT_STALL_GAIN closer to the peg in STALL_STEPS)
+KP_LEVEL = 4.0             # action per radian of tilt beyond the allowed tilt
+TILT_MAX, TILT_STEP, TILT_STALL_GAIN = np.radians(20.0), np.radians(2.0), 0.0005
 HOVER = 0.08               # reach height above the handle (m)
 GRASP_OUT = 0.008          # grasp this far beyond the handle site, away from the nut's ring (m)
 # grip site height above the handle centre when closing: the pads' centre 4 mm above the handle's, the
@@ -63,6 +72,7 @@ CARRY_Z = 0.08             # nut-centre height above the peg top while carrying 
 PEG_TOP = 0.10             # peg body position is its centre; its half height is 0.1 m
 RELEASE_DZ = 0.02          # open when the nut's centre is this far below the peg top (m)
 POS_TOL, YAW_TOL = 0.006, 0.05
+STALL_STEPS, STALL_GAIN = 10, 0.001  # descent stalled: no 1 mm closer to the grasp point in 10 steps
 GRASP_MIN = 4  # close at least this many steps
 STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
 # close at most this many steps, and before fingers that leave their range under a held close do so
@@ -79,7 +89,7 @@ def reset():
     global PHASE
     PHASE = "reach"
     _state.clear()
-    _state.update(t=0, count=0, still=0, q=None, peak=0.0, held=0)
+    _state.update(t=0, count=0, still=0, q=None, peak=0.0, held=0, home=None, place_yaw=None, best=np.inf, since=0)
 
 
 def _closing(obs):
@@ -148,8 +158,9 @@ def wrist_turn(obs, dyaw, period):
     return min(turns, key=lambda a: (max(0.0, abs(q_last - a) - LAST_JOINT_LIMIT), abs(a)))
 
 
-def action(obs, target_pos, target_yaw, grip):
-    """Servo the eef to target_pos, pointing straight down with its x axis at target_yaw."""
+def action(obs, target_pos, target_yaw, grip, tilt_max=None):
+    """Servo the eef to target_pos, pointing straight down with its x axis at target_yaw (an arm with a jammed
+    joint: the yaw only, and the hand levelled down to tilt_max if given)."""
     R = quat_to_mat(obs["robot0_eef_quat"])
     psi = eef_yaw(obs)
     target_yaw = psi + np.clip(target_yaw - psi, -MAX_TURN, MAX_TURN)
@@ -157,14 +168,34 @@ def action(obs, target_pos, target_yaw, grip):
     dpos = KP_POS * (np.asarray(target_pos) - obs["robot0_eef_pos"])
     drot = KP_ROT * axis_angle(R_goal @ R.T)   # world-frame rotation taking current to goal
     if JAMMED_JOINTS:
-        # an arm short of a joint cannot point straight down everywhere: steer only the yaw, let the hand tilt
-        drot = (drot @ R[:, 2]) * R[:, 2]
+        # an arm short of a joint cannot point straight down everywhere: steer only the yaw, about world z,
+        # by the yaw still to go (the tilted hand's own axis, or the straight-down goal's, gives next to none)
+        axis = np.cross(R[:, 2], [0.0, 0.0, -1.0])   # sin(tilt) about the axis that levels the hand
+        tilt = np.arcsin(min(1.0, np.linalg.norm(axis)))
+        excess = 0.0 if tilt_max is None else max(0.0, tilt - tilt_max)
+        drot = KP_LEVEL * excess * axis / max(np.linalg.norm(axis), 1e-9) + np.array([0.0, 0.0, KP_ROT * (target_yaw - psi)])
     return np.concatenate([np.clip(dpos, -1, 1), np.clip(drot, -1, 1), [grip]])
+
+
+def place_yaw(peg, offset):
+    """The nut's yaw over the peg. An arm with a jammed joint reaches little sideways (its base joint held, it
+    swings in the vertical plane through its reset pose, along world x, where robosuite's single-arm bases face):
+    of the yaws that fit the square peg short of beyond it (PLACE_YAW and a quarter turn either way), the one
+    that puts the eef nearest that plane. Chosen once, with the grasp's offset."""
+    if _state["place_yaw"] is None:
+        if not JAMMED_JOINTS:
+            _state["place_yaw"] = PLACE_YAW
+        else:
+            yaws = [PLACE_YAW + k * np.pi / 2 for k in (0, -1, 1)]
+            _state["place_yaw"] = min(yaws, key=lambda a: abs((peg + rot_z(a) @ offset)[1] - _state["home"][1]))
+    return _state["place_yaw"]
 
 
 def get_action(obs):
     global PHASE
     _state["t"] += 1
+    if _state["home"] is None:
+        _state["home"] = np.array(obs["robot0_eef_pos"])
     eef = obs["robot0_eef_pos"]
     handle, peg = obs[HANDLE], obs[PEG]
     nut_pos, nut_yaw = obs[f"{NUT}_pos"], yaw_of(obs[f"{NUT}_quat"])
@@ -182,7 +213,12 @@ def get_action(obs):
     # descend: straight down onto the handle, still tracking it
     if PHASE == "descend":
         target = grip_point
-        if np.linalg.norm(target - eef) < POS_TOL:
+        dist = np.linalg.norm(target - eef)
+        if dist < _state["best"] - STALL_GAIN:
+            _state["best"], _state["since"] = dist, 0
+        _state["since"] += 1
+        # close where it stands if the descent stalls short of the grasp point (fingers of a tilted hand on the table)
+        if dist < POS_TOL or _state["since"] > STALL_STEPS:
             PHASE, _state["t0"] = "grasp", _state["t"]
             _state.update(count=0, still=0, peak=0.0, held=0, q=np.array(obs["robot0_gripper_qpos"]))
         return action(obs, target, grasp_yaw, GRIPPER_OPEN)
@@ -196,9 +232,9 @@ def get_action(obs):
     # place target: the grasped offset, in the nut's frame, rotated by the nut's yaw at placing (its
     # current yaw plus the turn still to go), so the eef heads for where it will hold the nut over the peg
     # and never swings beyond the peg while the wrist turns
-    turn = wrist_turn(obs, PLACE_YAW - nut_yaw, 2 * np.pi)   # handle toward the robot
-    carry_yaw = psi + turn
     offset = rot_z(nut_yaw).T @ (eef - nut_pos)
+    turn = wrist_turn(obs, place_yaw(peg, offset) - nut_yaw, 2 * np.pi)
+    carry_yaw = psi + turn
     over_peg = peg + rot_z(nut_yaw + turn) @ offset
     top = peg[2] + PEG_TOP
 
@@ -208,15 +244,22 @@ def get_action(obs):
         target[2] = top + CARRY_Z + offset[2]
         if nut_pos[2] > top + CARRY_Z - 0.02:
             PHASE = "carry"
+            _state.update(best=np.inf, since=0, tilt_max=TILT_MAX)
         return action(obs, target, psi, _holding())
 
-    # carry: nut centre over the peg, handle turned toward the robot
+    # carry: nut centre over the peg, handle turned to the place yaw
     if PHASE == "carry":
         target = over_peg.copy()
         target[2] = top + CARRY_Z + offset[2]
-        if np.linalg.norm((peg - nut_pos)[:2]) < 0.004 and abs(carry_yaw - psi) < YAW_TOL:
+        dist = np.linalg.norm((peg - nut_pos)[:2])
+        if dist < _state["best"] - TILT_STALL_GAIN:
+            _state["best"], _state["since"] = dist, 0
+        _state["since"] += 1
+        if _state["since"] > STALL_STEPS:   # the arm cannot get there this level: let it tilt a little more
+            _state["tilt_max"], _state["since"] = _state["tilt_max"] + TILT_STEP, 0
+        if dist < 0.004 and abs(carry_yaw - psi) < YAW_TOL:
             PHASE = "lower"
-        return action(obs, target, carry_yaw, _holding())
+        return action(obs, target, carry_yaw, _holding(), _state["tilt_max"])
 
     # lower: slide the nut down over the peg
     if PHASE == "lower":
@@ -224,7 +267,7 @@ def get_action(obs):
         target[2] = top - 2 * RELEASE_DZ + offset[2]
         if nut_pos[2] < top - RELEASE_DZ:
             PHASE, _state["t0"] = "release", _state["t"]
-        return action(obs, target, carry_yaw, _holding())
+        return action(obs, target, carry_yaw, _holding(), _state["tilt_max"])
 
     # release: open, then back off upwards
     if PHASE == "release":
