@@ -60,6 +60,7 @@ KP_POS, KP_ROT = 10.0, 4.0   # action per metre / per radian of error (1.0 = 5 c
 LAST_JOINT_LIMIT = (max(abs(v) for v in LAST_JOINT_RANGE_RAD) - 0.1) if LAST_JOINT_RANGE_RAD else np.inf
 MAX_TURN = 1.0         # largest yaw step asked of the wrist at once (rad)
 POS_TOL, YAW_TOL = 0.006, 0.05
+STALL_STEPS, STALL_GAIN = 10, 0.001  # descent stalled: no 1 mm closer to the grasp point in 10 steps
 GRASP_MIN = 4  # close at least this many steps
 STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
 # close at most this many steps, and before fingers that leave their range under a held close do so
@@ -76,7 +77,7 @@ def reset():
     global PHASE
     PHASE = "reach"
     _state.clear()
-    _state.update(t=0, count=0, still=0, q=None, peak=0.0, held=0)
+    _state.update(t=0, count=0, still=0, q=None, peak=0.0, held=0, best=np.inf, since=0)
 
 
 def _closing(obs):
@@ -175,7 +176,12 @@ def get_action(obs):
 
     # descend: straight down, tracking the handle
     if PHASE == "descend":
-        if np.linalg.norm(grip_point - eef) < POS_TOL:
+        dist = np.linalg.norm(grip_point - eef)
+        if dist < _state["best"] - STALL_GAIN:
+            _state["best"], _state["since"] = dist, 0
+        _state["since"] += 1
+        # close where it stands if the descent stalls short of the grasp point (fingers of a tilted hand on the table)
+        if dist < POS_TOL or _state["since"] > STALL_STEPS:
             PHASE, _state["t0"] = "grasp", _state["t"]
             _state.update(count=0, still=0, peak=0.0, held=0, q=np.array(obs["robot0_gripper_qpos"]))
         return action(obs, grip_point, grasp_yaw, GRIPPER_OPEN)
