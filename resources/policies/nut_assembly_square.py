@@ -14,10 +14,11 @@ To place, the grasped offset (eef - nut centre, in the nut's frame) is rotated b
 placing: eef target = peg + Rz(yaw + turn still to go) @ offset puts the nut's centre over the peg.
 Placing yaw is pi (handle toward the robot): any multiple of pi/2 fits the square peg (4-fold symmetry),
 but with the handle at 0 or +-pi/2 the eef sits at or beyond the peg, where the arm is near full
-stretch. An arm with a jammed joint (JAMMED_JOINTS) reaches little sideways and only with the hand tilted: it
-places at whichever of pi and pi -+ pi/2 keeps the eef nearest the vertical plane of its reset pose, steers the
-yaw about world z, levels the hand while carrying beyond a tilt that it relaxes each time the carry stalls (a nut
-held tilted 30 deg wedges on the peg). Any arm closes where its descent stalls (a tilted hand's fingers on the table).
+stretch. An arm with a jammed joint (JAMMED_JOINTS) reaches with the hand tilted, and a nut held
+tilted 30 deg wedges on the peg: it places at a quarter turn from pi (the eef beside the peg, where it holds the
+hand more level than short of it), whichever is the smaller turn, steers the yaw about world z, and levels the
+hand while carrying beyond a tilt that it relaxes each time the carry stalls. Any arm closes where its descent
+stalls (a tilted hand's fingers on the table).
 Success needs the nut's centre within 3 cm of the peg in x and y, below table + 5 cm, and the
 eef more than ~4.2 cm from the nut's centre (holding the handle 6 cm out already is).
 """
@@ -89,7 +90,7 @@ def reset():
     global PHASE
     PHASE = "reach"
     _state.clear()
-    _state.update(t=0, count=0, still=0, q=None, peak=0.0, held=0, home=None, place_yaw=None, best=np.inf, since=0)
+    _state.update(t=0, count=0, still=0, q=None, peak=0.0, held=0, place_yaw=None, best=np.inf, since=0)
 
 
 def _closing(obs):
@@ -177,25 +178,22 @@ def action(obs, target_pos, target_yaw, grip, tilt_max=None):
     return np.concatenate([np.clip(dpos, -1, 1), np.clip(drot, -1, 1), [grip]])
 
 
-def place_yaw(peg, offset):
-    """The nut's yaw over the peg. An arm with a jammed joint reaches little sideways (its base joint held, it
-    swings in the vertical plane through its reset pose, along world x, where robosuite's single-arm bases face):
-    of the yaws that fit the square peg short of beyond it (PLACE_YAW and a quarter turn either way), the one
-    that puts the eef nearest that plane. Chosen once, with the grasp's offset."""
+def place_yaw(obs, nut_yaw):
+    """The nut's yaw over the peg: PLACE_YAW, but an arm with a jammed joint holds the nut level enough only
+    with the eef beside the peg, not short of it (there the hand tilts 30 deg, and a nut held that tilted
+    wedges on the peg): a quarter turn from PLACE_YAW, whichever needs the smaller turn. Chosen once."""
     if _state["place_yaw"] is None:
         if not JAMMED_JOINTS:
             _state["place_yaw"] = PLACE_YAW
         else:
-            yaws = [PLACE_YAW + k * np.pi / 2 for k in (0, -1, 1)]
-            _state["place_yaw"] = min(yaws, key=lambda a: abs((peg + rot_z(a) @ offset)[1] - _state["home"][1]))
+            yaws = [PLACE_YAW + k * np.pi / 2 for k in (-1, 1)]
+            _state["place_yaw"] = min(yaws, key=lambda a: abs(wrist_turn(obs, a - nut_yaw, 2 * np.pi)))
     return _state["place_yaw"]
 
 
 def get_action(obs):
     global PHASE
     _state["t"] += 1
-    if _state["home"] is None:
-        _state["home"] = np.array(obs["robot0_eef_pos"])
     eef = obs["robot0_eef_pos"]
     handle, peg = obs[HANDLE], obs[PEG]
     nut_pos, nut_yaw = obs[f"{NUT}_pos"], yaw_of(obs[f"{NUT}_quat"])
@@ -233,7 +231,7 @@ def get_action(obs):
     # current yaw plus the turn still to go), so the eef heads for where it will hold the nut over the peg
     # and never swings beyond the peg while the wrist turns
     offset = rot_z(nut_yaw).T @ (eef - nut_pos)
-    turn = wrist_turn(obs, place_yaw(peg, offset) - nut_yaw, 2 * np.pi)
+    turn = wrist_turn(obs, place_yaw(obs, nut_yaw) - nut_yaw, 2 * np.pi)
     carry_yaw = psi + turn
     over_peg = peg + rot_z(nut_yaw + turn) @ offset
     top = peg[2] + PEG_TOP
