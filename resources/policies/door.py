@@ -46,7 +46,8 @@ EXTRA_OBS = ["door_hinge_pos", "door_hinge_axis", "door_latch_axis", "door_latch
 
 KP_POS = 10.0        # action per metre of position error (1.0 = 5 cm step)
 KP_ROT = 3.0         # action per radian of orientation error (1.0 = 0.5 rad step)
-GRASP_R = 0.10       # grasp the bar this far from the latch pivot (the handle site is at 0.125 m)
+GRASP_R = 0.125      # grasp the bar this far from the latch pivot: at the handle site, 2.5 cm from the free end
+                     # (the spring needs 20% less force there than at 0.10 m, where force-limited fingers slipped)
 FINGERTIP_CLEAR = 0.01  # fingertips at least this far off the door (m)
 BACKOFF = 0.08       # pre-grasp distance out from the bar along the latch axis (m)
 POS_TOL, ROT_TOL = 0.008, 0.05
@@ -57,7 +58,8 @@ GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 
 EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
 LATCH_STEP = 0.25    # turn the latch target this far ahead of handle_qpos each step (rad)
 LATCH_OPEN = 1.35    # |handle_qpos| at which the latch has cleared the frame (it catches below ~1.25)
-LATCH_HOLD = 1.45    # keep |handle_qpos| at this while pulling (joint limit 1.57)
+LATCH_HOLD = 1.55    # drive |handle_qpos| toward this while pulling (joint limit 1.57; with 1.45 a weak grip
+                     # let it sag below ~1.25 and the latch caught the frame at hinge 0.13)
 HINGE_STEP = 0.12    # carry the grasp point this far ahead along the door's arc each step (rad)
 
 PHASE = "approach"
