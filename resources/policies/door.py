@@ -12,7 +12,9 @@ opening toward the robot). The latch holds the door shut until |handle_qpos| > ~
 (measured: latch held at 1.2, the door stops at 0.1; at 1.3 it swings free); success is hinge_qpos > 0.3.
 The gripper points into the door along the latch axis with its fingers closing vertically across the
 bar (pointing down, the hand would hit the door), so turning the latch is a roll of the wrist: it turns
-the way that leaves the wrist's last joint room. Every step the goal frame is rebuilt from the live latch axis and bar
+the way that leaves the wrist's last joint room. Pads that cannot close on the bar (closed gap above its 4 cm
+height: PUSH) stand beside it instead, fingers along it, and push it round with their fingers' side (which the
+bar cannot spread), then pull the door by the friction of that push. Every step the goal frame is rebuilt from the live latch axis and bar
 direction (so it follows the handle and the door), turned a little further about the latch axis, the
 grasp point carried along the same arc; once the latch is open, the grasp point and frame are carried
 along the door's arc about the hinge while the latch is held turned.
@@ -49,6 +51,15 @@ KP_ROT = 3.0         # action per radian of orientation error (1.0 = 0.5 rad ste
 GRASP_R = 0.125      # grasp the bar this far from the latch pivot: at the handle site, 2.5 cm from the free end
                      # (the spring needs 20% less force there than at 0.10 m, where force-limited fingers slipped)
 FINGERTIP_CLEAR = 0.01  # fingertips at least this far off the door (m)
+BAR_HEIGHT, BAR_DEPTH = 0.04, 0.03  # the bar's section: across it in the door's plane, along the latch axis (m; door_lock.xml)
+# pads that stay apart by more than the bar's height cannot squeeze it: such a hand turns the latch by pushing
+# the bar's face with the side of its fingers (the fingers along the bar, beside it), which the bar cannot
+# spread, and pulls the door by the friction of that push
+PUSH = GAP_CLOSED_M > BAR_HEIGHT - 0.003
+PUSH_R = 0.10         # pushing: press the bar this far from the pivot (further out the hand slid off its free end)
+PUSH_CLEAR = 0.015    # pushing: the grip site this far from the bar's face before the turn presses it (m)
+# the site trails the bar's centre by this angle about the latch axis: a pushing turn leads by it as well
+PUSH_LEAD = np.arctan2(BAR_HEIGHT / 2 + PUSH_CLEAR, PUSH_R) if PUSH else 0.0
 BACKOFF = 0.08       # pre-grasp distance out from the bar along the latch axis (m)
 POS_TOL, ROT_TOL = 0.008, 0.05
 GRASP_MIN = 4  # close at least this many steps
@@ -133,8 +144,15 @@ def handle_frame(obs):
     # the grip site goes this far into the door past the bar, so the pads' centre closes on it, the fingertips
     # kept FINGERTIP_CLEAR off the door
     depth = min(-PAD_CENTRE_BELOW_SITE_M, abs(d @ n) - FINGERTIP_BELOW_SITE_M - FINGERTIP_CLEAR)
+    c = np.cross(n, b)                  # across the bar; turning by +a about n moves it toward +c
     grasp = pivot + d_n + GRASP_R * b + depth * n
-    R_bar = np.column_stack([b, np.cross(n, b), n])
+    R_bar = np.column_stack([b, c, n])
+    if PUSH:
+        # beside the bar on the side it turns away from, fingers along it, the site level with its centre
+        # and deep enough that the fingers' side covers the bar's whole depth
+        grasp = (pivot + d_n + PUSH_R * b - _state["dir"] * (BAR_HEIGHT / 2 + PUSH_CLEAR) * c
+                 + min(BAR_DEPTH, abs(d @ n) - FINGERTIP_BELOW_SITE_M - FINGERTIP_CLEAR) * n)
+        R_bar = np.column_stack([-c, b, n])
     # the gripper is symmetric under a half turn about its axis: take the nearer of the two frames
     R = quat_to_mat(obs["robot0_eef_quat"])
     flipped = R_bar @ np.diag([-1.0, -1.0, 1.0])
@@ -154,6 +172,10 @@ def get_action(obs):
     _state["t"] += 1
     eef = obs["robot0_eef_pos"]
     q_latch, q_hinge = float(obs["handle_qpos"]), float(obs["hinge_qpos"])
+    if "dir" not in _state:
+        # the latch opens turned either way; turning by +a about the latch axis (the eef's own z) turns
+        # the last joint by about +a, so turn away from the end of its range it is nearer to
+        _state["dir"] = -1.0 if obs["robot0_joint_pos"][ARM_DOF - 1] > 0 else 1.0
     grasp, R_bar, n, pivot = handle_frame(obs)
     R = quat_to_mat(obs["robot0_eef_quat"])
     rot_err = np.linalg.norm(axis_angle(R_bar @ R.T))
@@ -175,21 +197,21 @@ def get_action(obs):
     # grasp: close in place
     if PHASE == "grasp":
         if _closing(obs):
-            # the latch opens turned either way; turning by +a about the latch axis (the eef's own z) turns
-            # the last joint by about +a, so turn away from the end of its range it is nearer to
-            PHASE, _state["dir"] = "turn_latch", (-1.0 if obs["robot0_joint_pos"][ARM_DOF - 1] > 0 else 1.0)
+            PHASE = "turn_latch"
+            if not PUSH:  # (a pushing hand chose its side before the approach)
+                _state["dir"] = -1.0 if obs["robot0_joint_pos"][ARM_DOF - 1] > 0 else 1.0
         return action(obs, grasp, R_bar, GRIPPER_CLOSE)
 
     # turn_latch: roll the wrist about the latch axis, the grasp point riding the bar's arc
     if PHASE == "turn_latch":
         if _state["dir"] * q_latch > LATCH_OPEN:
             PHASE = "pull"
-        target, R_goal = turned(grasp, R_bar, pivot, n, _state["dir"] * LATCH_STEP)
+        target, R_goal = turned(grasp, R_bar, pivot, n, _state["dir"] * (LATCH_STEP + PUSH_LEAD))
         return action(obs, target, R_goal, _holding())
 
     # pull: keep the latch turned, carry the grasp point along the door's arc about the hinge
     hold = np.clip(_state["dir"] * LATCH_HOLD - q_latch, -LATCH_STEP, LATCH_STEP)
-    target, R_goal = turned(grasp, R_bar, pivot, n, hold)
+    target, R_goal = turned(grasp, R_bar, pivot, n, hold + _state["dir"] * PUSH_LEAD)
     Rh = rot(obs["door_hinge_axis"], HINGE_STEP)
     hinge = obs["door_hinge_pos"]
     target, R_goal = hinge + Rh @ (target - hinge), Rh @ R_goal
