@@ -14,10 +14,10 @@ The gripper points into the door along the latch axis with its fingers closing v
 bar (pointing down, the hand would hit the door), so turning the latch is a roll of the wrist: it turns
 the way that leaves the wrist's last joint room. Pads that cannot close on the bar (closed gap above its 4 cm
 height: PUSH) stand beside it instead, fingers along it, and push it round with their fingers' side (which the
-bar cannot spread), then pull the door by the friction of that push. Every step the goal frame is rebuilt from the live latch axis and bar
-direction (so it follows the handle and the door), turned a little further about the latch axis, the
-grasp point carried along the same arc; once the latch is open, the grasp point and frame are carried
-along the door's arc about the hinge while the latch is held turned.
+bar cannot spread), then pull the door by the friction of that push. Every step the goal frame is rebuilt
+from the live latch axis and bar direction (so it follows the handle and the door), turned a little further
+about the latch axis, the grasp point carried along the same arc; once the latch is open, the grasp point
+and frame are carried along the door's arc about the hinge while the latch is held turned.
 """
 
 import numpy as np
@@ -51,7 +51,8 @@ KP_ROT = 3.0         # action per radian of orientation error (1.0 = 0.5 rad ste
 GRASP_R = 0.125      # grasp the bar this far from the latch pivot: at the handle site, 2.5 cm from the free end
                      # (the spring needs 20% less force there than at 0.10 m, where force-limited fingers slipped)
 FINGERTIP_CLEAR = 0.01  # fingertips at least this far off the door (m)
-BAR_HEIGHT, BAR_DEPTH = 0.04, 0.03  # the bar's section: across it in the door's plane, along the latch axis (m; door_lock.xml)
+# the bar's section: across it in the door's plane, along the latch axis (m; robosuite's door_lock.xml)
+BAR_HEIGHT, BAR_DEPTH = 0.04, 0.03
 # pads that stay apart by more than the bar's height cannot squeeze it: such a hand turns the latch by pushing
 # the bar's face with the side of its fingers (the fingers along the bar, beside it), which the bar cannot
 # spread, and pulls the door by the friction of that push
@@ -212,7 +213,8 @@ def get_action(obs):
     # pull: keep the latch turned, carry the grasp point along the door's arc about the hinge
     hold = np.clip(_state["dir"] * LATCH_HOLD - q_latch, -LATCH_STEP, LATCH_STEP)
     target, R_goal = turned(grasp, R_bar, pivot, n, hold + _state["dir"] * PUSH_LEAD)
-    Rh = rot(obs["door_hinge_axis"], HINGE_STEP)
+    # a pushing hand pulls by friction, best briskly (seeds 0-13: half the step 4/14, 1.5x 11/14, 2x 9/14)
+    Rh = rot(obs["door_hinge_axis"], 1.5 * HINGE_STEP if PUSH else HINGE_STEP)
     hinge = obs["door_hinge_pos"]
     target, R_goal = hinge + Rh @ (target - hinge), Rh @ R_goal
     if q_hinge > 0.3:

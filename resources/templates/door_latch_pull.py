@@ -53,12 +53,13 @@ KP_ROT = 3.0         # action per radian of orientation error (1.0 = 0.5 rad ste
 GRASP_R = 0.125      # TUNE: grasp the bar this far from the latch pivot: at the handle site, 2.5 cm from the free end
                      # (the spring needs 20% less force there than at 0.10 m, where force-limited fingers slipped)
 FINGERTIP_CLEAR = 0.01  # fingertips at least this far off the door (m)
-BAR_HEIGHT, BAR_DEPTH = 0.04, 0.03  # TUNE: the bar's section: across it in the door's plane, along the latch axis (m; door_lock.xml)
+# the bar's section: across it in the door's plane, along the latch axis (m; robosuite's door_lock.xml)
+BAR_HEIGHT, BAR_DEPTH = 0.04, 0.03  # TUNE
 # pads that stay apart by more than the bar's height cannot squeeze it: such a hand turns the latch by pushing
 # the bar's face with the side of its fingers (the fingers along the bar, beside it), which the bar cannot
 # spread, and pulls the door by the friction of that push
 PUSH = GAP_CLOSED_M > BAR_HEIGHT - 0.003
-PUSH_R = 0.10         # TUNE: pushing: press the bar this far from the pivot (further out the hand slid off its free end)
+PUSH_R = 0.10         # TUNE: pushing: press the bar this far from the pivot (further out, the hand slid off its end)
 PUSH_CLEAR = 0.015    # TUNE: pushing: the grip site this far from the bar's face before the turn presses it (m)
 # the site trails the bar's centre by this angle about the latch axis: a pushing turn leads by it as well
 PUSH_LEAD = np.arctan2(BAR_HEIGHT / 2 + PUSH_CLEAR, PUSH_R) if PUSH else 0.0
@@ -214,7 +215,8 @@ def get_action(obs):
     # pull: keep the latch turned, carry the grasp point along the door's arc about the hinge
     hold = np.clip(_state["dir"] * LATCH_HOLD - q_latch, -LATCH_STEP, LATCH_STEP)
     target, R_goal = turned(grasp, R_bar, pivot, n, hold + _state["dir"] * PUSH_LEAD)
-    Rh = rot(obs["door_hinge_axis"], HINGE_STEP)
+    # a pushing hand pulls by friction, best briskly (seeds 0-13: half the step 4/14, 1.5x 11/14, 2x 9/14)
+    Rh = rot(obs["door_hinge_axis"], 1.5 * HINGE_STEP if PUSH else HINGE_STEP)
     hinge = obs["door_hinge_pos"]
     target, R_goal = hinge + Rh @ (target - hinge), Rh @ R_goal
     if q_hinge > 0.3:   # TUNE: the env's success angle
