@@ -3,16 +3,17 @@
 Copy, then adapt the lines marked `# TUNE:`. As it stands it is a working Door policy (OSC_POSE,
 control_freq 20, horizon 500; the reference, roboscribe://reference/door, measured 50/50 seeds).
 
-Phases: approach -> insert -> grasp -> turn_latch -> pull -> done.
+Phases: approach -> insert -> grasp -> turn_latch -> pull -> done (a pushing hand: no grasp).
 The geometry, recomputed every step from the obs and the scene facts (closed loop):
 - n = door_latch_axis (the door's normal, into the door), p = door_latch_pos (the latch pivot);
   d = handle_pos - p splits into d_n = (d . n) n (the bar's stand-off from the door) and the bar
   direction b = (d - d_n) / |d - d_n|; grasp point g = p + d_n + GRASP_R b;
 - gripper frame: x = b, y = n x b (the fingers close across the bar, vertically), z = n (pointing into
   the door); pads that cannot close on the bar (GAP_CLOSED_M above its 4 cm height: PUSH) instead stand
-  beside it, x = -(n x b), y = b, the site BAR_HEIGHT / 2 + PUSH_CLEAR off the bar's centre on the side
-  it turns away from, and push it round with their fingers' side (the turn leads by PUSH_LEAD), pulling
-  the door by friction; the gripper is symmetric under a half turn about z, so take whichever of the two frames is
+  beside it, open, x = -(n x b), y = b, the site BAR_HEIGHT / 2 + PUSH_CLEAR off the bar's centre on the
+  side it turns away from, and push it round with the inner finger's side (the turn leads by PUSH_LEAD),
+  pulling the door by friction;
+  the gripper is symmetric under a half turn about z, so take whichever of the two frames is
   nearer the current eef orientation (from robot0_eef_quat, (x, y, z, w));
 - turning: goal point p + R(n, a) (g - p) and goal frame R(n, a) R_bar, a = LATCH_STEP ahead of where the
   handle is now, until |handle_qpos| passes LATCH_OPEN (Door: the latch catches the frame below about 1.2 rad);
@@ -55,14 +56,15 @@ GRASP_R = 0.125      # TUNE: grasp the bar this far from the latch pivot: at the
 FINGERTIP_CLEAR = 0.01  # fingertips at least this far off the door (m)
 # the bar's section: across it in the door's plane, along the latch axis (m; robosuite's door_lock.xml)
 BAR_HEIGHT, BAR_DEPTH = 0.04, 0.03  # TUNE
-# pads that stay apart by more than the bar's height cannot squeeze it: such a hand turns the latch by pushing
-# the bar's face with the side of its fingers (the fingers along the bar, beside it), which the bar cannot
-# spread, and pulls the door by the friction of that push
+# pads that stay apart by more than the bar's height cannot squeeze it: such a hand, open, its fingers along
+# the bar and beside it, turns the latch by pushing the bar's face with the side of its inner finger (which the
+# bar cannot spread) and pulls the door by the friction of that push; it skips the grasp (closing such a
+# linkage on nothing strained it until it came apart under the push: 34/50 closed, 49/50 open)
 PUSH = GAP_CLOSED_M > BAR_HEIGHT - 0.003
-PUSH_R = 0.10         # TUNE: pushing: press the bar this far from the pivot (further out, the hand slid off its end)
+PUSH_R = 0.10         # TUNE: pushing: the inner finger presses the bar this far from the pivot (site: GAP_OPEN_M / 2 on)
 PUSH_CLEAR = 0.015    # TUNE: pushing: the grip site this far from the bar's face before the turn presses it (m)
 # the site trails the bar's centre by this angle about the latch axis: a pushing turn leads by it as well
-PUSH_LEAD = np.arctan2(BAR_HEIGHT / 2 + PUSH_CLEAR, PUSH_R) if PUSH else 0.0
+PUSH_LEAD = np.arctan2(BAR_HEIGHT / 2 + PUSH_CLEAR, PUSH_R + GAP_OPEN_M / 2) if PUSH else 0.0
 BACKOFF = 0.08       # TUNE: pre-grasp distance out from the bar along the latch axis (m)
 POS_TOL, ROT_TOL = 0.008, 0.05
 GRASP_MIN = 4  # close at least this many steps
@@ -153,7 +155,7 @@ def handle_frame(obs):
     if PUSH:
         # beside the bar on the side it turns away from, fingers along it, the site level with its centre
         # and deep enough that the fingers' side covers the bar's whole depth
-        grasp = (pivot + d_n + PUSH_R * b - _state["dir"] * (BAR_HEIGHT / 2 + PUSH_CLEAR) * c
+        grasp = (pivot + d_n + (PUSH_R + GAP_OPEN_M / 2) * b - _state["dir"] * (BAR_HEIGHT / 2 + PUSH_CLEAR) * c
                  + min(BAR_DEPTH, abs(d @ n) - FINGERTIP_BELOW_SITE_M - FINGERTIP_CLEAR) * n)
         R_bar = np.column_stack([-c, b, n])
     # the gripper is symmetric under a half turn about its axis: take the nearer of the two frames
@@ -192,7 +194,9 @@ def get_action(obs):
 
     # insert: move in along the latch axis until the bar is between the fingers
     if PHASE == "insert":
-        if np.linalg.norm(grasp - eef) < POS_TOL:
+        if np.linalg.norm(grasp - eef) < POS_TOL and PUSH:
+            PHASE = "turn_latch"
+        elif np.linalg.norm(grasp - eef) < POS_TOL:
             PHASE, _state["t0"] = "grasp", _state["t"]
             _state.update(count=0, still=0, peak=0.0, held=0, q=np.array(obs["robot0_gripper_qpos"]))
         return action(obs, grasp, R_bar, GRIPPER_OPEN)
@@ -210,15 +214,15 @@ def get_action(obs):
         if _state["dir"] * q_latch > LATCH_OPEN:
             PHASE = "pull"
         target, R_goal = turned(grasp, R_bar, pivot, n, _state["dir"] * (LATCH_STEP + PUSH_LEAD))
-        return action(obs, target, R_goal, _holding())
+        return action(obs, target, R_goal, GRIPPER_OPEN if PUSH else _holding())
 
     # pull: keep the latch turned, carry the grasp point along the door's arc about the hinge
     hold = np.clip(_state["dir"] * LATCH_HOLD - q_latch, -LATCH_STEP, LATCH_STEP)
     target, R_goal = turned(grasp, R_bar, pivot, n, hold + _state["dir"] * PUSH_LEAD)
-    # a pushing hand pulls by friction, best briskly (seeds 0-13: half the step 4/14, 1.5x 11/14, 2x 9/14)
+    # a pushing hand pulls by friction, briskly (closed-hand push, seeds 0-13: 0.5x 4/14, 1.5x 11/14, 2x 9/14)
     Rh = rot(obs["door_hinge_axis"], 1.5 * HINGE_STEP if PUSH else HINGE_STEP)
     hinge = obs["door_hinge_pos"]
     target, R_goal = hinge + Rh @ (target - hinge), Rh @ R_goal
     if q_hinge > 0.3:   # TUNE: the env's success angle
         PHASE = "done"
-    return action(obs, target, R_goal, _holding())
+    return action(obs, target, R_goal, GRIPPER_OPEN if PUSH else _holding())
