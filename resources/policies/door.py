@@ -4,7 +4,7 @@ Measured: success per robot over seeds 0-49 (Wilson 95% interval) is the README'
 robots" table, by bench/reference_policies.py --robots all; roboscribe://reference/door/<robot> is this
 file with the robot-constants block below rendered from that robot's card.
 
-Phases: approach -> insert -> grasp -> turn_latch -> pull -> done.
+Phases: approach -> insert -> grasp -> turn_latch -> pull -> done (a pushing hand: no grasp).
 Strategy: the handle is a horizontal bar on a latch that turns about door_latch_axis (the door's normal,
 pointing into the door) through door_latch_pos (a scene fact added for this policy). handle_qpos is the
 latch angle (> 0: the bar's free end down), hinge_qpos the door's angle about door_hinge_axis (0..0.4,
@@ -12,10 +12,12 @@ opening toward the robot). The latch holds the door shut until |handle_qpos| > ~
 (measured: latch held at 1.2, the door stops at 0.1; at 1.3 it swings free); success is hinge_qpos > 0.3.
 The gripper points into the door along the latch axis with its fingers closing vertically across the
 bar (pointing down, the hand would hit the door), so turning the latch is a roll of the wrist: it turns
-the way that leaves the wrist's last joint room. Every step the goal frame is rebuilt from the live latch axis and bar
-direction (so it follows the handle and the door), turned a little further about the latch axis, the
-grasp point carried along the same arc; once the latch is open, the grasp point and frame are carried
-along the door's arc about the hinge while the latch is held turned.
+the way that leaves the wrist's last joint room. Pads that cannot close on the bar (closed gap above its 4 cm
+height: PUSH) stand beside it instead, open, fingers along it, and push it round with the inner finger's side
+(which the bar cannot spread), then pull the door by the friction of that push. Every step the goal frame is rebuilt
+from the live latch axis and bar direction (so it follows the handle and the door), turned a little further
+about the latch axis, the grasp point carried along the same arc; once the latch is open, the grasp point
+and frame are carried along the door's arc about the hinge while the latch is held turned.
 """
 
 import numpy as np
@@ -46,8 +48,20 @@ EXTRA_OBS = ["door_hinge_pos", "door_hinge_axis", "door_latch_axis", "door_latch
 
 KP_POS = 10.0        # action per metre of position error (1.0 = 5 cm step)
 KP_ROT = 3.0         # action per radian of orientation error (1.0 = 0.5 rad step)
-GRASP_R = 0.10       # grasp the bar this far from the latch pivot (the handle site is at 0.125 m)
+GRASP_R = 0.125      # grasp the bar this far from the latch pivot: at the handle site, 2.5 cm from the free end
+                     # (the spring needs 20% less force there than at 0.10 m, where force-limited fingers slipped)
 FINGERTIP_CLEAR = 0.01  # fingertips at least this far off the door (m)
+# the bar's section: across it in the door's plane, along the latch axis (m; robosuite's door_lock.xml)
+BAR_HEIGHT, BAR_DEPTH = 0.04, 0.03
+# pads that stay apart by more than the bar's height cannot squeeze it: such a hand, open, its fingers along
+# the bar and beside it, turns the latch by pushing the bar's face with the side of its inner finger (which the
+# bar cannot spread) and pulls the door by the friction of that push; it skips the grasp (closing such a
+# linkage on nothing strained it until it came apart under the push: 34/50 closed, 49/50 open)
+PUSH = GAP_CLOSED_M > BAR_HEIGHT - 0.003
+PUSH_R = 0.10         # pushing: the inner finger presses the bar this far from the pivot (the site GAP_OPEN_M / 2 out)
+PUSH_CLEAR = 0.015    # pushing: the grip site this far from the bar's face before the turn presses it (m)
+# the site trails the bar's centre by this angle about the latch axis: a pushing turn leads by it as well
+PUSH_LEAD = np.arctan2(BAR_HEIGHT / 2 + PUSH_CLEAR, PUSH_R + GAP_OPEN_M / 2) if PUSH else 0.0
 BACKOFF = 0.08       # pre-grasp distance out from the bar along the latch axis (m)
 POS_TOL, ROT_TOL = 0.008, 0.05
 GRASP_MIN = 4  # close at least this many steps
@@ -57,7 +71,8 @@ GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 
 EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
 LATCH_STEP = 0.25    # turn the latch target this far ahead of handle_qpos each step (rad)
 LATCH_OPEN = 1.35    # |handle_qpos| at which the latch has cleared the frame (it catches below ~1.25)
-LATCH_HOLD = 1.45    # keep |handle_qpos| at this while pulling (joint limit 1.57)
+LATCH_HOLD = 1.55    # drive |handle_qpos| toward this while pulling (joint limit 1.57; with 1.45 a weak grip
+                     # let it sag below ~1.25 and the latch caught the frame at hinge 0.13)
 HINGE_STEP = 0.12    # carry the grasp point this far ahead along the door's arc each step (rad)
 
 PHASE = "approach"
@@ -131,8 +146,15 @@ def handle_frame(obs):
     # the grip site goes this far into the door past the bar, so the pads' centre closes on it, the fingertips
     # kept FINGERTIP_CLEAR off the door
     depth = min(-PAD_CENTRE_BELOW_SITE_M, abs(d @ n) - FINGERTIP_BELOW_SITE_M - FINGERTIP_CLEAR)
+    c = np.cross(n, b)                  # across the bar; turning by +a about n moves it toward +c
     grasp = pivot + d_n + GRASP_R * b + depth * n
-    R_bar = np.column_stack([b, np.cross(n, b), n])
+    R_bar = np.column_stack([b, c, n])
+    if PUSH:
+        # beside the bar on the side it turns away from, fingers along it, the site level with its centre
+        # and deep enough that the fingers' side covers the bar's whole depth
+        grasp = (pivot + d_n + (PUSH_R + GAP_OPEN_M / 2) * b - _state["dir"] * (BAR_HEIGHT / 2 + PUSH_CLEAR) * c
+                 + min(BAR_DEPTH, abs(d @ n) - FINGERTIP_BELOW_SITE_M - FINGERTIP_CLEAR) * n)
+        R_bar = np.column_stack([-c, b, n])
     # the gripper is symmetric under a half turn about its axis: take the nearer of the two frames
     R = quat_to_mat(obs["robot0_eef_quat"])
     flipped = R_bar @ np.diag([-1.0, -1.0, 1.0])
@@ -152,6 +174,10 @@ def get_action(obs):
     _state["t"] += 1
     eef = obs["robot0_eef_pos"]
     q_latch, q_hinge = float(obs["handle_qpos"]), float(obs["hinge_qpos"])
+    if "dir" not in _state:
+        # the latch opens turned either way; turning by +a about the latch axis (the eef's own z) turns
+        # the last joint by about +a, so turn away from the end of its range it is nearer to
+        _state["dir"] = -1.0 if obs["robot0_joint_pos"][ARM_DOF - 1] > 0 else 1.0
     grasp, R_bar, n, pivot = handle_frame(obs)
     R = quat_to_mat(obs["robot0_eef_quat"])
     rot_err = np.linalg.norm(axis_angle(R_bar @ R.T))
@@ -165,7 +191,9 @@ def get_action(obs):
 
     # insert: move in along the latch axis until the bar is between the fingers
     if PHASE == "insert":
-        if np.linalg.norm(grasp - eef) < POS_TOL:
+        if np.linalg.norm(grasp - eef) < POS_TOL and PUSH:
+            PHASE = "turn_latch"
+        elif np.linalg.norm(grasp - eef) < POS_TOL:
             PHASE, _state["t0"] = "grasp", _state["t"]
             _state.update(count=0, still=0, peak=0.0, held=0, q=np.array(obs["robot0_gripper_qpos"]))
         return action(obs, grasp, R_bar, GRIPPER_OPEN)
@@ -173,24 +201,25 @@ def get_action(obs):
     # grasp: close in place
     if PHASE == "grasp":
         if _closing(obs):
-            # the latch opens turned either way; turning by +a about the latch axis (the eef's own z) turns
-            # the last joint by about +a, so turn away from the end of its range it is nearer to
-            PHASE, _state["dir"] = "turn_latch", (-1.0 if obs["robot0_joint_pos"][ARM_DOF - 1] > 0 else 1.0)
+            PHASE = "turn_latch"
+            if not PUSH:  # (a pushing hand chose its side before the approach)
+                _state["dir"] = -1.0 if obs["robot0_joint_pos"][ARM_DOF - 1] > 0 else 1.0
         return action(obs, grasp, R_bar, GRIPPER_CLOSE)
 
     # turn_latch: roll the wrist about the latch axis, the grasp point riding the bar's arc
     if PHASE == "turn_latch":
         if _state["dir"] * q_latch > LATCH_OPEN:
             PHASE = "pull"
-        target, R_goal = turned(grasp, R_bar, pivot, n, _state["dir"] * LATCH_STEP)
-        return action(obs, target, R_goal, _holding())
+        target, R_goal = turned(grasp, R_bar, pivot, n, _state["dir"] * (LATCH_STEP + PUSH_LEAD))
+        return action(obs, target, R_goal, GRIPPER_OPEN if PUSH else _holding())
 
     # pull: keep the latch turned, carry the grasp point along the door's arc about the hinge
     hold = np.clip(_state["dir"] * LATCH_HOLD - q_latch, -LATCH_STEP, LATCH_STEP)
-    target, R_goal = turned(grasp, R_bar, pivot, n, hold)
-    Rh = rot(obs["door_hinge_axis"], HINGE_STEP)
+    target, R_goal = turned(grasp, R_bar, pivot, n, hold + _state["dir"] * PUSH_LEAD)
+    # a pushing hand pulls by friction, briskly (closed-hand push, seeds 0-13: 0.5x 4/14, 1.5x 11/14, 2x 9/14)
+    Rh = rot(obs["door_hinge_axis"], 1.5 * HINGE_STEP if PUSH else HINGE_STEP)
     hinge = obs["door_hinge_pos"]
     target, R_goal = hinge + Rh @ (target - hinge), Rh @ R_goal
     if q_hinge > 0.3:
         PHASE = "done"
-    return action(obs, target, R_goal, _holding())
+    return action(obs, target, R_goal, GRIPPER_OPEN if PUSH else _holding())
