@@ -54,3 +54,21 @@ def test_fast_step_is_left_off_when_asked_and_where_it_was_not_proven(monkeypatc
         assert "step" not in vars(env)
     finally:
         env.close()
+
+
+def test_a_worker_steps_its_envs_with_the_fast_step():
+    from roboscribe_mcp.sim.worker.process import PipeFlag, Worker
+
+    read_fd, write_fd = os.pipe()
+    worker = Worker(PipeFlag(read_fd))
+    try:
+        env = worker.env_for(EnvConfig(env="Lift", robot="Panda"))
+        assert "step" in vars(env)
+        assert env.step.__func__.__module__ == "roboscribe_mcp.sim.worker.fast_step"
+    finally:
+        worker.end_eval(None)
+        worker.close_spare()
+        for env in worker.envs.values():
+            env.close()
+        os.close(read_fd)
+        os.close(write_fd)
