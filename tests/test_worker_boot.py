@@ -45,3 +45,49 @@ def test_the_warm_up_compiles_the_default_robot_and_makes_numba_first_calls_with
     """)
     assert "alive False" in out
     assert "signatures 1 1" in out
+
+
+def test_scipy_spatial_is_imported_only_when_robosuite_calls_rotation():
+    out = run_python("""
+        import sys
+        import numpy as np
+        from roboscribe_mcp.sim.worker import warmup
+        meshes = warmup.begin()
+        from roboscribe_mcp.sim.worker.envs import quiet_robosuite
+        quiet_robosuite()
+        import robosuite
+        from robosuite.controllers.parts.arm import osc
+        warmup.finish(meshes)
+        print("spatial before", "scipy.spatial" in sys.modules)
+        print("turn", osc.Rotation.from_rotvec(np.array([0.0, 0.0, np.pi / 2])).as_matrix().round(6)[0].tolist())
+        print("spatial after", "scipy.spatial" in sys.modules)
+        from scipy.spatial.transform import Rotation
+        import scipy.spatial
+        print("real", Rotation.__module__, scipy.spatial.transform.Rotation is Rotation)
+    """)
+    assert "spatial before False" in out
+    assert "turn [0.0, -1.0, 0.0]" in out
+    assert "spatial after True" in out
+    assert "real scipy.spatial.transform._rotation True" in out
+
+
+def test_a_warm_worker_compiles_nothing_more_in_its_first_steps():
+    out = run_python("""
+        import numpy as np
+        from roboscribe_mcp.sim.worker import warmup
+        meshes = warmup.begin()
+        from roboscribe_mcp.sim.worker.envs import quiet_robosuite, make_env, reset_with_seed
+        from roboscribe_mcp.models import EnvConfig
+        quiet_robosuite()
+        warmup.finish(meshes)
+        from robosuite.utils import control_utils, transform_utils
+        functions = [transform_utils.mat2quat, transform_utils.quat2mat, control_utils.opspace_matrices,
+                     control_utils.nullspace_torques, control_utils.orientation_error]
+        before = [len(f.signatures) for f in functions]
+        env = make_env(EnvConfig(env="Lift"))
+        reset_with_seed(env, 0)
+        for _ in range(3):
+            env.step(np.zeros(env.action_dim))
+        print("new signatures", [len(f.signatures) for f in functions] == before, before)
+    """)
+    assert "new signatures True" in out, out

@@ -128,11 +128,13 @@ class Worker:
             fatal = self.fatal.get(task.eval_id)
             if fatal is not None:
                 raise EpisodeOver(fatal)
+            # The env first: a sandbox still starting finishes meanwhile on the other core.
+            env = self.env_for(task.config)
             sandbox, facts = self._load(task)
         except EpisodeOver as over:
             return EpisodeRun(EpisodeResult(index=task.index, seed=task.seed, success=False, steps=0, **ending_fields(over.ending)))
         self.cancel.begin(task.eval_id)
-        episode = Episode(task, self.env_for(task.config), sandbox, facts, self.cancel, on_progress)
+        episode = Episode(task, env, sandbox, facts, self.cancel, on_progress)
         ending, sandbox_usable = episode.play()
         if not sandbox_usable:
             self.sandboxes.pop(task.eval_id, None)  # dead or killed: the next episode loads a fresh one
@@ -330,12 +332,14 @@ def serve(conn_in: Connection, conn_out: Connection, cancel: PipeFlag, meshes: t
     from roboscribe_mcp.sim.introspect import collect_reply
 
     worker = Worker(cancel)
-    # The first sandbox starts (and imports numpy) on the other core while this process imports robosuite.
-    worker.prepare_spare(SandboxLimits())
     quiet_robosuite()
     import robosuite  # noqa: F401 - pay the import once, at start
 
     warmup.finish(meshes)
+    # The first sandbox starts (and imports numpy) on the other core while this process makes the first env. Started
+    # earlier, it would compete with the imports and the asset thread for the two cores (measured: ready 0.1-0.3 s
+    # later).
+    worker.prepare_spare(SandboxLimits())
 
     conn_out.send({"op": "ready", "pid": os.getpid()})
 

@@ -1,42 +1,59 @@
 """A fresh worker's one-time costs, paid before its first episode and as far as possible on the other core.
 
-A worker's first env pays for its robot's meshes (MuJoCo processes every mesh on its first compile in a process,
-about 1 s for the Panda and its hand; later compiles reuse them), numba's first call (loading its compiled
-functions, about 0.3 s) and an import of mujoco.viewer and glfw that a worker without a window never uses.
-`begin()` compiles the default robot's model in a thread while the worker imports robosuite (MuJoCo's compiler
-releases the GIL) and defers the viewer's import to its first use; `finish()` makes numba's first call and waits
-for the meshes.
+A worker's first env pays for:
+- its robot's meshes and the scene's images: MuJoCo processes each mesh and image file on its first compile in a
+  process (about 1.2 s of one core for the Panda, its hand, its mount and the table) and reuses the result in the
+  process's later compiles;
+- numba's first calls (loading its compiled functions, about 0.3 s);
+- an import of mujoco.viewer and glfw, which a worker without a window never uses;
+- an import of all of scipy.spatial (k-d trees, qhull, distances: about 0.37 s of robosuite's 0.8 s import) for
+  the one name robosuite's OSC controller takes from it, `Rotation`, called only for absolute-input actions.
+
+`begin()` defers the viewer's and `Rotation`'s imports to their first use and compiles the default env's files
+in a thread while the worker imports robosuite (MuJoCo's compiler releases the GIL; on 2 cores one thread measured
+faster than two, and whole models faster than one small model per file). `finish()` makes numba's first calls and
+waits for that thread.
 """
 
 from __future__ import annotations
 
+import importlib.machinery
 import importlib.util
 import sys
 import threading
 import types
 from pathlib import Path
 
-# The default robot (EnvConfig.robot) and its default gripper, by their robosuite asset paths.
-DEFAULT_ROBOT_ASSETS = ("robots/panda/robot.xml", "grippers/panda_gripper.xml")
+# What the default env (EnvConfig: Lift, the Panda) loads from files, by robosuite asset path: the robot, its
+# default gripper and mount, the table arena, and the cube's texture (robosuite names it in Python).
+DEFAULT_ENV_ASSETS = ("robots/panda/robot.xml", "grippers/panda_gripper.xml", "bases/rethink_mount.xml",
+                      "arenas/table_arena.xml", "textures/red-wood.png")
 
 
 def begin() -> threading.Thread:
-    """Defer mujoco.viewer, and start compiling the default robot's meshes in a thread; returns the thread."""
+    """Defer mujoco.viewer and scipy's Rotation, and start processing the default env's asset files in a thread;
+    returns the thread."""
     defer_viewer()
-    thread = threading.Thread(target=_compile_assets, args=(DEFAULT_ROBOT_ASSETS,), daemon=True,
-                              name="roboscribe-warm-meshes")
+    defer_rotation()
+    thread = threading.Thread(target=_compile_assets, args=(DEFAULT_ENV_ASSETS,), daemon=True,
+                              name="roboscribe-warm-assets")
     thread.start()
     return thread
 
 
 def finish(meshes: threading.Thread | None) -> None:
     """After robosuite is imported: numba's first calls (the OSC controller's functions with the array layouts it
-    passes them), then wait for the meshes."""
+    passes them), then wait for `begin`'s thread."""
     import numpy as np
-    from robosuite.utils import control_utils, transform_utils
 
-    transform_utils.mat2quat(np.eye(3))
     try:
+        from robosuite.utils import control_utils, transform_utils
+
+        transform_utils.mat2quat(np.eye(3))
+        # The controller's goal step passes a 3x3 slice of a pose matrix (neither C- nor F-contiguous) and a
+        # quaternion.
+        transform_utils.mat2quat(np.eye(4)[:3, :3])
+        transform_utils.quat2mat(np.array([0.0, 0.0, 0.0, 1.0]))
         # The controller's mass matrix is Fortran-ordered (robosuite indexes it in two steps), the rest C-ordered.
         mass = np.asfortranarray(np.eye(7))
         jacobian = np.ascontiguousarray(np.eye(6, 7))
@@ -66,24 +83,76 @@ def defer_viewer() -> None:
     mujoco.viewer = stub
 
 
+def defer_rotation() -> None:
+    """Let `from scipy.spatial.transform import Rotation` (robosuite's OSC controller, at import) bind a stand-in
+    that imports scipy.spatial on its first use. Nothing changes where scipy.spatial is already imported."""
+    name = "scipy.spatial.transform"
+    if "scipy.spatial" in sys.modules or name in sys.modules:
+        return
+    try:
+        spec = importlib.util.find_spec("scipy")
+    except (ImportError, ValueError):
+        return
+    if spec is None:
+        return
+    stub = _Deferred(name)
+    stub.__spec__ = importlib.machinery.ModuleSpec(name, None, is_package=True)
+    stub.__dict__["Rotation"] = _DeferredName(name, "Rotation")
+    sys.modules[name] = stub
+
+
+class _DeferredName:
+    """A module-level name bound before its module is imported: the first attribute read or call imports the module
+    and forwards to the real object."""
+
+    def __init__(self, module: str, name: str) -> None:
+        self.__dict__["_where"] = (module, name)
+
+    def _real(self):
+        real = self.__dict__.get("_object")
+        if real is None:
+            module, name = self._where
+            stub = sys.modules.get(module)
+            loaded = stub.load() if isinstance(stub, _Deferred) else importlib.import_module(module)
+            real = self.__dict__["_object"] = getattr(loaded, name)
+        return real
+
+    def __getattr__(self, attribute: str):
+        return getattr(self._real(), attribute)
+
+    def __call__(self, *args, **kwargs):
+        return self._real()(*args, **kwargs)
+
+    def __repr__(self) -> str:
+        return f"<deferred {'.'.join(self._where)}>"
+
+
 class _Deferred(types.ModuleType):
     """A stand-in that the import system accepts as the module (it has a spec) and that imports the real module
     the first time one of its attributes is read, then forwards to it."""
 
-    def __getattr__(self, name: str):
+    def load(self) -> types.ModuleType:
         real = self.__dict__.get("_real")
         if real is None:
-            import mujoco
-
             if sys.modules.get(self.__name__) is self:
                 del sys.modules[self.__name__]
             real = importlib.import_module(self.__name__)
-            mujoco.viewer = real
+            parent, _, child = self.__name__.rpartition(".")
+            if parent in sys.modules:
+                setattr(sys.modules[parent], child, real)
             self.__dict__["_real"] = real
-        return getattr(real, name)
+        return real
+
+    def __getattr__(self, name: str):
+        if "_real" not in self.__dict__ and name.startswith("__"):
+            # The import system probes dunders (`__path__` for a from-import): they must not load the module.
+            raise AttributeError(name)
+        return getattr(self.load(), name)
 
 
 def _compile_assets(relative_paths: tuple[str, ...]) -> None:
+    """Compile each asset (an XML model whole, an image in a one-texture model): MuJoCo keeps what it processed of
+    each mesh and image file for the process's later compiles."""
     import mujoco
 
     spec = importlib.util.find_spec("robosuite")
@@ -91,7 +160,13 @@ def _compile_assets(relative_paths: tuple[str, ...]) -> None:
         return
     assets = Path(spec.origin).parent / "models" / "assets"
     for relative in relative_paths:
+        path = assets / relative
         try:
-            mujoco.MjModel.from_xml_path(str(assets / relative))
+            if path.suffix == ".xml":
+                mujoco.MjModel.from_xml_path(str(path))
+            else:
+                mujoco.MjModel.from_xml_string(
+                    f'<mujoco><asset><texture name="t" type="2d" file="{path}"/><material name="m" texture="t"/>'
+                    '</asset><worldbody><geom size="0.1" material="m"/></worldbody></mujoco>')
         except Exception:  # noqa: BLE001 - only a warm-up: the env's own compile reports any real problem
             pass
