@@ -470,3 +470,54 @@ def _quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     bx, by, bz, bw = b
     return np.array([aw * bx + ax * bw + ay * bz - az * by, aw * by - ax * bz + ay * bw + az * bx,
                      aw * bz + ax * by - ay * bx + az * bw, aw * bw - ax * bx - ay * by - az * bz])
+
+
+def _lift_slip(n: int = 150) -> Trace:
+    """Lift's cube placed 1 cm above the table at step 0, resting from step 1; held in steps 60-89 and raised
+    2.5 cm, then out of the hand at step 90, landing on its side while the hand rises away."""
+    cube = np.tile([0.0, 0.0, 0.82], (n, 1))
+    cube[0, 2] = 0.83
+    cube[60:90, 2] = np.linspace(0.82, 0.845, 30)
+    cube[90:95, 2] = np.linspace(0.845, 0.82, 5)
+    eef = cube + [0, 0, 0.005]
+    eef[:40] = [0.0, 0.0, 1.0]
+    eef[90:] = np.linspace([0, 0, 0.85], [0, 0, 1.0], n - 90)
+    held = np.zeros(n)
+    held[60:90] = 1.0
+    trace = _multi_trace(eef, {"cube": cube}, ["reach"] * 40 + ["close"] * 20 + ["lift"] * (n - 60),
+                         {"cube_grasped": held})
+    trace.object_quats = {"cube": _tilted_quats(n, 90, 5, 90.0)}
+    return trace
+
+
+def test_an_object_resting_below_where_robosuite_placed_it_is_measured_from_where_it_rests():
+    trace = _lift_slip()
+    assert diagnostics.rest_index(trace, "cube") == 1
+    cls, evidence, step = diagnostics.classify(_failed(trace), trace, horizon=300, card=get_card("Lift"))
+    assert cls == "dropped" and step == 93
+    assert evidence.startswith("cube rose 0.025 m (from where it rested) by step 89, then fell from step 93")
+    assert "it ended 90 deg from how it rested (turned onto another face or side)" in evidence
+
+
+def test_a_pushed_lift_cube_is_not_placed_off_target_and_says_when_it_was_held():
+    n = 150
+    cube = np.tile([0.0, 0.0, 0.82], (n, 1))
+    cube[50:80] = np.linspace([0, 0, 0.82], [0.06, 0, 0.82], 30)
+    cube[80:] = [0.06, 0, 0.82]
+    eef = np.tile([0.0, 0.0, 1.0], (n, 1))
+    eef[40:100] = cube[40:100] + [-0.02, 0, 0.0]
+    held = np.zeros(n)
+    held[60:63] = 1.0
+    gripper = np.full(n, 0.08)
+    gripper[100:] = 0.04
+    phases = ["reach"] * 40 + ["push"] * 60 + ["lift"] * 50
+    trace = _multi_trace(eef, {"cube": cube}, phases, {"cube_grasped": held}, gripper=gripper)
+    cls, evidence, _ = diagnostics.classify(_failed(trace), trace, horizon=n, card=get_card("Lift"))
+    assert cls == "timed_out"
+    assert "cube was moved 0.060 m from where it rested, to [0.060, 0.000, 0.820], +0.000 m in height" in evidence
+    assert ("cube_grasped read 1 only in steps 60-62 (3 steps; finger gap 0.040 m when phase 'lift' began at step "
+            "100)") in evidence
+    # An object the task places somewhere (Stack's cubeA) moved as far and left there is placed off target.
+    stack = _multi_trace(eef, {"cubeA": cube}, phases, {"cubeA_grasped": held}, gripper=gripper)
+    cls, _, _ = diagnostics.classify(_failed(stack), stack, horizon=n, card=get_card("Stack"))
+    assert cls == "placed_off_target"

@@ -77,6 +77,19 @@ def test_lift_introspection_reports_cube_pos_with_shape_3(lift):
     assert obs["cube_pos"].meaning  # merged from the env card
 
 
+def test_lift_introspection_gives_the_cube_where_it_rests_as_well_as_where_reset_placed_it(lift):
+    from roboscribe_mcp.server import text
+
+    obs = {o.key: o for o in lift.observations}
+    assert obs["cube_pos"].sample[2] == pytest.approx(0.830, abs=0.002)
+    assert obs["cube_pos"].sample_at_rest[2] == pytest.approx(0.820, abs=0.002)
+    assert obs["robot0_eef_pos"].sample_at_rest is None
+    height = {p.name: p for p in lift.probes}["cube_height"]
+    assert height.value == pytest.approx(0.030, abs=0.002) and height.at_rest == pytest.approx(0.020, abs=0.002)
+    line = next(x for x in text.introspection(lift).splitlines() if x.startswith("At rest"))
+    assert "cube_height 0.03" in line and "-> 0.02 m" in line
+
+
 def test_lift_action_has_seven_components_with_their_meanings(lift):
     action = lift.action
     assert action.dim == 7 and len(action.components) == 7
@@ -85,7 +98,8 @@ def test_lift_action_has_seven_components_with_their_meanings(lift):
     dx = action.components[0].meaning
     assert "0.05" in dx and "base frame" in dx
     assert "0.5" in action.components[3].meaning
-    assert action.components[6].meaning.startswith("The gripper action is -1 open, +1 close for the PandaGripper; only the sign")
+    assert action.components[6].meaning.startswith("The gripper action is -1 open, +1 close for the PandaGripper; only its sign counts")
+    assert "0 holds the command where it stands" in action.components[6].meaning
     assert "A close on nothing takes 13 steps" in action.components[6].meaning
 
 
@@ -150,6 +164,6 @@ def test_inspecting_for_another_robot_describes_its_gripper_and_nothing_of_the_p
     assert qpos.shape == [6] and qpos.unit == "rad"
     assert qpos.meaning.startswith("finger joint positions of the UR5e's Robotiq85Gripper: 6 values (hinge joints, radians)")
     gripper = info.action.components[-1].meaning
-    assert gripper.startswith("The gripper action is -1 open, +1 close for the Robotiq85Gripper; only the sign is used")
+    assert gripper.startswith("The gripper action is -1 open, +1 close for the Robotiq85Gripper; only its sign counts")
     assert "A close on nothing takes 42 steps" in gripper
     assert "Panda" not in info.model_dump_json()

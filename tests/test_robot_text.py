@@ -11,7 +11,7 @@ from roboscribe_mcp.errors import EnvCardError
 from roboscribe_mcp.models.common import SUPPORTED_ROBOTS
 from roboscribe_mcp.models.robot import RobotCard
 from roboscribe_mcp.server import prompting
-from roboscribe_mcp.sim import registry, robot_text
+from roboscribe_mcp.sim import registry, robot_cards, robot_text
 from roboscribe_mcp.sim.robot_cards import load_robot_card
 
 # Two-arm cards are another part of the issue (their robot configurations are not single robot cards yet).
@@ -85,14 +85,27 @@ def test_gripper_qpos_is_described_in_the_grippers_own_units() -> None:
 
 def test_the_close_time_comes_from_the_robot_card() -> None:
     pitfalls = " ".join(registry.get_card("Lift", "Jaco").pitfalls)
-    assert "A close on nothing takes 135 steps; keep sending +1 and hold still 137 steps before lifting" in pitfalls
+    assert "A close on nothing takes 135 steps from fully open; keep sending +1 and hold still 137 steps before lifting" in pitfalls
+    assert "a hand opened only part way closes in fewer" in pitfalls
 
 
 def test_an_open_command_that_narrows_the_pads_is_said() -> None:
-    text = robot_text.gripper_command(load_robot_card("Sawyer"))
+    text = robot_text.gripper_command(load_robot_card("Sawyer"), with_reset=False)
     assert text == ("The gripper action is -1 open, +1 close for the RethinkGripper (holding -1 narrows the pads from "
                     "7.9 cm at reset to 6.0 cm, as its actuator range runs opposite to its joint range: they are widest "
                     "right after reset)")
+
+
+def test_where_action_0_takes_the_fingers_from_reset_is_said_where_it_moves_them() -> None:
+    # robosuite's integrated finger command starts at 0: the Robotiq140 half closes by itself, the Jaco half opens.
+    iiwa = robot_text.gripper_command(load_robot_card("IIWA"))
+    assert iiwa.endswith("with action 0 the pads close from 12.6 cm to 5.8 cm by themselves: send -1 from the first "
+                         "step to keep the hand open")
+    assert robot_text.reset_drift(load_robot_card("Jaco")).endswith("send -1 from the first step to open it fully (9.5 cm)")
+    assert robot_text.reset_drift(load_robot_card("Panda")) == ""
+    summary = robot_cards.summary(load_robot_card("Panda"))
+    assert ("Gripper action: only its sign counts; each step moves robosuite's finger command 0.2 toward it (10 steps "
+            "end to end), and 0 holds the command where it stands.") in summary
 
 
 def test_the_arm_joint_keys_have_the_robots_own_length() -> None:

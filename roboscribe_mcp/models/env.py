@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Literal
+
 from pydantic import BaseModel, ConfigDict, Field
 
 # A measured number or vector; ranges are [low, high] lists.
@@ -61,6 +63,10 @@ class TraceObject(BaseModel):
     )
     grasped_probe: str | None = Field(None, description="probe that reads 1 while the fingers hold this object")
     done_probe: str | None = Field(None, description="probe that reads 1 once this object's part of the task is done")
+    goal: Literal["place", "lift", "move"] = Field("place", description=(
+        "what the task does with the object: 'place' it somewhere (a moved object that fails is 'placed_off_target'), "
+        "'lift' it (Lift's cube, TwoArmLift's pot: there is no target), or 'move' it some other way (turn a door's "
+        "handle, hand a hammer over)"))
     probes: list[str] = Field(default_factory=list, description="probes that measure this object's progress toward its goal")
 
 
@@ -110,6 +116,8 @@ class ObservationInfo(BaseModel):
     scalar: bool = Field(description="True for 0-d values: use float(obs[key])")
     sample: float | list[float] = Field(description="value after reset with seed 0, rounded; long arrays are cut short")
     truncated: bool = Field(False, description="True when sample shows only the first elements")
+    sample_at_rest: float | list[float] | None = Field(None, description=(
+        "the value once the objects have dropped to rest (0.5 s of physics from reset with the robot held where reset put it: robosuite places some objects above their support); None where it is the reset value to within 0.001"))
     unit: str | None = Field(None, description="from the env card, when the card describes this key")
     meaning: str | None = None
 
@@ -171,6 +179,8 @@ class SceneValue(BaseModel):
     unit: str
     description: str
     value: float | list[float]
+    at_rest: float | list[float] | None = Field(None, description=(
+        "its value once the objects have dropped to rest (0.5 s of physics from reset with the robot held where reset put it: robosuite places some objects above their support); None where it is the reset value to within 0.001"))
 
 
 class Introspection(BaseModel):

@@ -38,6 +38,14 @@ class GripperCard(_Strict):
         "True when an actuator's ctrlrange runs opposite to the range of the joint it drives (low and high swapped "
         "in sign), so the command that robosuite documents as 'open' does not reach the joint's open end"))
     open_command: float = Field(description="gripper action (-1 or +1) that leaves the pads farther apart when held")
+    command_step: float = Field(description=(
+        "how far one step moves robosuite's integrated gripper command (-1 to +1 end to end) toward the sign of the "
+        "gripper action: only the sign counts (0.3 acts as 1), and 0 holds the command where it stands, so a hand "
+        "stopped part way closes or opens the rest in proportionally fewer steps"))
+    gap_holding_zero_from_reset_m: float = Field(description=(
+        "distance between the pad surfaces after 30 steps of gripper action 0 from reset: the integrated "
+        "command starts at 0 at reset, so fingers whose reset pose is elsewhere move to where that command puts "
+        "them unless the first actions drive them"))
     close_command: float = Field(description="gripper action that brings the pads together")
     gap_at_reset_m: float = Field(description="distance between the pad surfaces right after reset")
     gap_open_m: float = Field(description="distance between the pad surfaces after holding open_command")

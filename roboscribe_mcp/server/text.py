@@ -52,6 +52,12 @@ def introspection(info: Introspection) -> str:
         shape = "scalar" if o.scalar else "x".join(map(str, o.shape))
         meaning = f" {o.unit}: {o.meaning}" if o.meaning else ""
         lines.append(f"  {o.key} ({shape}){meaning}")
+    rested = [f"{o.key} {o.sample_at_rest}" for o in info.observations if o.sample_at_rest is not None]
+    rested += [f"{p.name} {p.value} -> {p.at_rest} {p.unit}".rstrip() for p in [*info.scene_facts, *info.probes]
+               if p.at_rest is not None]
+    if rested:
+        lines.append("At rest (the objects drop to their support in the first steps; values above are at reset): "
+                     + "; ".join(rested))
     if info.geometry:
         lines.append("Fixed geometry: " + "; ".join(f"{g.name} = {g.value} {g.unit}" for g in info.geometry))
     if info.scene_facts:

@@ -47,8 +47,12 @@ TIPPED_DEG = 45.0
 TIPPED_MIN_STEPS = 5
 # The tip began where the object last stood within this many degrees of how it started.
 UPRIGHT_DEG = 10.0
-# The gripper touching an object raised this far above where it started holds it.
+# The gripper touching an object raised this far above where it rested holds it.
 HELD_RAISE_M = 0.01
+# An object placed above its support by robosuite lies still (moving less than REST_SPEED_M a step) within this
+# many steps; where it then lies is where it "started" for the evidence.
+SETTLE_STEPS = 10
+REST_SPEED_M = 0.0005
 SCENE_SEPARATOR = "; scene: "
 MAX_DIAGNOSIS_CHARS = 6000
 OUTPUT_EXCERPT_CHARS = 300
@@ -188,9 +192,23 @@ def _cycle(spans: list[PhaseSpan], since: int) -> tuple[list[str], list[PhaseSpa
     return loop, opener
 
 
-def _where_it_ended(spec: TraceObject, positions: np.ndarray, gaps: np.ndarray) -> str:
-    drop = positions[0, 2] - positions[-1, 2]
-    text = (f"{spec.name} ended at {_fmt(positions[-1])}, {np.linalg.norm(positions[-1] - positions[0]):.3f} m from where "
+def rest_index(trace: Trace, name: str, settle_steps: int = SETTLE_STEPS) -> int:
+    """The step at which object `name` first lies still (under REST_SPEED_M a step) before the gripper touches it,
+    within its first `settle_steps`: robosuite places some objects above their support (Lift's cube 1 cm up), so
+    step 0 is not where it rests. 0 when it never lies still that early."""
+    positions = trace.objects.get(name)
+    if positions is None or positions.shape[0] < 2:
+        return 0
+    touched = np.flatnonzero(trace.gripper_touching(name)[: positions.shape[0]])
+    end = min(settle_steps, int(touched[0]) if touched.size else positions.shape[0] - 1, positions.shape[0] - 1)
+    speeds = np.linalg.norm(np.diff(positions[: end + 1], axis=0), axis=1)
+    still = np.flatnonzero(speeds < REST_SPEED_M)
+    return int(still[0]) if still.size else 0
+
+
+def _where_it_ended(spec: TraceObject, positions: np.ndarray, gaps: np.ndarray, rest: int = 0) -> str:
+    drop = positions[rest, 2] - positions[-1, 2]
+    text = (f"{spec.name} ended at {_fmt(positions[-1])}, {np.linalg.norm(positions[-1] - positions[rest]):.3f} m from where "
             f"it started and {gaps[-1]:.3f} m from the gripper")
     if drop > FELL_M:
         text += f", {drop:.2f} m below its start: it fell (off the table or out of its bin)"
@@ -280,6 +298,7 @@ class _Focus:
     positions: np.ndarray
     gaps: np.ndarray
     held: np.ndarray | None
+    rest: int = 0
 
 
 def _cycled_evidence(trace: Trace, spans: list[PhaseSpan], focus: _Focus, cycle: tuple[list[str], list[PhaseSpan]]) -> str:
@@ -297,7 +316,7 @@ def _cycled_evidence(trace: Trace, spans: list[PhaseSpan], focus: _Focus, cycle:
         parts.append(f"{name} was held ({spec.grasped_probe}=1) during {caught} of the {len(opener)} rounds")
     nearest = opener[0].start + int(np.argmin(focus.gaps[opener[0].start:]))
     parts.append(f"the gripper came within {focus.gaps[nearest]:.3f} m of {_where(spec)} (step {nearest})")
-    parts.append(_where_it_ended(spec, focus.positions, focus.gaps))
+    parts.append(_where_it_ended(spec, focus.positions, focus.gaps, focus.rest))
     progress = _progress_note(trace, spec, opener[0].start)
     return "; ".join(parts + ([progress] if progress else []))
 
@@ -358,13 +377,15 @@ def _classify_trace(trace: Trace, horizon: int, card: EnvCard | None) -> tuple[s
     spec, why = picked
     name = spec.name
     positions = trace.objects[name]
+    rest = rest_index(trace, name)
     focus = _Focus(spec=spec, about=f"{name} ({why})" if why else name, positions=positions,
                    gaps=_nearest_hand_gaps(trace, positions, spec),
-                   held=trace.probes.get(spec.grasped_probe) if spec.grasped_probe else None)
+                   held=trace.probes.get(spec.grasped_probe) if spec.grasped_probe else None, rest=rest)
     gaps, held = focus.gaps, focus.held
     closest = since + int(np.argmin(gaps[since:]))
-    moved = np.linalg.norm(positions - positions[0], axis=1)
-    rise = positions[:, 2] - positions[0, 2]
+    # Measured from where the object came to rest, not from where robosuite placed it above its support.
+    moved = np.linalg.norm(positions - positions[rest], axis=1)
+    rise = positions[:, 2] - positions[rest, 2]
     peak = int(np.argmax(rise))
     if gaps[closest] > REACH_M and spec.graspable:
         cycle_note = f"; it went round {' -> '.join(cycle[0])}, entering {cycle[1][0].name!r} {len(cycle[1])} times" if cycle else ""
@@ -376,12 +397,17 @@ def _classify_trace(trace: Trace, horizon: int, card: EnvCard | None) -> tuple[s
         return "cycled", _cycled_evidence(trace, spans, focus, cycle), cycle[1][1].start
     if stuck:
         return "stuck_in_phase", _stuck_evidence(trace, last, focus), last.start
-    if rise[peak] > LIFTED_M and rise[-1] < rise[peak] - LIFTED_M and gaps[-1] > REACH_M:
-        fall = peak + int(np.argmax(rise[peak:] < rise[peak] - LIFTED_M))
+    # Dropped: raised LIFTED_M and fallen back that far, or held (its probe read 1) while raised HELD_RAISE_M and
+    # fallen back to where it rested, out of the hand.
+    slipped = (held is not None and held.size == rise.size and held[peak] > 0.5 and rise[peak] > HELD_RAISE_M
+               and rise[-1] < HELD_RAISE_M / 2 and held[-1] < 0.5)
+    if (rise[peak] > LIFTED_M and rise[-1] < rise[peak] - LIFTED_M or slipped) and gaps[-1] > REACH_M:
+        fall = peak + int(np.argmax(rise[peak:] < rise[peak] - min(LIFTED_M, rise[peak] / 2)))
+        turned = _turned_note(trace, name, rest)
         return ("dropped",
-                f"{name} rose {rise[peak]:.3f} m by step {peak}, then fell from step {fall} ("
+                f"{name} rose {rise[peak]:.3f} m (from where it rested) by step {peak}, then fell from step {fall} ("
                 f"{gap_text(trace, fall)}, phase {trace.phase_names[trace.phase_ids[fall]]!r}); "
-                f"{_where_it_ended(spec, positions, gaps)}{phase_note}", fall)
+                f"{_where_it_ended(spec, positions, gaps, rest)}{turned}{phase_note}", fall)
     if moved.max() < MOVED_M:
         never_held = f"; {spec.grasped_probe} never read 1" if held is not None and held.max(initial=0.0) < 0.5 else ""
         return ("grasp_missed",
@@ -389,12 +415,43 @@ def _classify_trace(trace: Trace, horizon: int, card: EnvCard | None) -> tuple[s
                 f"{gap_text(trace, closest)}) but {name} never moved more than {moved.max():.3f} m{never_held}; "
                 f"working on {focus.about}{phase_note}", closest)
     progress = _progress_note(trace, spec, last.start if phased else 0)
-    if moved[-1] > LIFTED_M:
+    if moved[-1] > LIFTED_M and spec.goal == "place":
         return ("placed_off_target",
                 f"{name} was moved {moved[-1]:.3f} m and ended at {_fmt(positions[-1])} without meeting the success "
                 f"criterion{'; ' + progress if progress else _probe_note(trace, len(positions) - 1)}{phase_note}", len(positions) - 1)
-    return ("timed_out", f"reached the horizon ({horizon} steps) without success, working on {focus.about}"
+    shifted = (f"; {name} was moved {moved[-1]:.3f} m from where it rested, to {_fmt(positions[-1])}, "
+               f"{rise[-1]:+.3f} m in height" if moved[-1] > LIFTED_M else "")
+    held_note = _held_note(trace, spec, held, last if phased else None)
+    return ("timed_out", f"reached the horizon ({horizon} steps) without success, working on {focus.about}{shifted}"
+            f"{_turned_note(trace, name, rest)}{held_note}"
             f"{'; ' + progress if progress else _probe_note(trace, horizon - 1)}{phase_note}", horizon - 1)
+
+
+def _held_note(trace: Trace, spec: TraceObject, held: np.ndarray | None, last: PhaseSpan | None) -> str:
+    """'; cube_grasped read 1 only in steps 244-246 (3 steps; finger gap 0.040 m when phase 'lift' began at step
+    241)': when the object was held, if ever, against when the final phase began."""
+    if held is None or not held.size:
+        return ""
+    runs = _runs(held > 0.5)
+    began = f"; finger gap {float(trace.gripper[last.start]):.3f} m when phase {last.name!r} began at step {last.start}" \
+        if last is not None and trace.gripper_unit == "m" else ""
+    if not runs:
+        return f"; {spec.grasped_probe} never read 1{began.replace('; ', ' (', 1) + ')' if began else ''}"
+    start, length = runs[-1]
+    more = f", its last of {len(runs)} holds" if len(runs) > 1 else ""
+    return (f"; {spec.grasped_probe} read 1 {'last ' if len(runs) > 1 else 'only '}in steps {start}-{start + length - 1} "
+            f"({length} steps{more}{began})")
+
+
+def _turned_note(trace: Trace, name: str, rest: int) -> str:
+    """'; it ended 90 deg from how it rested (on another face)' when the object ended turned over, held or not."""
+    quats = trace.object_quats.get(name)
+    if quats is None or not quats.shape[0]:
+        return ""
+    tilt = object_tilt(quats, np.full(quats.shape[0], rest))
+    if tilt[-1] <= TIPPED_DEG:
+        return ""
+    return f"; it ended {tilt[-1]:.0f} deg from how it rested (turned onto another face or side)"
 
 
 def gap_text(trace: Trace, t: int) -> str:
@@ -518,7 +575,8 @@ def tipped_findings(trace: Trace, card: EnvCard | None = None) -> list[tuple[int
         held = probe > 0.5 if probe is not None and probe.size == steps else np.zeros(steps, dtype=bool)
         positions = trace.objects.get(name)
         if positions is not None and positions.shape[0] == steps:
-            held |= trace.gripper_touching(name)[:steps] & (positions[:, 2] > positions[0, 2] + HELD_RAISE_M)
+            rested = positions[rest_index(trace, name), 2]
+            held |= trace.gripper_touching(name)[:steps] & (positions[:, 2] > rested + HELD_RAISE_M)
         since = np.maximum.accumulate(np.where(held, np.arange(steps), 0)) if steps else np.zeros(0, dtype=int)
         tilt = object_tilt(quats, since)
         free = (tilt > TIPPED_DEG) & ~held

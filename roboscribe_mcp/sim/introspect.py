@@ -42,9 +42,13 @@ from roboscribe_mcp.sim.runs import write_atomic
 from roboscribe_mcp.sim.sandbox.handle import SandboxLimits
 
 # Bump when the Introspection model or what the child collects changes, so old cache files are ignored.
-CACHE_FORMAT = 3
+CACHE_FORMAT = 4
 WORKER_TIMEOUT_S = 300.0
 SAMPLE_LEN = 8
+# Objects dropped from where robosuite places them come to rest within this much physics (Lift's cube: 1 cm in
+# about 0.05 s); a value that moves by more than REST_TOLERANCE meanwhile is reported at rest too.
+SETTLE_S = 0.5
+REST_TOLERANCE = 0.001
 SOURCE_METHODS = ("reward", "_check_success", "staged_rewards")
 # Classes whose reward/_check_success are abstract stubs or generic helpers, not task definitions.
 _GENERIC_CLASSES = frozenset({"MujocoEnv", "RobotEnv", "ManipulationEnv", "TwoArmEnv"})
@@ -124,8 +128,9 @@ def _with_card(raw: dict[str, Any], card: EnvCard) -> Introspection:
     robot = load_robot_card(raw["robot"]) if components else None
     for component in components:
         if component["name"].endswith("gripper"):
-            component["meaning"] = (f"{robot_text.gripper_command(robot)}; {component['meaning']}. "
-                                    f"{robot_text.close_timing(robot)}")
+            drift = robot_text.reset_drift(robot)
+            component["meaning"] = (f"{robot_text.gripper_command(robot, with_reset=False)}; {component['meaning']}"
+                                    f"{'; ' + drift if drift else ''}. {robot_text.close_timing(robot)}")
     return Introspection.model_validate({**raw, "geometry": [g.model_dump() for g in card.geometry]})
 
 
@@ -175,6 +180,15 @@ def _collect(cfg: EnvConfig, two_arm: bool) -> dict[str, Any]:
     env = make_env(cfg)
     try:
         obs = reset_with_seed(env, 0)
+        facts = [_scene_value(f, f.compute(env)) for f in scene.scene_facts(cfg.env)]
+        probes = [_scene_value(p, p.compute(env)) for p in scene.probes(cfg.env)]
+        observations = [_obs_info(key, value) for key, value in obs.items()]
+        rest = _settle(env)
+        for info, item in [*zip(facts, scene.scene_facts(cfg.env)), *zip(probes, scene.probes(cfg.env))]:
+            info["at_rest"] = _changed(info["value"], item.compute(env))
+        for info in observations:
+            if info["key"] in rest and not info["truncated"]:
+                info["sample_at_rest"] = _changed(info["sample"], rest[info["key"]])
         return {
             "env": cfg.env,
             "robot": cfg.robot,
@@ -186,14 +200,46 @@ def _collect(cfg: EnvConfig, two_arm: bool) -> dict[str, Any]:
             "mujoco_version": mujoco.__version__,
             "robots": [_robot_info(r) for r in env.robots],
             "arms": _arms(env),
-            "observations": [_obs_info(key, value) for key, value in obs.items()],
+            "observations": observations,
             "action": _action_info(env),
             "source": _sources(env),
-            "scene_facts": [_scene_value(f, f.compute(env)) for f in scene.scene_facts(cfg.env)],
-            "probes": [_scene_value(p, p.compute(env)) for p in scene.probes(cfg.env)],
+            "scene_facts": facts,
+            "probes": probes,
         }
     finally:
         env.close()
+
+
+def _settle(env) -> dict[str, Any]:
+    """The observations once the objects have dropped to rest: SETTLE_S of physics with every robot joint (arm and
+    fingers) held where reset put it, so that no controller (an absolute or torque one would not hold still on a
+    zero action) moves the robot. Only for describing the scene: the env is not used for an episode after this."""
+    import mujoco
+
+    m, d = env.sim.model._model, env.sim.data._data
+    qpos, qvel = [], []
+    for robot in env.robots:
+        qpos += list(robot._ref_joint_pos_indexes)
+        qvel += list(robot._ref_joint_vel_indexes)
+        for arm in robot.arms:
+            qpos += list(robot._ref_gripper_joint_pos_indexes.get(arm, []))
+            qvel += list(robot._ref_gripper_joint_vel_indexes.get(arm, []))
+    held = d.qpos[qpos].copy()
+    for _ in range(int(round(SETTLE_S / m.opt.timestep))):
+        d.qpos[qpos], d.qvel[qvel] = held, 0.0
+        mujoco.mj_step(m, d)
+    d.qpos[qpos], d.qvel[qvel] = held, 0.0
+    mujoco.mj_forward(m, d)
+    return env._get_observations(force_update=True)
+
+
+def _changed(before: float | list[float], after) -> float | list[float] | None:
+    """`after`, rounded as samples are, where it differs from `before` by more than REST_TOLERANCE; else None."""
+    value = _plain(after)
+    a, b = np.atleast_1d(np.asarray(before, dtype=float)), np.atleast_1d(np.asarray(value, dtype=float))
+    if a.shape != b.shape or np.abs(a - b).max(initial=0.0) > REST_TOLERANCE:
+        return value
+    return None
 
 
 def _plain(value) -> float | list[float]:
@@ -307,9 +353,12 @@ def _action_info(env) -> dict[str, Any]:
         for part, (start, end) in cc._action_split_indexes.items():
             if part in cc.grippers:
                 gripper = cc.grippers[part]
-                note = "only the sign is used"
-                if hasattr(gripper, "speed"):
-                    note += f": each control step moves the finger command {gripper.speed} toward the sign's end"
+                note = "only its sign counts (0.3 acts as 1)"
+                speed = float(getattr(gripper, "speed", 0.0) or 0.0)
+                if speed > 0:
+                    note += (f": each control step moves robosuite's finger command {speed:g} toward that end "
+                             f"({round(2 / speed)} steps from one end to the other), and 0 holds the command where it "
+                             "stands (0 is not 'half open'); the command is 0 at reset")
                 entries = [("gripper", note)] * (end - start)
             else:
                 config = robot.part_controller_config.get(part, {})

@@ -46,6 +46,7 @@ SEED = 0
 GRIP_HOLD_STEPS = 150  # the slowest gripper (Jaco) needs up to ~100 steps to close
 GAP_TRAVEL = 0.95  # a close or open counts as done when 95% of the way: the last mm creeps for many steps
 REOPEN_TOL_M = 0.005
+RESET_HOLD_STEPS = 30  # gripper action 0 from reset: where robosuite's mid-range starting command takes the fingers
 JOINT_RANGE_SLACK = 0.05  # fraction of a finger joint's range it may overshoot before it counts as out of range
 SPEED_STEPS = 12  # -z at full speed must stop above the table: ~1.2 cm a step for 12 steps
 SPEED_WINDOW_START = 4  # the first steps accelerate; speeds are averaged from here to SPEED_STEPS
@@ -144,8 +145,15 @@ def summary(card: RobotCard, env: str | None = None) -> str:
         + (f", reopens in {g.steps_to_open}" if g.steps_to_open is not None else "") + "; "
         f"robot0_gripper_qpos has {g.qpos_dim} values ({'m' if g.joint_kind == 'slide' else 'rad'}).",
     ]
+    lines.append(f"Gripper action: only its sign counts; each step moves robosuite's finger command {g.command_step:g} "
+                 f"toward it ({round(2 / g.command_step)} steps end to end), and 0 holds the command where it stands.")
     if g.gap_open_m < g.gap_at_reset_m - 0.002:
         lines.append(f"Note: holding {open_} narrows the pads from {_cm(g.gap_at_reset_m)} (reset) to {_cm(g.gap_open_m)}.")
+    if abs(g.gap_holding_zero_from_reset_m - g.gap_at_reset_m) > 0.005:
+        closing = g.gap_holding_zero_from_reset_m < g.gap_at_reset_m
+        lines.append(f"Note: the finger command is 0 at reset, so with action 0 the pads go from {_cm(g.gap_at_reset_m)} "
+                     f"to {_cm(g.gap_holding_zero_from_reset_m)} by themselves; send {open_} from the first step "
+                     + ("to keep the hand open." if closing else f"to open it fully ({_cm(g.gap_open_m)})."))
     if g.leaves_joint_range_after_steps is not None:
         lines.append(f"Note: holding {close} on nothing, the finger joints leave their range after "
                      f"{g.leaves_joint_range_after_steps} steps (gap {_cm(g.gap_after_close_hold_m)} after "
@@ -408,6 +416,10 @@ def _gripper_card(env) -> GripperCard:
     reopen_gaps = phases[reopen][0]
     reopens = abs(reopen_gaps[-1] - gap_open) <= REOPEN_TOL_M
 
+    # Gripper action 0 from reset: robosuite's integrated command starts at 0 and stays there.
+    reset_with_seed(env, SEED)
+    held_zero = _hold(env, hand, 0.0, RESET_HOLD_STEPS)[0][-1]
+
     # Geometry with the gripper open (the end of an open hold), from a fresh reset.
     reset_with_seed(env, SEED)
     _hold(env, hand, opens, GRIP_HOLD_STEPS)
@@ -441,6 +453,8 @@ def _gripper_card(env) -> GripperCard:
         joint_ranges=joint_ranges,
         actuator_range_reversed=reversed_range,
         open_command=opens,
+        command_step=_r(float(hand.gripper.speed), 3),
+        gap_holding_zero_from_reset_m=_r(held_zero),
         close_command=-opens,
         gap_at_reset_m=_r(gap_reset),
         gap_open_m=_r(gap_open),

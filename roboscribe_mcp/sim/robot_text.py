@@ -29,6 +29,7 @@ _FIELD = re.compile(r"\{\{([a-z_]+)\}\}")
 # firms up after the pads touch. A slower gripper needs its whole close on top of the margin.
 GRASP_SETTLE_STEPS = 15
 GRASP_SETTLE_MARGIN = 2
+RESET_DRIFT_M = 0.005  # a gap change from reset under action 0 worth a warning
 CUBE_MAX_WIDTH_M = 0.044  # Lift's cube at its largest; Stack's cubeA is 4 cm
 
 
@@ -58,23 +59,43 @@ def gripper_qpos_meaning(card: RobotCard) -> str:
 def close_timing(card: RobotCard) -> str:
     """How long a close takes and how long to hold it, with the gripper's known failure after a long close."""
     g = card.gripper
-    text = (f"A close on nothing takes {g.steps_to_close} steps; keep sending {g.close_command:+g} "
+    text = (f"A close on nothing takes {g.steps_to_close} steps from fully open; keep sending {g.close_command:+g} "
             f"and hold still {grasp_settle_steps(card)} steps before lifting, and keep sending it while carrying")
+    if g.steps_to_close > 2 * GRASP_SETTLE_STEPS and 2 / g.command_step >= 0.5 * g.steps_to_close:
+        # The command's own travel (2 / command_step steps end to end) sets the pace, not the fingers' physics.
+        text += (f"; a hand opened only part way closes in fewer: the finger command moves {g.command_step:g} a step, "
+                 f"so one stopped half way needs about half the {g.steps_to_close}")
     if g.leaves_joint_range_after_steps is not None:
-        text += (f" (holding it on nothing, the finger joints leave their range after {g.leaves_joint_range_after_steps} "
-                 "steps" + (")" if g.reopens_after_close else f" and {g.open_command:+g} no longer reopens it)"))
+        text += (f"; holding it on nothing, the finger joints leave their range after {g.leaves_joint_range_after_steps} "
+                 "steps" + ("" if g.reopens_after_close else f" and {g.open_command:+g} no longer reopens it"))
     return text
 
 
-def gripper_command(card: RobotCard) -> str:
-    """The gripper's command signs, with a warning when its open command does not open it further."""
+def gripper_command(card: RobotCard, with_reset: bool = True) -> str:
+    """The gripper's command signs, with a warning when its open command does not open it further and (with_reset)
+    where action 0 takes the fingers from reset."""
     g = card.gripper
     text = f"The gripper action is {g.open_command:+g} open, {g.close_command:+g} close for the {g.model}"
     if g.gap_open_m < g.gap_at_reset_m - 0.002:
         cause = ", as its actuator range runs opposite to its joint range" if g.actuator_range_reversed else ""
         text += (f" (holding {g.open_command:+g} narrows the pads from {cm(g.gap_at_reset_m)} at reset to "
                  f"{cm(g.gap_open_m)}{cause}: they are widest right after reset)")
+    drift = reset_drift(card) if with_reset else ""
+    if drift:
+        text += f"; {drift}"
     return text
+
+
+def reset_drift(card: RobotCard) -> str:
+    """Where gripper action 0 takes the fingers from reset, when that is not where they start ('' otherwise)."""
+    g = card.gripper
+    if abs(g.gap_holding_zero_from_reset_m - g.gap_at_reset_m) <= RESET_DRIFT_M:
+        return ""
+    closing = g.gap_holding_zero_from_reset_m < g.gap_at_reset_m
+    advice = "to keep the hand open" if closing else f"to open it fully ({cm(g.gap_open_m)})"
+    return (f"robosuite's finger command starts at 0 at reset, so with action 0 the pads {'close' if closing else 'open'} "
+            f"from {cm(g.gap_at_reset_m)} to {cm(g.gap_holding_zero_from_reset_m)} by themselves: send "
+            f"{g.open_command:+g} from the first step {advice}")
 
 
 def yaw_fit(card: RobotCard, width_m: float = CUBE_MAX_WIDTH_M) -> str:
