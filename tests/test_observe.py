@@ -222,6 +222,7 @@ async def test_the_trace_of_a_run_still_going_says_so_and_how_to_wait(client: Cl
 def test_every_robot_and_controller_records_its_robot_side_series(tmp_path: Path) -> None:
     from roboscribe_mcp.models.common import ARM_CONTROLLERS, SUPPORTED_ROBOTS, EnvConfig
     from roboscribe_mcp.sim.worker import robot_signals
+    from roboscribe_mcp.sim.robot_cards import load_robot_card
     from roboscribe_mcp.sim.worker.envs import make_env, reset_with_seed
 
     configs = [EnvConfig(env="Lift", robot=r, horizon=20) for r in SUPPORTED_ROBOTS]
@@ -231,6 +232,9 @@ def test_every_robot_and_controller_records_its_robot_side_series(tmp_path: Path
         try:
             reset_with_seed(env, 0)
             tables = robot_signals.build_tables(env)
+            # The trace's gap is the robot card's: between the nearest pad faces (the Jaco's thumb faces two pads).
+            card = load_robot_card(cfg.robot)
+            assert robot_signals.finger_gap(tables, env) == pytest.approx(card.gripper.gap_at_reset_m, abs=0.001), cfg
             command = np.zeros(env.action_dim)
             gaps = []
             # Some grippers start half closed (Jaco): open them first, then close in the air.

@@ -179,7 +179,10 @@ def test_every_card_lists_exactly_the_scene_facts_and_probes_the_worker_provides
 
     for summary in list_envs():
         card = get_card(summary.name)
-        assert card.scene_facts == [f.name for f in scene.scene_facts(card.name)], card.name
+        # Besides its own, every env offers the robot's facts (the constraints describe them once for all envs).
+        offered = [f.name for f in scene.scene_facts(card.name)]
+        assert offered[len(offered) - len(scene.ROBOT_FACTS):] == [f.name for f in scene.ROBOT_FACTS], card.name
+        assert card.scene_facts == offered[: len(offered) - len(scene.ROBOT_FACTS)], card.name
         assert card.probes == [p.name for p in scene.probes(card.name)], card.name
 
 

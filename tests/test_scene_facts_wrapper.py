@@ -63,5 +63,30 @@ def test_without_the_wrapper_the_facts_are_missing_and_with_it_every_observation
 
 def test_asking_for_a_fact_the_env_does_not_have_names_the_ones_it_has():
     env = make_env(env_config("Lift", horizon=5))
-    with pytest.raises(UnknownSceneFact, match="EXTRA_OBS asks for 'peg1_pos', which Lift does not provide; available: none"):
+    with pytest.raises(UnknownSceneFact, match="EXTRA_OBS asks for 'peg1_pos', which Lift does not provide; available: robot0_eef_jacobian"):
         roboscribe_mcp.with_scene_facts(env, ["peg1_pos"])
+
+
+def test_the_eef_jacobian_fact_predicts_how_the_grip_site_moves_for_a_small_joint_change():
+    import mujoco
+
+    from roboscribe_mcp.models.common import EnvConfig
+    from roboscribe_mcp.sim import scene
+
+    env = make_env(EnvConfig(env="Lift", robot="Jaco", controller="JOINT_POSITION"))
+    try:
+        reset_with_seed(env, 0)
+        (fact,) = scene.resolve_extra_obs("Lift", ["robot0_eef_jacobian"])
+        robot = env.robots[0]
+        jacobian = np.reshape(fact.compute(env), (6, -1))
+        assert jacobian.shape == (6, len(robot.robot_joints))
+        model, data = env.sim.model._model, env.sim.data._data
+        site = robot.eef_site_id["right"]
+        before = data.site_xpos[site].copy()
+        dq = np.linspace(-1e-4, 1e-4, jacobian.shape[1])
+        data.qpos[robot._ref_joint_pos_indexes] += dq
+        mujoco.mj_forward(model, data)
+        moved = data.site_xpos[site] - before
+        assert np.abs(moved - jacobian[:3] @ dq).max() < 1e-7 < np.abs(moved).max()
+    finally:
+        env.close()

@@ -42,7 +42,7 @@ from roboscribe_mcp.sim.runs import write_atomic
 from roboscribe_mcp.sim.sandbox.handle import SandboxLimits
 
 # Bump when the Introspection model or what the child collects changes, so old cache files are ignored.
-CACHE_FORMAT = 4
+CACHE_FORMAT = 5
 WORKER_TIMEOUT_S = 300.0
 SAMPLE_LEN = 8
 # Objects dropped from where robosuite places them come to rest within this much physics (Lift's cube: 1 cm in

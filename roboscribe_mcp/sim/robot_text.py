@@ -151,6 +151,8 @@ def facts(card: RobotCard) -> dict[str, str]:
         "eef_speed": f"{eef:.2f} m/s",
         "eef_step": f"{eef / 20 * 1000:.0f} mm",
         "yaw_step": f"{s.osc_pose_yaw_rad_per_s / 20:.2f} rad",
+        "joint_output_max": f"{s.joint_position_output_max_rad:g} rad",
+        "joint_step_ratio": f"{min(s.joint_position_step_ratio):.2f}-{max(s.joint_position_step_ratio):.2f}",
         "wrist_joint": wrist.name,
         "wrist_range": wrist_range,
     }

@@ -548,9 +548,30 @@ PROBES: dict[str, tuple[Probe, ...]] = {
 }
 
 
+def _eef_jacobian(env) -> np.ndarray:
+    import mujoco
+
+    site, dofs = _cached(env, "eef_jacobian", lambda e: (
+        int(e.robots[0].eef_site_id[e.robots[0].arms[0]]), np.asarray(e.robots[0]._ref_joint_vel_indexes, dtype=int)))
+    model, data = env.sim.model._model, env.sim.data._data
+    jacp, jacr = np.zeros((3, model.nv)), np.zeros((3, model.nv))
+    mujoco.mj_jacSite(model, data, jacp, jacr, site)
+    return np.concatenate((jacp[:, dofs], jacr[:, dofs])).ravel()
+
+
+# Offered in every env: what a joint-space policy needs to move the hand.
+ROBOT_FACTS = (
+    SceneFact("robot0_eef_jacobian", "m/rad (rows 0-2), rad/rad (rows 3-5)",
+              "the 6 x n Jacobian of the grip site (robot0_eef_pos, rows 0-2) and of the hand's rotation (world axes, "
+              "rows 3-5) over the first arm's n joints in robot0_joint_pos order, at this step, flattened row by row: "
+              "use np.reshape(obs['robot0_eef_jacobian'], (6, -1)). For JOINT_POSITION, a wanted eef motion v (6 values "
+              "per step) becomes joint deltas dq = J.T @ inv(J @ J.T + 1e-4 * I) @ v", _eef_jacobian),
+)
+
+
 def scene_facts(env_name: str) -> tuple[SceneFact, ...]:
-    """The extra observations `env_name` offers, in declaration order."""
-    return SCENE_FACTS.get(env_name, ())
+    """The extra observations `env_name` offers, in declaration order: its own, then ROBOT_FACTS."""
+    return SCENE_FACTS.get(env_name, ()) + ROBOT_FACTS
 
 
 def probes(env_name: str) -> tuple[Probe, ...]:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import os
 import select
-import threading
 import time
 import traceback
 from collections import OrderedDict
@@ -326,7 +325,7 @@ class PipeFlag:
             self._cancelled.discard(job_id)
 
 
-def serve(conn_in: Connection, conn_out: Connection, cancel: PipeFlag, meshes: threading.Thread | None = None) -> None:
+def serve(conn_in: Connection, conn_out: Connection, cancel: PipeFlag, meshes: warmup.Warming | None = None) -> None:
     """Serve the pool's requests until told to stop or the pool goes away (`meshes`: warmup.begin's thread)."""
     from roboscribe_mcp.sim.worker.envs import quiet_robosuite
     from roboscribe_mcp.sim.introspect import collect_reply
@@ -379,7 +378,7 @@ def serve(conn_in: Connection, conn_out: Connection, cancel: PipeFlag, meshes: t
     worker.close_spare()
 
 
-def main(argv: list[str], meshes: threading.Thread | None = None) -> None:
+def main(argv: list[str], meshes: warmup.Warming | None = None) -> None:
     """`python -m roboscribe_mcp.sim.worker IN_FD OUT_FD CANCEL_FD`, started by the pool."""
     import signal
 

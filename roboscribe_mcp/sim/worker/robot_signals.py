@@ -179,9 +179,11 @@ def finger_gap(tables: RobotTables, env) -> float:
     if distance == 0.0:
         return 0.0
     axis = between / distance
-    thickness = (max(_half_extent(data, model, int(g), axis) for g in tables.left_pads)
-                 + max(_half_extent(data, model, int(g), axis) for g in tables.right_pads))
-    return max(0.0, distance - thickness)
+    # Between the nearest faces, as the robot card measures it: the innermost face of the right pads less the
+    # innermost face of the left ones (a three-finger hand has two pads on one side; their mean centre is not a face).
+    right = min(float(xpos[g] @ axis) - _half_extent(data, model, int(g), axis) for g in tables.right_pads)
+    left = max(float(xpos[g] @ axis) + _half_extent(data, model, int(g), axis) for g in tables.left_pads)
+    return max(0.0, right - left)
 
 
 def robot_contacts(tables: RobotTables, env) -> np.ndarray:

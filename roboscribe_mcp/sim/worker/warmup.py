@@ -10,9 +10,9 @@ A worker's first env pays for:
   the one name robosuite's OSC controller takes from it, `Rotation`, called only for absolute-input actions.
 
 `begin()` defers the viewer's and `Rotation`'s imports to their first use and compiles the default env's files
-in a thread while the worker imports robosuite (MuJoCo's compiler releases the GIL; on 2 cores one thread measured
-faster than two, and whole models faster than one small model per file). `finish()` makes numba's first calls and
-waits for that thread.
+in a thread while the worker imports robosuite (MuJoCo's compiler releases the GIL; on 2 cores a second thread
+from the start measured slower, as it competes with the imports, and whole models faster than one small model per
+file). `finish()` makes numba's first calls, then compiles what the thread has not yet taken, and waits for it.
 """
 
 from __future__ import annotations
@@ -30,20 +30,45 @@ DEFAULT_ENV_ASSETS = ("robots/panda/robot.xml", "grippers/panda_gripper.xml", "b
                       "arenas/table_arena.xml", "textures/red-wood.png")
 
 
-def begin() -> threading.Thread:
-    """Defer mujoco.viewer and scipy's Rotation, and start processing the default env's asset files in a thread;
-    returns the thread."""
+class Warming:
+    """The default env's assets, compiled in order by a thread and, once the worker's imports are done, by the
+    worker's own thread too (`help`): each takes the next asset not yet taken."""
+
+    def __init__(self, relative_paths: tuple[str, ...]) -> None:
+        self._left = list(relative_paths)
+        self._lock = threading.Lock()
+        self._thread = threading.Thread(target=self.help, daemon=True, name="roboscribe-warm-assets")
+
+    def start(self) -> Warming:
+        self._thread.start()
+        return self
+
+    def help(self) -> None:
+        """Compile assets until none is left to take."""
+        while True:
+            with self._lock:
+                if not self._left:
+                    return
+                relative = self._left.pop(0)
+            _compile_asset(relative)
+
+    def join(self) -> None:
+        self._thread.join()
+
+    def is_alive(self) -> bool:
+        return self._thread.is_alive()
+
+
+def begin() -> Warming:
+    """Defer mujoco.viewer and scipy's Rotation, and start compiling the default env's asset files in a thread."""
     defer_viewer()
     defer_rotation()
-    thread = threading.Thread(target=_compile_assets, args=(DEFAULT_ENV_ASSETS,), daemon=True,
-                              name="roboscribe-warm-assets")
-    thread.start()
-    return thread
+    return Warming(DEFAULT_ENV_ASSETS).start()
 
 
-def finish(meshes: threading.Thread | None) -> None:
+def finish(meshes: Warming | None) -> None:
     """After robosuite is imported: numba's first calls (the OSC controller's functions with the array layouts it
-    passes them), then wait for `begin`'s thread."""
+    passes them), then help `begin`'s thread with the assets it has not yet taken, and wait for it."""
     import numpy as np
 
     try:
@@ -64,6 +89,7 @@ def finish(meshes: threading.Thread | None) -> None:
     except Exception:  # noqa: BLE001 - only a warm-up: a robosuite that differs pays these calls in its first step
         pass
     if meshes is not None:
+        meshes.help()
         meshes.join()
 
 
@@ -150,23 +176,21 @@ class _Deferred(types.ModuleType):
         return getattr(self.load(), name)
 
 
-def _compile_assets(relative_paths: tuple[str, ...]) -> None:
-    """Compile each asset (an XML model whole, an image in a one-texture model): MuJoCo keeps what it processed of
+def _compile_asset(relative: str) -> None:
+    """Compile one asset (an XML model whole, an image in a one-texture model): MuJoCo keeps what it processed of
     each mesh and image file for the process's later compiles."""
     import mujoco
 
     spec = importlib.util.find_spec("robosuite")
     if spec is None or spec.origin is None:
         return
-    assets = Path(spec.origin).parent / "models" / "assets"
-    for relative in relative_paths:
-        path = assets / relative
-        try:
-            if path.suffix == ".xml":
-                mujoco.MjModel.from_xml_path(str(path))
-            else:
-                mujoco.MjModel.from_xml_string(
-                    f'<mujoco><asset><texture name="t" type="2d" file="{path}"/><material name="m" texture="t"/>'
-                    '</asset><worldbody><geom size="0.1" material="m"/></worldbody></mujoco>')
-        except Exception:  # noqa: BLE001 - only a warm-up: the env's own compile reports any real problem
-            pass
+    path = Path(spec.origin).parent / "models" / "assets" / relative
+    try:
+        if path.suffix == ".xml":
+            mujoco.MjModel.from_xml_path(str(path))
+        else:
+            mujoco.MjModel.from_xml_string(
+                f'<mujoco><asset><texture name="t" type="2d" file="{path}"/><material name="m" texture="t"/>'
+                '</asset><worldbody><geom size="0.1" material="m"/></worldbody></mujoco>')
+    except Exception:  # noqa: BLE001 - only a warm-up: the env's own compile reports any real problem
+        pass
