@@ -521,3 +521,17 @@ def test_a_pushed_lift_cube_is_not_placed_off_target_and_says_when_it_was_held()
     stack = _multi_trace(eef, {"cubeA": cube}, phases, {"cubeA_grasped": held}, gripper=gripper)
     cls, _, _ = diagnostics.classify(_failed(stack), stack, horizon=n, card=get_card("Stack"))
     assert cls == "placed_off_target"
+
+
+def test_fingers_pressed_on_the_table_are_a_robot_finding_and_a_brush_is_not():
+    n = 100
+    trace = _multi_trace(np.zeros((n, 3)), {"cube": np.zeros((n, 3))}, ["reach"] * 50 + ["close"] * 50)
+    trace.contact_geoms = ["gripper0_right_thumb_tip_collision", "table_collision"]
+    none, touch = [[-1, -1]] * 2, [[0, 1]] + [[-1, -1]]
+    # A brush for 2 steps in the reach, then pressed from step 60 to 89, and again from 95.
+    trace.contact_steps = np.array([0, 20, 22, 60, 90, 95], dtype=np.int32)
+    trace.contact_pairs = np.array([none, touch, none, touch, none, touch], dtype=np.int16)
+    assert diagnostics.table_contact_findings(trace) == [
+        (60, "the gripper touched the table from step 60 for 30 steps (phase 'close'; gripper0_right_thumb_tip_collision)"
+             ", and 1 time more")]
+    assert (60, diagnostics.table_contact_findings(trace)[0][1]) in diagnostics.robot_findings(trace)

@@ -54,6 +54,8 @@ HELD_RAISE_M = 0.01
 SETTLE_STEPS = 10
 REST_SPEED_M = 0.0005
 SCENE_SEPARATOR = "; scene: "
+# The gripper on the table this many steps running is a finding (a brush in passing is not).
+TABLE_CONTACT_MIN_STEPS = 5
 MAX_DIAGNOSIS_CHARS = 6000
 OUTPUT_EXCERPT_CHARS = 300
 CLUSTER_EVIDENCE_CHARS = 800
@@ -556,6 +558,21 @@ def gripper_close_findings(trace: Trace) -> list[tuple[int, str]]:
     return []
 
 
+def table_contact_findings(trace: Trace) -> list[tuple[int, str]]:
+    """'the gripper touched the table from step 102 for 40 steps (phase 'close'; gripper0_right_thumb_tip_collision),
+    and 2 times more': fingers pressed on the table lift the hand, or shut short of the object."""
+    runs = [(a, n) for a, n in _runs(trace.gripper_touching("table")) if n >= TABLE_CONTACT_MIN_STEPS]
+    if not runs:
+        return []
+    start, length = runs[0]
+    geoms = sorted({robot for robot, other in trace.contacts_at(start) if other.lower().startswith("table")})
+    phase = trace.phase_names[trace.phase_ids[start]]
+    where = f"phase {phase!r}; " if phase != "-" else ""
+    more = f", and {len(runs) - 1} time{'s' if len(runs) > 2 else ''} more" if len(runs) > 1 else ""
+    return [(start, f"the gripper touched the table from step {start} for {length} steps ({where}{', '.join(geoms[:3])})"
+                    f"{more}")]
+
+
 def tipped_findings(trace: Trace, card: EnvCard | None = None) -> list[tuple[int, str]]:
     """'Milk tipped over at step 42 while not held (phase 'approach', eef 0.031 m from it, touching ...); 88 deg
     from how it started at the end', one per traced object that turned over while the gripper did not hold it.
@@ -602,11 +619,11 @@ def tipped_findings(trace: Trace, card: EnvCard | None = None) -> list[tuple[int
 def robot_findings(trace: Trace) -> list[tuple[int, str]]:
     """(step, text) of the robot-side causes a trace shows, at most MAX_ROBOT_FINDINGS, in order of step.
 
-    Joints at a limit, joints that never moved, the eef stalled while commanded to move, and a close command
-    the fingers did not follow. Traces without the robot-side series give none.
+    Joints at a limit, joints that never moved, the eef stalled while commanded to move, a close command the
+    fingers did not follow, and the gripper pressed on the table. Traces without the robot-side series give none.
     """
     found = (joint_limit_findings(trace)[:2] + never_moved_findings(trace)[:1] + eef_stall_findings(trace)
-             + gripper_close_findings(trace))
+             + gripper_close_findings(trace) + table_contact_findings(trace))
     return sorted(found[:MAX_ROBOT_FINDINGS], key=lambda f: f[0])
 
 
