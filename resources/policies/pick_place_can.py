@@ -10,7 +10,11 @@ Strategy: the can (5 cm across, 8 cm tall, origin at its centre) starts anywhere
 the centre of its bin2 quadrant (scene fact target_bin_pos), ~0.87 m from the robot's base at carry
 height, beyond a 7-joint arm's reach pointing down, so the can is put down PLACE_SHIFT from it, toward the
 robot (still 5 cm inside the quadrant). Grasp the can from above 1.5 cm over its centre (round, so no
-yaw; the hand is 3.1 cm above the eef and would land on the can's top from lower), lift it straight up
+yaw; the hand is 3.1 cm above the eef and would land on the can's top from lower; an arm with a jammed
+joint (JAMMED_JOINTS) reaches with the hand tilted, 30-50 deg over the far side of bin1, and until it grasps
+turns it about its own axis so the fingers close along the axis it tilts about: closing across the tilt,
+the lower finger lands on the can's top and tips it over; holding the can, it does not turn the hand),
+lift it straight up
 until its centre is CARRY_DZ above the bin base (clear of the 10 cm bin walls and the bin2 dividers),
 steer the can itself over the target, lower it until its bottom is RELEASE_GAP above the bin floor,
 open, and go straight up. Success = can inside its quadrant and the eef more than 4.3 cm from it.
@@ -77,6 +81,7 @@ CARRY_TOL = 0.01  # xy error over the target to start lowering (m)
 RELEASE_GAP = 0.02  # open when the can's bottom is this far above the bin floor (m)
 # steps with the gripper opening before retreating: a slow gripper needs half its full opening time
 RELEASE_STEPS = 10 if OPEN_STEPS is None else max(10, min(OPEN_STEPS // 2, 80))
+ALIGN_MIN_SIN = np.sin(np.radians(3.0))  # an arm with a jammed joint aligns the fingers with a hand tilted beyond this
 SLIP_DIST = 0.03  # can moved this far from where it sat in the gripper at grasp time = lost it (m)
 
 _s = {}
@@ -137,15 +142,42 @@ def _quat2mat(q):
     ])
 
 
-def _action(obs, pos_err, grip, psi=0.0):
-    """P-control on a position error; gripper held pointing straight down at yaw psi."""
+def _align_yaw(obs, R):
+    """The turn about the hand's own axis that puts the finger axis along the axis the hand tilts about.
+
+    Fingers closing across the tilt sit at different heights and the lower one lands on the can's top;
+    closing along it, both stay level and the pads vertical. Gripper symmetric under a half turn: the
+    smaller turn, unless it takes the wrist's last joint out of its range. 0 while the hand is near level."""
+    a = R[:, 2]
+    axis = np.cross(a, [0.0, 0.0, -1.0])  # the hand tilts about this (horizontal) axis, by asin(|axis|)
+    if np.linalg.norm(axis) < ALIGN_MIN_SIN:
+        return 0.0
+    f = R @ np.asarray(FINGER_AXIS_IN_HAND, dtype=float)
+    turn = np.arctan2(np.cross(f, axis) @ a, f @ axis)
+    turn = (turn + np.pi / 2) % np.pi - np.pi / 2
+    if LAST_JOINT_RANGE_RAD is not None:
+        q_last = obs["robot0_joint_pos"][ARM_DOF - 1]
+        lo, hi = LAST_JOINT_RANGE_RAD
+        # the last joint turns as the hand turns about its approach axis (a yaw turn about world z, the hand
+        # pointing down, takes it the other way): keep it 0.1 rad inside its range
+        if not lo + 0.1 < q_last + turn < hi - 0.1:
+            turn = turn - np.pi if turn > 0 else turn + np.pi
+    return float(turn)
+
+
+def _action(obs, pos_err, grip, psi=0.0, align=False):
+    """P-control on a position error; gripper held pointing straight down at yaw psi (an arm with a jammed joint:
+    the hand let tilt, and turned to align the fingers with the tilt if `align`, else not turned at all)."""
     R = _quat2mat(obs["robot0_eef_quat"])
     c, s = np.cos(psi), np.sin(psi)
     Rd = np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
     ori_err = 0.5 * sum(np.cross(R[:, i], Rd[:, i]) for i in range(3))
     if JAMMED_JOINTS:
-        # an arm short of a joint cannot point straight down everywhere: steer only the yaw, let the hand tilt
-        ori_err = (ori_err @ R[:, 2]) * R[:, 2]
+        # an arm short of a joint cannot point straight down everywhere: let the hand tilt, and until the grasp
+        # turn it about its own axis until the fingers close along the axis it tilts about (both fingers level,
+        # beside the can); holding the can, not at all (the tilt turns round on the way to bin2, and following
+        # it swung the can through a half turn against the wrist's range: seed 38 stuck in lower)
+        ori_err = (_align_yaw(obs, R) if align else 0.0) * R[:, 2]
     pos = np.clip(KP_POS * np.asarray(pos_err), -1, 1)
     rot = np.clip(KP_ORI * ori_err, -1, 1)
     return np.concatenate([pos, rot, [grip]])
@@ -172,7 +204,7 @@ def get_action(obs):
         if np.linalg.norm(err[:2]) < XY_TOL and abs(err[2]) < 0.02:
             PHASE, _s["i_xy"] = "descend", np.zeros(2)
         err[:2] -= LEAD_STEPS * vel[:2]
-        return _action(obs, err, _approach_grip())
+        return _action(obs, err, _approach_grip(), align=True)
 
     # descend
     if PHASE == "descend":
@@ -181,13 +213,13 @@ def get_action(obs):
             PHASE, _s["count"], _s["grasp_pos"] = "grasp", 0, eef.copy()
             _s["rel"] = obj - eef
             _s.update(still=0, peak=0.0, held=0, q=np.array(obs["robot0_gripper_qpos"]))
-        return _action(obs, _integrated(err), _approach_grip())
+        return _action(obs, _integrated(err), _approach_grip(), align=True)
 
     # grasp
     if PHASE == "grasp":
         if _closing(obs):
             PHASE = "lift"
-        return _action(obs, _s["grasp_pos"] - eef, GRIPPER_CLOSE)
+        return _action(obs, _s["grasp_pos"] - eef, GRIPPER_CLOSE, align=True)
 
     # lift: straight up out of bin1
     if PHASE == "lift":
