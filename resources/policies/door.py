@@ -18,6 +18,8 @@ height: PUSH) stand beside it instead, open, fingers along it, and push it round
 from the live latch axis and bar direction (so it follows the handle and the door), turned a little further
 about the latch axis, the grasp point carried along the same arc; once the latch is open, the grasp point
 and frame are carried along the door's arc about the hinge while the latch is held turned.
+An arm without a redundant joint (6) points its hand PITCH down from the latch axis throughout, so its wrist
+stays clear of the singular pose a level hand drove it into.
 """
 
 import numpy as np
@@ -74,6 +76,14 @@ LATCH_OPEN = 1.35    # |handle_qpos| at which the latch has cleared the frame (i
 LATCH_HOLD = 1.55    # drive |handle_qpos| toward this while pulling (joint limit 1.57; with 1.45 a weak grip
                      # let it sag below ~1.25 and the latch caught the frame at hinge 0.13)
 HINGE_STEP = 0.12    # carry the grasp point this far ahead along the door's arc each step (rad)
+# an arm without a redundant joint (6) whose shoulder, elbow and first wrist axes are all horizontal, pointing
+# its hand level along the latch axis, drove its middle wrist joint to -pi (first and last wrist axes parallel:
+# the smallest singular value of d(eef pose)/d(joints) 0.000 from step 30) and stalled 2.7 cm short of the bar
+# (14/50); its hand points this far down from the latch axis (rad, about the horizontal across the door) in every
+# phase, so the last wrist axis cannot line up with a horizontal one: 50/50 (pointing up 36/50). A 7-joint arm
+# keeps it level (a 7-joint pushing hand pitched down: 7/50, its fingertips on the bar's top turned the latch
+# during the insert)
+PITCH = -0.3 if ARM_DOF < 7 else 0.0
 
 PHASE = "approach"
 _state = {}
@@ -130,7 +140,15 @@ def axis_angle(R):
     return v / (2 * np.sin(angle)) * angle
 
 
+def pitched(R_goal, n):
+    """R_goal with the hand's axis pitched PITCH about the horizontal across the door (negative: down)."""
+    if PITCH == 0.0:
+        return R_goal
+    return rot(np.cross(n, [0.0, 0.0, 1.0]), PITCH) @ R_goal
+
+
 def action(obs, target_pos, R_goal, grip):
+    R_goal = pitched(R_goal, obs["door_latch_axis"])
     R = quat_to_mat(obs["robot0_eef_quat"])
     dpos = KP_POS * (np.asarray(target_pos) - obs["robot0_eef_pos"])
     drot = KP_ROT * axis_angle(R_goal @ R.T)   # world-frame rotation taking current to goal
@@ -180,7 +198,7 @@ def get_action(obs):
         _state["dir"] = -1.0 if obs["robot0_joint_pos"][ARM_DOF - 1] > 0 else 1.0
     grasp, R_bar, n, pivot = handle_frame(obs)
     R = quat_to_mat(obs["robot0_eef_quat"])
-    rot_err = np.linalg.norm(axis_angle(R_bar @ R.T))
+    rot_err = np.linalg.norm(axis_angle(pitched(R_bar, n) @ R.T))
 
     # approach: in front of the bar, gripper aligned
     if PHASE == "approach":

@@ -13,6 +13,8 @@ The geometry, recomputed every step from the obs and the scene facts (closed loo
   beside it, open, x = -(n x b), y = b, the site BAR_HEIGHT / 2 + PUSH_CLEAR off the bar's centre on the
   side it turns away from, and push it round with the inner finger's side (the turn leads by PUSH_LEAD),
   pulling the door by friction;
+  an arm without a redundant joint (ARM_DOF 6) points z PITCH down from n (goal frames pitched on the left
+  about n x world z), so its wrist stays clear of the singular pose a level hand drove it into;
   the gripper is symmetric under a half turn about z, so take whichever of the two frames is
   nearer the current eef orientation (from robot0_eef_quat, (x, y, z, w));
 - turning: goal point p + R(n, a) (g - p) and goal frame R(n, a) R_bar, a = LATCH_STEP ahead of where the
@@ -77,6 +79,14 @@ LATCH_OPEN = 1.35    # TUNE: |handle_qpos| at which the latch has cleared the fr
 LATCH_HOLD = 1.55    # TUNE: drive |handle_qpos| toward this while pulling (joint limit 1.57; with 1.45 a weak grip
                      # let it sag below ~1.25 and the latch caught the frame at hinge 0.13)
 HINGE_STEP = 0.12    # TUNE: carry the grasp point this far ahead along the door's arc each step (rad)
+# an arm without a redundant joint (6) whose shoulder, elbow and first wrist axes are all horizontal, pointing
+# its hand level along the latch axis, drove its middle wrist joint to -pi (first and last wrist axes parallel:
+# the smallest singular value of d(eef pose)/d(joints) 0.000 from step 30) and stalled 2.7 cm short of the bar
+# (14/50); its hand points this far down from the latch axis (rad, about the horizontal across the door) in every
+# phase, so the last wrist axis cannot line up with a horizontal one: 50/50 (pointing up 36/50). A 7-joint arm
+# keeps it level (a 7-joint pushing hand pitched down: 7/50, its fingertips on the bar's top turned the latch
+# during the insert)
+PITCH = -0.3 if ARM_DOF < 7 else 0.0  # TUNE
 
 PHASE = "approach"
 _state = {}
@@ -133,7 +143,15 @@ def axis_angle(R):
     return v / (2 * np.sin(angle)) * angle
 
 
+def pitched(R_goal, n):
+    """R_goal with the hand's axis pitched PITCH about the horizontal across the door (negative: down)."""
+    if PITCH == 0.0:
+        return R_goal
+    return rot(np.cross(n, [0.0, 0.0, 1.0]), PITCH) @ R_goal
+
+
 def action(obs, target_pos, R_goal, grip):
+    R_goal = pitched(R_goal, obs["door_latch_axis"])
     R = quat_to_mat(obs["robot0_eef_quat"])
     dpos = KP_POS * (np.asarray(target_pos) - obs["robot0_eef_pos"])
     drot = KP_ROT * axis_angle(R_goal @ R.T)   # world-frame rotation taking current to goal
@@ -183,7 +201,7 @@ def get_action(obs):
         _state["dir"] = -1.0 if obs["robot0_joint_pos"][ARM_DOF - 1] > 0 else 1.0
     grasp, R_bar, n, pivot = handle_frame(obs)
     R = quat_to_mat(obs["robot0_eef_quat"])
-    rot_err = np.linalg.norm(axis_angle(R_bar @ R.T))
+    rot_err = np.linalg.norm(axis_angle(pitched(R_bar, n) @ R.T))
 
     # approach: in front of the bar, gripper aligned
     if PHASE == "approach":
