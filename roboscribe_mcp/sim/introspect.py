@@ -48,6 +48,7 @@ SAMPLE_LEN = 8
 # Objects dropped from where robosuite places them come to rest within this much physics (Lift's cube: 1 cm in
 # about 0.05 s); a value that moves by more than REST_TOLERANCE meanwhile is reported at rest too.
 SETTLE_S = 0.5
+RESET_NOTE = "; the command is 0 at reset"
 REST_TOLERANCE = 0.001
 SOURCE_METHODS = ("reward", "_check_success", "staged_rewards")
 # Classes whose reward/_check_success are abstract stubs or generic helpers, not task definitions.
@@ -129,7 +130,9 @@ def _with_card(raw: dict[str, Any], card: EnvCard) -> Introspection:
     for component in components:
         if component["name"].endswith("gripper"):
             drift = robot_text.reset_drift(robot)
-            component["meaning"] = (f"{robot_text.gripper_command(robot, with_reset=False)}; {component['meaning']}"
+            # The drift says again that the command starts at 0, with what that does to this gripper.
+            note = component["meaning"].removesuffix(RESET_NOTE) if drift else component["meaning"]
+            component["meaning"] = (f"{robot_text.gripper_command(robot, with_reset=False)}; {note}"
                                     f"{'; ' + drift if drift else ''}. {robot_text.close_timing(robot)}")
     return Introspection.model_validate({**raw, "geometry": [g.model_dump() for g in card.geometry]})
 
@@ -358,7 +361,7 @@ def _action_info(env) -> dict[str, Any]:
                 if speed > 0:
                     note += (f": each control step moves robosuite's finger command {speed:g} toward that end "
                              f"({round(2 / speed)} steps from one end to the other), and 0 holds the command where it "
-                             "stands (0 is not 'half open'); the command is 0 at reset")
+                             f"stands (0 is not 'half open'){RESET_NOTE}")
                 entries = [("gripper", note)] * (end - start)
             else:
                 config = robot.part_controller_config.get(part, {})
