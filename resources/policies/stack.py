@@ -58,10 +58,19 @@ GRASP_DZ = max(PAD_CENTRE_BELOW_SITE_M, FINGERTIP_BELOW_SITE_M + TABLE_CLEAR - C
 DIAGONAL = GAP_CLOSED_M > 2 * CUBE_HALF - 0.005
 GRASP_MIN = 4  # close at least this many steps
 STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
-# close at most this many steps, and before fingers that leave their range under a held close do so
-# (a diagonal grasp squeezed by a linkage to within a few steps of that limit pops off the corners when eased)
-LIMIT_MARGIN = 20 if DIAGONAL else 5
-GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - LIMIT_MARGIN)
+# close at most this many steps. Fingers that leave their range under a held close (CLOSE_LIMIT_STEPS, measured
+# on nothing) stop 20 steps before it on a diagonal (a linkage squeezed to within a few steps of that limit pops
+# off the corners when eased); on two faces they stop on the cube far inside their range, and close
+# SQUEEZE_STEPS beyond CLOSE_STEPS: a force-limited position servo presses only as hard as its command has run
+# past where the finger stopped (closed CLOSE_STEPS + 1 steps, a finger pressed at 0.6 of its limit and the
+# cube slipped out 8-16 steps into the lift)
+SQUEEZE_STEPS = 25
+if CLOSE_LIMIT_STEPS is None:
+    GRASP_MAX = CLOSE_STEPS + 5
+elif DIAGONAL:
+    GRASP_MAX = min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - 20)
+else:
+    GRASP_MAX = CLOSE_STEPS + SQUEEZE_STEPS
 EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
 STACK_DZ = 0.045  # cubeA centre above cubeB centre when stacked: 0.02 + 0.025 (m)
 CARRY_DZ = 0.10  # carry cubeA's centre this far above cubeB's centre (m)
