@@ -8,10 +8,11 @@ Phases: reach -> descend -> grasp -> lift -> carry -> lower -> release -> retrea
 (-> reach again if cubeA slipped out of the gripper before it was over cubeB).
 Strategy: grasp the red cubeA (4 cm) like Lift, gripper yaw turned to the pair of cubeA faces whose finger
 axis points away from cubeB (a finger would land on cubeB when the cubes are close), or across a diagonal when
-the gripper closed on nothing stays wider than the cube; close until the fingers stop; then steer cubeA itself
-(not the eef) to a point CARRY_DZ above the green cubeB (5 cm), lower it until its bottom is PLACE_GAP above
-cubeB's top (centres 0.045 m apart), open, and back off upward. Success = cubeA off the table, touching cubeB,
-not grasped.
+the gripper closed on nothing stays wider than the cube; close until the fingers stop (fingers that leave their
+range under a held close: a fixed count of steps, on two faces past their whole close, so that force-limited
+servos press); then steer cubeA itself (not the eef) to a point CARRY_DZ above the green cubeB (5 cm), lower it
+until its bottom is PLACE_GAP above cubeB's top (centres 0.045 m apart), open, and back off upward.
+Success = cubeA off the table, touching cubeB, not grasped.
 """
 
 import numpy as np
@@ -62,8 +63,8 @@ STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this s
 # on nothing) stop 20 steps before it on a diagonal (a linkage squeezed to within a few steps of that limit pops
 # off the corners when eased); on two faces they stop on the cube far inside their range, and close
 # SQUEEZE_STEPS beyond CLOSE_STEPS: a force-limited position servo presses only as hard as its command has run
-# past where the finger stopped (closed CLOSE_STEPS + 1 steps, a finger pressed at 0.6 of its limit and the
-# cube slipped out 8-16 steps into the lift)
+# past where the finger stopped (closed CLOSE_STEPS + 1 steps, slow fingers curling round the cube had caught up
+# with their command; eased, they pressed at a tenth of their limit and the cube slipped out in the lift)
 SQUEEZE_STEPS = 25
 if CLOSE_LIMIT_STEPS is None:
     GRASP_MAX = CLOSE_STEPS + 5
