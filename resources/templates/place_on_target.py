@@ -62,19 +62,8 @@ GRASP_DZ = 0.0  # TUNE: eef above the object's origin when closing (m)
 XY_TOL, Z_TOL, YAW_TOL = 0.01, 0.01, 0.1  # reach / descend thresholds (m, m, rad)
 GRASP_MIN = 4  # close at least this many steps
 STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
-OBJ_WIDTH = 0.04  # TUNE: the object's width between the pads (m): Stack's cubeA 0.04, PickPlaceCan 0.05
-# close at most this many steps. Fingers that leave their range under a held close (CLOSE_LIMIT_STEPS, measured on
-# nothing) stop 5 steps before it; those that close on the object's faces (a closed gap well under OBJ_WIDTH) stop
-# on it far inside their range, and close SQUEEZE_STEPS beyond CLOSE_STEPS: a force-limited position servo presses
-# only as far as its command has run past where the finger stopped (the reference Stack: cubeA slipped out in the lift)
-SQUEEZE_STEPS = 25
-FACE_GRASP = GAP_CLOSED_M < OBJ_WIDTH - 0.005
-if CLOSE_LIMIT_STEPS is None:
-    GRASP_MAX = CLOSE_STEPS + 5
-elif FACE_GRASP:
-    GRASP_MAX = CLOSE_STEPS + SQUEEZE_STEPS
-else:
-    GRASP_MAX = min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - 5)
+# close at most this many steps, and before fingers that leave their range under a held close do so
+GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - 5)
 EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
 CARRY_DZ = 0.10  # TUNE: carry the object's origin this far above the target (m)
 CARRY_TOL = 0.006  # TUNE: xy error over the target to start lowering (m)
@@ -142,8 +131,8 @@ def action(obs, pos_err, psi, grip):
     c, s = np.cos(psi), np.sin(psi)
     R_goal = np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
     ori_err = 0.5 * sum(np.cross(R[:, i], R_goal[:, i]) for i in range(3))
-    pos = np.clip(KP_POS * np.asarray(pos_err, dtype=float), -1, _holding())
-    rot = np.clip(KP_ORI * ori_err, -1, _holding())
+    pos = np.clip(KP_POS * np.asarray(pos_err, dtype=float), -1, 1)
+    rot = np.clip(KP_ORI * ori_err, -1, 1)
     return np.concatenate([pos, rot, [grip]])
 
 
