@@ -123,8 +123,8 @@ def action(obs, target, psi, grip):
     c, s = np.cos(psi), np.sin(psi)
     R_goal = np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
     ori_err = 0.5 * sum(np.cross(R[:, i], R_goal[:, i]) for i in range(3))
-    pos = np.clip(KP_POS * (np.asarray(target) - obs["robot0_eef_pos"]), -1, _holding())
-    rot = np.clip(KP_ORI * ori_err, -1, _holding())
+    pos = np.clip(KP_POS * (np.asarray(target) - obs["robot0_eef_pos"]), -1, 1)
+    rot = np.clip(KP_ORI * ori_err, -1, 1)
     return np.concatenate([pos, rot, [grip]])
 
 
