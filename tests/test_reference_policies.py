@@ -49,3 +49,15 @@ def test_shipped_policy_states_its_measured_success_and_succeeds_on_fixed_seeds(
         assert report.extra_obs == list(consts["EXTRA_OBS"])
     assert set(report.extra_obs) <= set(card.scene_facts)
     assert all(e.phases and e.phases[0].name != "-" for e in report.episodes), "reference policies name their phases"
+
+
+@pytest.mark.parametrize("path", FILES, ids=lambda p: f"{p.parent.name}/{p.stem}")
+def test_no_arm_action_is_bounded_by_the_gripper_command(path):
+    """The arm's action is clipped to [-1, 1]. Bounded by `_holding()` (the gripper command, which counts its easing
+    steps each call), an arm whose fingers are eased to -1 or 0 could never step in +x, +y or +z (the Jaco stuck in
+    reach in two templates)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    for function in (n for n in ast.walk(tree) if isinstance(n, ast.FunctionDef) and n.name == "action"):
+        calls = [c for c in ast.walk(function) if isinstance(c, ast.Call) and isinstance(c.func, ast.Name)
+                 and c.func.id == "_holding"]
+        assert not calls, f"{path.name}: action() calls _holding() at line {calls[0].lineno}"
