@@ -7,21 +7,28 @@ import sys
 import textwrap
 
 
+# What a worker does before its first request (__main__ and serve): the warm-up around robosuite's import.
+WORKER_START = """
+import sys
+from roboscribe_mcp.sim.worker import warmup
+meshes = warmup.begin()
+from roboscribe_mcp.sim.worker.envs import quiet_robosuite
+quiet_robosuite()
+import robosuite
+"""
+
+
 def run_python(code: str) -> str:
-    done = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True, timeout=120,
-                          env={"MUJOCO_GL": "egl", "PATH": "/usr/bin:/bin"})
+    """Run `code` in a fresh interpreter after WORKER_START; its stdout."""
+    done = subprocess.run([sys.executable, "-c", WORKER_START + textwrap.dedent(code)], capture_output=True, text=True,
+                          timeout=120, env={"MUJOCO_GL": "egl", "PATH": "/usr/bin:/bin"})
     assert done.returncode == 0, done.stderr
     return done.stdout
 
 
 def test_the_deferred_viewer_is_imported_on_first_use_and_robosuite_still_imports():
     out = run_python("""
-        import sys
-        from roboscribe_mcp.sim.worker import warmup
-        warmup.defer_viewer()
-        from roboscribe_mcp.sim.worker.envs import quiet_robosuite
-        quiet_robosuite()
-        import robosuite
+        warmup.finish(meshes)  # an interpreter that exits while the asset thread compiles can crash
         print("glfw before", "glfw" in sys.modules)
         from mujoco import viewer
         print("has launch_passive", callable(viewer.launch_passive))
@@ -32,30 +39,9 @@ def test_the_deferred_viewer_is_imported_on_first_use_and_robosuite_still_import
     assert "glfw after True" in out
 
 
-def test_the_warm_up_compiles_the_default_robot_and_makes_numba_first_calls_without_error():
-    out = run_python("""
-        from roboscribe_mcp.sim.worker import warmup
-        meshes = warmup.begin()
-        from roboscribe_mcp.sim.worker.envs import quiet_robosuite
-        quiet_robosuite()
-        warmup.finish(meshes)
-        import robosuite.utils.control_utils as cu
-        print("alive", meshes.is_alive())
-        print("signatures", len(cu.opspace_matrices.signatures), len(cu.nullspace_torques.signatures))
-    """)
-    assert "alive False" in out
-    assert "signatures 1 1" in out
-
-
 def test_scipy_spatial_is_imported_only_when_robosuite_calls_rotation():
     out = run_python("""
-        import sys
         import numpy as np
-        from roboscribe_mcp.sim.worker import warmup
-        meshes = warmup.begin()
-        from roboscribe_mcp.sim.worker.envs import quiet_robosuite
-        quiet_robosuite()
-        import robosuite
         from robosuite.controllers.parts.arm import osc
         warmup.finish(meshes)
         print("spatial before", "scipy.spatial" in sys.modules)
@@ -71,23 +57,24 @@ def test_scipy_spatial_is_imported_only_when_robosuite_calls_rotation():
     assert "real scipy.spatial.transform._rotation True" in out
 
 
-def test_a_warm_worker_compiles_nothing_more_in_its_first_steps():
+def test_the_warm_up_compiles_the_assets_and_leaves_numba_nothing_to_compile_in_the_first_steps():
     out = run_python("""
         import numpy as np
-        from roboscribe_mcp.sim.worker import warmup
-        meshes = warmup.begin()
-        from roboscribe_mcp.sim.worker.envs import quiet_robosuite, make_env, reset_with_seed
+        from roboscribe_mcp.sim.worker.envs import make_env, reset_with_seed
         from roboscribe_mcp.models import EnvConfig
-        quiet_robosuite()
         warmup.finish(meshes)
         from robosuite.utils import control_utils, transform_utils
         functions = [transform_utils.mat2quat, transform_utils.quat2mat, control_utils.opspace_matrices,
                      control_utils.nullspace_torques, control_utils.orientation_error]
         before = [len(f.signatures) for f in functions]
+        print("alive", meshes.is_alive())
+        print("signatures", before[2], before[3])
         env = make_env(EnvConfig(env="Lift"))
         reset_with_seed(env, 0)
         for _ in range(3):
             env.step(np.zeros(env.action_dim))
         print("new signatures", [len(f.signatures) for f in functions] == before, before)
     """)
+    assert "alive False" in out
+    assert "signatures 1 1" in out
     assert "new signatures True" in out, out
