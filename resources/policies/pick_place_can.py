@@ -83,6 +83,9 @@ RELEASE_GAP = 0.02  # open when the can's bottom is this far above the bin floor
 RELEASE_STEPS = 10 if OPEN_STEPS is None else max(10, min(OPEN_STEPS // 2, 80))
 ALIGN_MIN_SIN = np.sin(np.radians(3.0))  # an arm with a jammed joint aligns the fingers with a hand tilted beyond this
 SLIP_DIST = 0.03  # can moved this far from where it sat in the gripper at grasp time = lost it (m)
+# an arm that cannot hold the hand pointing down over the target (near its reach, the OSC stalls short of it)
+# lets the hand tilt from then on: carrying, the can's xy error fell less than STALL_M over STALL_STEPS steps
+STALL_STEPS, STALL_M = 10, 0.002
 
 _s = {}
 
@@ -92,7 +95,7 @@ def reset():
     PHASE = "reach"
     _s.clear()
     _s.update(count=0, grasp_pos=None, rel=np.zeros(3), still=0, q=None, peak=0.0, held=0, i_xy=np.zeros(2), opening=0,
-              prev=None)
+              prev=None, tilt=False, hist=[])
 
 
 def _approach_grip():
@@ -165,9 +168,10 @@ def _align_yaw(obs, R):
     return float(turn)
 
 
-def _action(obs, pos_err, grip, psi=0.0, align=False):
+def _action(obs, pos_err, grip, psi=0.0, align=False, free=False):
     """P-control on a position error; gripper held pointing straight down at yaw psi (an arm with a jammed joint:
-    the hand let tilt, and turned to align the fingers with the tilt if `align`, else not turned at all)."""
+    the hand let tilt, and turned to align the fingers with the tilt if `align`, else not turned at all; `free`:
+    the hand let go where the position control takes it)."""
     R = _quat2mat(obs["robot0_eef_quat"])
     c, s = np.cos(psi), np.sin(psi)
     Rd = np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
@@ -178,6 +182,8 @@ def _action(obs, pos_err, grip, psi=0.0, align=False):
         # beside the can); holding the can, not at all (the tilt turns round on the way to bin2, and following
         # it swung the can through a half turn against the wrist's range: seed 38 stuck in lower)
         ori_err = (_align_yaw(obs, R) if align else 0.0) * R[:, 2]
+    if free:
+        ori_err = np.zeros(3)
     pos = np.clip(KP_POS * np.asarray(pos_err), -1, 1)
     rot = np.clip(KP_ORI * ori_err, -1, 1)
     return np.concatenate([pos, rot, [grip]])
@@ -225,29 +231,32 @@ def get_action(obs):
     if PHASE == "lift":
         err = np.array([0, 0, carry_z - obj[2]])
         if err[2] < 0.03:
-            PHASE = "carry"
+            PHASE, _s["hist"] = "carry", []
         return _action(obs, err, _holding())
 
-    # carry: steer the can over its target quadrant
+    # carry: steer the can over its target quadrant (the hand let tilt once the arm stalls short of it)
     if PHASE == "carry":
         err = np.array([goal[0] - obj[0], goal[1] - obj[1], carry_z - obj[2]])
+        _s["hist"].append(np.linalg.norm(err[:2]))
+        if len(_s["hist"]) > STALL_STEPS and _s["hist"][-STALL_STEPS - 1] - _s["hist"][-1] < STALL_M:
+            _s["tilt"] = True
         if np.linalg.norm(err[:2]) < CARRY_TOL:
             PHASE = "lower"
-        return _action(obs, err, _holding())
+        return _action(obs, err, _holding(), free=_s["tilt"])
 
     # lower
     if PHASE == "lower":
         err = np.array([goal[0] - obj[0], goal[1] - obj[1], release_z - obj[2]])
         if abs(err[2]) < 0.01:
             PHASE, _s["count"] = "release", 0
-        return _action(obs, err, _holding())
+        return _action(obs, err, _holding(), free=_s["tilt"])
 
     # release
     if PHASE == "release":
         _s["count"] += 1
         if _s["count"] >= RELEASE_STEPS:
             PHASE = "retreat"
-        return _action(obs, [0, 0, 0], GRIPPER_OPEN)
+        return _action(obs, [0, 0, 0], GRIPPER_OPEN, free=_s["tilt"])
 
-    # retreat
-    return _action(obs, [0, 0, 0.5], GRIPPER_OPEN)
+    # retreat (a tilted hand stays tilted: turning it back down while the fingers open drags the can out)
+    return _action(obs, [0, 0, 0.5], GRIPPER_OPEN, free=_s["tilt"])
