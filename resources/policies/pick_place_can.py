@@ -17,7 +17,10 @@ the lower finger lands on the can's top and tips it over; holding the can, it do
 lift it straight up
 until its centre is CARRY_DZ above the bin base (clear of the 10 cm bin walls and the bin2 dividers),
 steer the can itself over the target, lower it until its bottom is RELEASE_GAP above the bin floor,
-open, and go straight up. Success = can inside its quadrant and the eef more than 4.3 cm from it.
+open, and go straight up. An arm that stalls short of the target while carrying (a 7-joint arm at its reach
+cannot point the hand down there) lets the hand tilt from then on, through the release and retreat (turning it
+back down while the fingers open drags the can out); one that stalls lowering opens from there if the can's
+bottom is within STALL_DROP + RELEASE_GAP of the floor. Success = can inside its quadrant and the eef more than 4.3 cm from it.
 """
 
 import numpy as np
@@ -86,6 +89,9 @@ SLIP_DIST = 0.03  # can moved this far from where it sat in the gripper at grasp
 # an arm that cannot hold the hand pointing down over the target (near its reach, the OSC stalls short of it)
 # lets the hand tilt from then on: carrying, the can's xy error fell less than STALL_M over STALL_STEPS steps
 STALL_STEPS, STALL_M = 10, 0.002
+# lowering, such an arm stalled 1.6-4 cm above the release height (seed 4: OSC at full reach, no contact but the
+# can's): it opens there if the can's bottom is within STALL_DROP + RELEASE_GAP of the bin floor (m)
+STALL_DROP = 0.03
 
 _s = {}
 
@@ -241,13 +247,15 @@ def get_action(obs):
         if len(_s["hist"]) > STALL_STEPS and _s["hist"][-STALL_STEPS - 1] - _s["hist"][-1] < STALL_M:
             _s["tilt"] = True
         if np.linalg.norm(err[:2]) < CARRY_TOL:
-            PHASE = "lower"
+            PHASE, _s["hist"] = "lower", []
         return _action(obs, err, _holding(), free=_s["tilt"])
 
-    # lower
+    # lower (an arm near its reach that stalls above the release height lets go from there, if that is low enough)
     if PHASE == "lower":
         err = np.array([goal[0] - obj[0], goal[1] - obj[1], release_z - obj[2]])
-        if abs(err[2]) < 0.01:
+        _s["hist"].append(obj[2])
+        stalled = len(_s["hist"]) > STALL_STEPS and _s["hist"][-STALL_STEPS - 1] - _s["hist"][-1] < STALL_M
+        if abs(err[2]) < 0.01 or (stalled and -err[2] < STALL_DROP):
             PHASE, _s["count"] = "release", 0
         return _action(obs, err, _holding(), free=_s["tilt"])
 
