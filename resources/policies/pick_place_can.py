@@ -85,7 +85,7 @@ RELEASE_GAP = 0.02  # open when the can's bottom is this far above the bin floor
 # steps with the gripper opening before retreating: a slow gripper needs half its full opening time
 RELEASE_STEPS = 10 if OPEN_STEPS is None else max(10, min(OPEN_STEPS // 2, 80))
 ALIGN_MIN_SIN = np.sin(np.radians(3.0))  # an arm with a jammed joint aligns the fingers with a hand tilted beyond this
-SLIP_DIST = 0.03  # can moved this far from where it sat in the gripper at grasp time = lost it (m)
+SLIP_DIST = 0.03  # can moved this far (hand frame) from where it sat in the closed gripper = lost it (m)
 # an arm that cannot hold the hand pointing down over the target (near its reach, the OSC stalls short of it)
 # lets the hand tilt from then on: carrying, the can's xy error fell less than STALL_M over STALL_STEPS steps
 STALL_STEPS, STALL_M = 10, 0.002
@@ -204,7 +204,9 @@ def get_action(obs):
     carry_z = goal[2] + CARRY_DZ
     release_z = goal[2] + FLOOR_DZ + OBJ_REST_DZ + RELEASE_GAP
 
-    if PHASE in ("lift", "carry", "lower") and np.linalg.norm(obj - eef - _s["rel"]) > SLIP_DIST:
+    # the can's offset from the eef in the hand's frame (a hand let tilt turns it in the world's)
+    rel = _quat2mat(obs["robot0_eef_quat"]).T @ (obj - eef)
+    if PHASE in ("lift", "carry", "lower") and np.linalg.norm(rel - _s["rel"]) > SLIP_DIST:
         PHASE = "reach"
         _s.update(i_xy=np.zeros(2), opening=0)
 
@@ -223,14 +225,15 @@ def get_action(obs):
         err = obj + [0, 0, GRASP_DZ] - eef
         if abs(err[2]) < Z_TOL and np.linalg.norm(err[:2]) < XY_TOL:
             PHASE, _s["count"], _s["grasp_pos"] = "grasp", 0, eef.copy()
-            _s["rel"] = obj - eef
             _s.update(still=0, peak=0.0, held=0, q=np.array(obs["robot0_gripper_qpos"]))
         return _action(obs, _integrated(err), _approach_grip(), align=True)
 
     # grasp
     if PHASE == "grasp":
         if _closing(obs):
-            PHASE = "lift"
+            # where the closed fingers hold it (a three-finger close shoved the can 2.4 cm off the eef: the offset
+            # from before the close, 2.4-3 cm off once the hand tilted, read as a slip: seed 6 let go over bin2)
+            PHASE, _s["rel"] = "lift", rel
         return _action(obs, _s["grasp_pos"] - eef, GRIPPER_CLOSE, align=True)
 
     # lift: straight up out of bin1
