@@ -12,12 +12,15 @@ Set up that way for the can (YAW_PERIOD None, GRASP_DZ 0.015, PLACE_DZ 0.08, CAR
 Phases: reach -> descend -> grasp -> lift -> carry -> lower -> release -> retreat
 (-> reach again if the object slipped out of the gripper before it was placed).
 The pattern, all recomputed every step from the current obs (closed loop):
-- grasp as in reach_grasp_lift.py, and remember where the object sits in the gripper (obj - eef);
+- grasp as in reach_grasp_lift.py, and remember where the object sits in the closed gripper (obj - eef, in
+  the hand's frame; it moved farther than SLIP_DIST from there = slipped);
 - once lifted, steer the OBJECT, not the eef: the position action is KP_POS * (object target - obj_pos),
   which is the same as moving the eef by that error while the grip holds, and it absorbs where in the
   fingers the object ended up;
 - carry at CARRY_DZ above the target until the object is within CARRY_TOL of it in xy, then lower it
-  to PLACE_DZ above the target (bottom just clear of the surface), open for RELEASE_STEPS, go up;
+  to PLACE_DZ above the target (bottom just clear of the surface), open for RELEASE_STEPS, go up; an arm
+  that stalls short of the target carrying (at its reach it cannot point the hand down there) lets the hand
+  tilt from then to the end, and one that stalls lowering opens there if within STALL_DROP of PLACE_DZ;
 - with the object symmetric under quarter turns, of the yaws that close on a pair of faces take the one
   whose finger axis is most perpendicular to the direction of the target: a finger that opens toward a
   nearby target (Stack: cubeB next to cubeA) lands on it.
@@ -72,7 +75,11 @@ PLACE_DZ = 0.05  # TUNE: open when the object's origin is this far above the tar
 PLACE_TOL = 0.003  # z error at which to open (m)
 # TUNE: steps with the gripper opening before retreating: a slow gripper needs half its opening time
 RELEASE_STEPS = 10 if OPEN_STEPS is None else max(10, min(OPEN_STEPS // 2, 80))
-SLIP_DIST = 0.03  # object moved this far from where it sat in the gripper = lost it (m)
+SLIP_DIST = 0.03  # object moved this far (hand frame) from where it sat in the closed gripper = lost it (m)
+# an arm that cannot point the hand down over the target (near its reach the OSC stalls short of it) lets the hand
+# tilt from then on: carrying, the object's xy error fell less than STALL_M over STALL_STEPS steps; one that stalls
+# lowering opens there if the object is within STALL_DROP of where it opens (m)
+STALL_STEPS, STALL_M, STALL_DROP = 10, 0.002, 0.03
 
 PHASE = "reach"
 _s = {}
@@ -82,7 +89,7 @@ def reset():
     global PHASE
     PHASE = "reach"
     _s.clear()
-    _s.update(count=0, grasp_pos=None, rel=None, psi=0.0, still=0, q=None, peak=0.0, held=0)
+    _s.update(count=0, grasp_pos=None, rel=None, psi=0.0, still=0, q=None, peak=0.0, held=0, tilt=False, hist=[])
 
 
 def _closing(obs):
@@ -125,12 +132,13 @@ def wrap(a, period):
     return (a + period / 2) % period - period / 2
 
 
-def action(obs, pos_err, psi, grip):
-    """7-d OSC_POSE action: P-control on a position error, gripper pointing down at yaw psi."""
+def action(obs, pos_err, psi, grip, free=False):
+    """7-d OSC_POSE action: P-control on a position error, gripper pointing down at yaw psi (`free`: the hand let
+    go where the position control takes it)."""
     R = quat_to_mat(obs["robot0_eef_quat"])
     c, s = np.cos(psi), np.sin(psi)
     R_goal = np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
-    ori_err = 0.5 * sum(np.cross(R[:, i], R_goal[:, i]) for i in range(3))
+    ori_err = np.zeros(3) if free else 0.5 * sum(np.cross(R[:, i], R_goal[:, i]) for i in range(3))
     pos = np.clip(KP_POS * np.asarray(pos_err, dtype=float), -1, _holding())
     rot = np.clip(KP_ORI * ori_err, -1, _holding())
     return np.concatenate([pos, rot, [grip]])
@@ -153,7 +161,8 @@ def get_action(obs):
     eef, obj, target = obs["robot0_eef_pos"], obs[OBJ + "_pos"], obs[TARGET] + TARGET_SHIFT
     psi = grasp_yaw(obs, obj, target)
 
-    if PHASE in ("lift", "carry", "lower") and np.linalg.norm(obj - eef - _s["rel"]) > SLIP_DIST:
+    rel = quat_to_mat(obs["robot0_eef_quat"]).T @ (obj - eef)  # the object's offset in the hand's frame
+    if PHASE in ("lift", "carry", "lower") and np.linalg.norm(rel - _s["rel"]) > SLIP_DIST:
         PHASE = "reach"
 
     # reach
@@ -169,43 +178,48 @@ def get_action(obs):
         err = obj + [0, 0, GRASP_DZ] - eef
         if abs(err[2]) < Z_TOL:
             PHASE, _s["count"] = "grasp", 0
-            _s["grasp_pos"], _s["rel"], _s["psi"] = eef.copy(), obj - eef, psi
+            _s["grasp_pos"], _s["psi"] = eef.copy(), psi
             _s.update(still=0, peak=0.0, held=0, q=np.array(obs["robot0_gripper_qpos"]))
         return action(obs, err, psi, GRIPPER_OPEN)
 
     # grasp
     if PHASE == "grasp":
         if _closing(obs):
-            PHASE = "lift"
+            PHASE, _s["rel"] = "lift", rel  # where the closed fingers hold it (a close can shove it)
         return action(obs, _s["grasp_pos"] - eef, _s["psi"], GRIPPER_CLOSE)
 
     # lift: straight up to the carry height
     if PHASE == "lift":
         err = np.array([0.0, 0.0, target[2] + CARRY_DZ - obj[2]])
         if err[2] < 0.02:
-            PHASE = "carry"
+            PHASE, _s["hist"] = "carry", []
         return action(obs, err, _s["psi"], _holding())
 
     # carry: steer the object over the target
     if PHASE == "carry":
         err = target + [0, 0, CARRY_DZ] - obj
+        _s["hist"].append(np.linalg.norm(err[:2]))
+        if len(_s["hist"]) > STALL_STEPS and _s["hist"][-STALL_STEPS - 1] - _s["hist"][-1] < STALL_M:
+            _s["tilt"] = True
         if np.linalg.norm(err[:2]) < CARRY_TOL and abs(err[2]) < 0.02:
-            PHASE = "lower"
-        return action(obs, err, _s["psi"], _holding())
+            PHASE, _s["hist"] = "lower", []
+        return action(obs, err, _s["psi"], _holding(), _s["tilt"])
 
     # lower
     if PHASE == "lower":
         err = target + [0, 0, PLACE_DZ] - obj
-        if abs(err[2]) < PLACE_TOL:
+        _s["hist"].append(obj[2])
+        stalled = len(_s["hist"]) > STALL_STEPS and _s["hist"][-STALL_STEPS - 1] - _s["hist"][-1] < STALL_M
+        if abs(err[2]) < PLACE_TOL or (stalled and -err[2] < STALL_DROP):
             PHASE, _s["count"] = "release", 0
-        return action(obs, err, _s["psi"], _holding())
+        return action(obs, err, _s["psi"], _holding(), _s["tilt"])
 
     # release
     if PHASE == "release":
         _s["count"] += 1
         if _s["count"] >= RELEASE_STEPS:
             PHASE = "retreat"
-        return action(obs, [0, 0, 0], _s["psi"], GRIPPER_OPEN)
+        return action(obs, [0, 0, 0], _s["psi"], GRIPPER_OPEN, _s["tilt"])
 
-    # retreat
-    return action(obs, [0, 0, 0.5], _s["psi"], GRIPPER_OPEN)
+    # retreat (a tilted hand stays tilted: turning it back down while the fingers open drags the object out)
+    return action(obs, [0, 0, 0.5], _s["psi"], GRIPPER_OPEN, _s["tilt"])
