@@ -17,7 +17,10 @@ the lower finger lands on the can's top and tips it over; holding the can, it do
 lift it straight up
 until its centre is CARRY_DZ above the bin base (clear of the 10 cm bin walls and the bin2 dividers),
 steer the can itself over the target, lower it until its bottom is RELEASE_GAP above the bin floor,
-open, and go straight up. Success = can inside its quadrant and the eef more than 4.3 cm from it.
+open, and go straight up. An arm that stalls short of the target while carrying (a 7-joint arm at its reach
+cannot point the hand down there) lets the hand tilt from then on, through the release and retreat (turning it
+back down while the fingers open drags the can out); one that stalls lowering opens from there if the can's
+bottom is within STALL_DROP + RELEASE_GAP of the floor. Success = can inside its quadrant and the eef more than 4.3 cm from it.
 """
 
 import numpy as np
@@ -82,7 +85,13 @@ RELEASE_GAP = 0.02  # open when the can's bottom is this far above the bin floor
 # steps with the gripper opening before retreating: a slow gripper needs half its full opening time
 RELEASE_STEPS = 10 if OPEN_STEPS is None else max(10, min(OPEN_STEPS // 2, 80))
 ALIGN_MIN_SIN = np.sin(np.radians(3.0))  # an arm with a jammed joint aligns the fingers with a hand tilted beyond this
-SLIP_DIST = 0.03  # can moved this far from where it sat in the gripper at grasp time = lost it (m)
+SLIP_DIST = 0.03  # can moved this far (hand frame) from where it sat in the closed gripper = lost it (m)
+# an arm that cannot hold the hand pointing down over the target (near its reach, the OSC stalls short of it)
+# lets the hand tilt from then on: carrying, the can's xy error fell less than STALL_M over STALL_STEPS steps
+STALL_STEPS, STALL_M = 10, 0.002
+# lowering, such an arm stalled 1.6-4 cm above the release height (seed 4: OSC at full reach, no contact but the
+# can's): it opens there if the can's bottom is within STALL_DROP + RELEASE_GAP of the bin floor (m)
+STALL_DROP = 0.03
 
 _s = {}
 
@@ -92,7 +101,7 @@ def reset():
     PHASE = "reach"
     _s.clear()
     _s.update(count=0, grasp_pos=None, rel=np.zeros(3), still=0, q=None, peak=0.0, held=0, i_xy=np.zeros(2), opening=0,
-              prev=None)
+              prev=None, tilt=False, hist=[])
 
 
 def _approach_grip():
@@ -165,9 +174,10 @@ def _align_yaw(obs, R):
     return float(turn)
 
 
-def _action(obs, pos_err, grip, psi=0.0, align=False):
+def _action(obs, pos_err, grip, psi=0.0, align=False, free=False):
     """P-control on a position error; gripper held pointing straight down at yaw psi (an arm with a jammed joint:
-    the hand let tilt, and turned to align the fingers with the tilt if `align`, else not turned at all)."""
+    the hand let tilt, and turned to align the fingers with the tilt if `align`, else not turned at all; `free`:
+    the hand let go where the position control takes it)."""
     R = _quat2mat(obs["robot0_eef_quat"])
     c, s = np.cos(psi), np.sin(psi)
     Rd = np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
@@ -178,6 +188,8 @@ def _action(obs, pos_err, grip, psi=0.0, align=False):
         # beside the can); holding the can, not at all (the tilt turns round on the way to bin2, and following
         # it swung the can through a half turn against the wrist's range: seed 38 stuck in lower)
         ori_err = (_align_yaw(obs, R) if align else 0.0) * R[:, 2]
+    if free:
+        ori_err = np.zeros(3)
     pos = np.clip(KP_POS * np.asarray(pos_err), -1, 1)
     rot = np.clip(KP_ORI * ori_err, -1, 1)
     return np.concatenate([pos, rot, [grip]])
@@ -192,7 +204,9 @@ def get_action(obs):
     carry_z = goal[2] + CARRY_DZ
     release_z = goal[2] + FLOOR_DZ + OBJ_REST_DZ + RELEASE_GAP
 
-    if PHASE in ("lift", "carry", "lower") and np.linalg.norm(obj - eef - _s["rel"]) > SLIP_DIST:
+    # the can's offset from the eef in the hand's frame (a hand let tilt turns it in the world's)
+    rel = _quat2mat(obs["robot0_eef_quat"]).T @ (obj - eef)
+    if PHASE in ("lift", "carry", "lower") and np.linalg.norm(rel - _s["rel"]) > SLIP_DIST:
         PHASE = "reach"
         _s.update(i_xy=np.zeros(2), opening=0)
 
@@ -211,43 +225,49 @@ def get_action(obs):
         err = obj + [0, 0, GRASP_DZ] - eef
         if abs(err[2]) < Z_TOL and np.linalg.norm(err[:2]) < XY_TOL:
             PHASE, _s["count"], _s["grasp_pos"] = "grasp", 0, eef.copy()
-            _s["rel"] = obj - eef
             _s.update(still=0, peak=0.0, held=0, q=np.array(obs["robot0_gripper_qpos"]))
         return _action(obs, _integrated(err), _approach_grip(), align=True)
 
     # grasp
     if PHASE == "grasp":
         if _closing(obs):
-            PHASE = "lift"
+            # where the closed fingers hold it (a three-finger close shoved the can 2.4 cm off the eef: the offset
+            # from before the close, 2.4-3 cm off once the hand tilted, read as a slip: seed 6 let go over bin2)
+            PHASE, _s["rel"] = "lift", rel
         return _action(obs, _s["grasp_pos"] - eef, GRIPPER_CLOSE, align=True)
 
     # lift: straight up out of bin1
     if PHASE == "lift":
         err = np.array([0, 0, carry_z - obj[2]])
         if err[2] < 0.03:
-            PHASE = "carry"
+            PHASE, _s["hist"] = "carry", []
         return _action(obs, err, _holding())
 
-    # carry: steer the can over its target quadrant
+    # carry: steer the can over its target quadrant (the hand let tilt once the arm stalls short of it)
     if PHASE == "carry":
         err = np.array([goal[0] - obj[0], goal[1] - obj[1], carry_z - obj[2]])
+        _s["hist"].append(np.linalg.norm(err[:2]))
+        if len(_s["hist"]) > STALL_STEPS and _s["hist"][-STALL_STEPS - 1] - _s["hist"][-1] < STALL_M:
+            _s["tilt"] = True
         if np.linalg.norm(err[:2]) < CARRY_TOL:
-            PHASE = "lower"
-        return _action(obs, err, _holding())
+            PHASE, _s["hist"] = "lower", []
+        return _action(obs, err, _holding(), free=_s["tilt"])
 
-    # lower
+    # lower (an arm near its reach that stalls above the release height lets go from there, if that is low enough)
     if PHASE == "lower":
         err = np.array([goal[0] - obj[0], goal[1] - obj[1], release_z - obj[2]])
-        if abs(err[2]) < 0.01:
+        _s["hist"].append(obj[2])
+        stalled = len(_s["hist"]) > STALL_STEPS and _s["hist"][-STALL_STEPS - 1] - _s["hist"][-1] < STALL_M
+        if abs(err[2]) < 0.01 or (stalled and -err[2] < STALL_DROP):
             PHASE, _s["count"] = "release", 0
-        return _action(obs, err, _holding())
+        return _action(obs, err, _holding(), free=_s["tilt"])
 
     # release
     if PHASE == "release":
         _s["count"] += 1
         if _s["count"] >= RELEASE_STEPS:
             PHASE = "retreat"
-        return _action(obs, [0, 0, 0], GRIPPER_OPEN)
+        return _action(obs, [0, 0, 0], GRIPPER_OPEN, free=_s["tilt"])
 
-    # retreat
-    return _action(obs, [0, 0, 0.5], GRIPPER_OPEN)
+    # retreat (a tilted hand stays tilted: turning it back down while the fingers open drags the can out)
+    return _action(obs, [0, 0, 0.5], GRIPPER_OPEN, free=_s["tilt"])
