@@ -17,8 +17,9 @@ but with the handle at 0 or +-pi/2 the eef sits at or beyond the peg, where the 
 stretch. An arm with a jammed joint (JAMMED_JOINTS) reaches with the hand tilted, and a nut held
 tilted 30 deg wedges on the peg: it places at a quarter turn from pi (the eef beside the peg, where it holds the
 hand more level than short of it), whichever is the smaller turn, steers the yaw about world z, and levels the
-hand while carrying beyond a tilt that it relaxes each time the carry stalls. Any arm closes where its descent
-stalls (a tilted hand's fingers on the table).
+hand while carrying beyond a tilt that it relaxes each time the carry stalls; any other arm whose carry stalls with
+the yaw reached (at full stretch short of the peg) pitches its hand a little more toward the peg each time, up to
+20 deg. Any arm closes where its descent stalls (a tilted hand's fingers on the table).
 Success needs the nut's centre within 3 cm of the peg in x and y, below table + 5 cm, and the
 eef more than ~4.2 cm from the nut's centre (holding the handle 6 cm out already is).
 """
@@ -64,6 +65,10 @@ KP_ROT = 4.0               # action per radian of orientation error (1.0 = 0.5 r
 # (the nut's centre no TILT_STALL_GAIN closer to the peg in STALL_STEPS)
 KP_LEVEL = 4.0             # action per radian of tilt beyond the allowed tilt
 TILT_MAX, TILT_STEP, TILT_STALL_GAIN = np.radians(20.0), np.radians(2.0), 0.0005
+# an arm pointing straight down at full stretch short of the peg (its wrist bend near its limit): each time the
+# carry stalls with the yaw reached, pitch the hand TILT_STEP more toward the peg, up to PITCH_MAX (the wrist stays
+# back, the fingers reach on; the nut tilts with them)
+PITCH_MAX = np.radians(20.0)
 HOVER = 0.08               # reach height above the handle (m)
 GRASP_OUT = 0.008          # grasp this far beyond the handle site, away from the nut's ring (m)
 # grip site height above the handle centre when closing: the pads' centre 4 mm above the handle's, the
@@ -159,14 +164,21 @@ def wrist_turn(obs, dyaw, period):
     return min(turns, key=lambda a: (max(0.0, abs(q_last - a) - LAST_JOINT_LIMIT), abs(a)))
 
 
-def action(obs, target_pos, target_yaw, grip, tilt_max=None):
+def action(obs, target_pos, target_yaw, grip, tilt_max=None, pitch=0.0):
     """Servo the eef to target_pos, pointing straight down with its x axis at target_yaw (an arm with a jammed
-    joint: the yaw only, and the hand levelled down to tilt_max if given)."""
+    joint: the yaw only, and the hand levelled down to tilt_max if given), or pitched `pitch` rad toward the
+    target's horizontal direction (the fingers lean toward it, the wrist stays back)."""
     R = quat_to_mat(obs["robot0_eef_quat"])
     psi = eef_yaw(obs)
     target_yaw = psi + np.clip(target_yaw - psi, -MAX_TURN, MAX_TURN)
     R_goal = rot_z(target_yaw) @ np.diag([1.0, -1.0, -1.0])
     dpos = KP_POS * (np.asarray(target_pos) - obs["robot0_eef_pos"])
+    horizontal = np.array([dpos[0], dpos[1], 0.0])
+    if pitch and np.linalg.norm(horizontal) > 1e-6:
+        # rotate the goal about (direction to the target) x z: its approach axis (down) leans toward the target
+        a = np.cross(horizontal / np.linalg.norm(horizontal), [0.0, 0.0, 1.0])
+        K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
+        R_goal = (np.eye(3) + np.sin(pitch) * K + (1 - np.cos(pitch)) * K @ K) @ R_goal
     drot = KP_ROT * axis_angle(R_goal @ R.T)   # world-frame rotation taking current to goal
     if JAMMED_JOINTS:
         # an arm short of a joint cannot point straight down everywhere: steer only the yaw, about world z,
@@ -242,7 +254,7 @@ def get_action(obs):
         target[2] = top + CARRY_Z + offset[2]
         if nut_pos[2] > top + CARRY_Z - 0.02:
             PHASE = "carry"
-            _state.update(best=np.inf, since=0, tilt_max=TILT_MAX)
+            _state.update(best=np.inf, since=0, tilt_max=TILT_MAX, pitch=0.0)
         return action(obs, target, psi, _holding())
 
     # carry: nut centre over the peg, handle turned to the place yaw
@@ -255,9 +267,11 @@ def get_action(obs):
         _state["since"] += 1
         if _state["since"] > STALL_STEPS:   # the arm cannot get there this level: let it tilt a little more
             _state["tilt_max"], _state["since"] = _state["tilt_max"] + TILT_STEP, 0
+            if not JAMMED_JOINTS and abs(carry_yaw - psi) < YAW_TOL:   # at full stretch: lean the fingers on
+                _state["pitch"] = min(PITCH_MAX, _state["pitch"] + TILT_STEP)
         if dist < 0.004 and abs(carry_yaw - psi) < YAW_TOL:
             PHASE = "lower"
-        return action(obs, target, carry_yaw, _holding(), _state["tilt_max"])
+        return action(obs, target, carry_yaw, _holding(), _state["tilt_max"], _state["pitch"])
 
     # lower: slide the nut down over the peg
     if PHASE == "lower":
@@ -265,7 +279,7 @@ def get_action(obs):
         target[2] = top - 2 * RELEASE_DZ + offset[2]
         if nut_pos[2] < top - RELEASE_DZ:
             PHASE, _state["t0"] = "release", _state["t"]
-        return action(obs, target, carry_yaw, _holding(), _state["tilt_max"])
+        return action(obs, target, carry_yaw, _holding(), _state["tilt_max"], _state["pitch"])
 
     # release: open, then back off upwards
     if PHASE == "release":
