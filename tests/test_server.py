@@ -44,7 +44,9 @@ def server_dirs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return {"runs": root / "runs", "submissions": root / "submissions", "recordings": root / "recordings"}
 
 
-@pytest.fixture(scope="session")
+# Module scope, not session: while an async fixture lives, anyio's plugin keeps its runner and marks the thread as
+# running asyncio, so a later module's anyio.run (the agent's tests) would fail with "Already running asyncio".
+@pytest.fixture(scope="module")
 async def client(server_dirs: dict[str, Path], anyio_backend: str):
     settings = ServerSettings(workers=1, runs_dir=server_dirs["runs"], submissions_dir=server_dirs["submissions"],
                               recordings_dir=server_dirs["recordings"], allow_paths=True, path_root=REPO)
@@ -52,7 +54,7 @@ async def client(server_dirs: dict[str, Path], anyio_backend: str):
         yield connected
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 async def idle_run(client: Client) -> str:
     """A short failed run (the idle policy never lifts the cube), shared by the frame and video tests."""
     result = await client.call_tool("test_policy", {"code": IDLE, "env": "Lift", "episodes": 1, "horizon": 30})
