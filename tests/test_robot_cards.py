@@ -10,7 +10,7 @@ from mcp import Client, MCPError
 
 from roboscribe_mcp.errors import UnknownRobot
 from roboscribe_mcp.models.common import SUPPORTED_ROBOTS
-from roboscribe_mcp.models.robot import RobotCard
+from roboscribe_mcp.models.robot import EnvFamilyCard, RobotCard, TaskPointReach
 from roboscribe_mcp.server import ServerSettings, create_server
 from roboscribe_mcp.models.env import ActionInfo, Introspection
 from roboscribe_mcp.server.text import introspection, robot_summary
@@ -132,9 +132,50 @@ async def test_write_policy_prompt_carries_the_chosen_robots_card(tmp_path: Path
 
 def test_drift_leaves_out_only_where_an_unreachable_target_left_the_eef() -> None:
     drift = ["workspace[4].levels[0].failures[3].error_m[1]: -0.028 -> 0.054",
+             "workspace[1].levels[2].failures[0].tilted_error_m: null -> [0.01, 0.0, 0.02]",
+             "workspace[1].levels[2].failures[0].tilt_deg: 21.0 -> 23.0",
+             "workspace[1].task_points[4].error_m[0]: 0.03 -> 0.04",
+             "workspace[1].task_points[4].joints_at_limit: [] -> [\"robot0_joint_6\"]",
              "workspace[4].levels[0].failures[3].target_m[1]: 0.1 -> 0.2",
              "gripper.gap_open_m: 0.079 -> 0.08"]
-    assert counted_drift(drift) == drift[1:]
+    assert counted_drift(drift) == drift[5:]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("robot", ["Panda", "Sawyer"])
+def _point(name: str, target: list[float], reached: bool, tilted: bool, short: float = 0.0, tilt: float | None = None,
+           limits: tuple[str, ...] = ()) -> TaskPointReach:
+    return TaskPointReach(name=name, target_m=target, reached=reached, error_m=None if reached else [short, 0.0, 0.0],
+                          reached_tilted=reached or tilted, tilted_error_m=None if reached or tilted else [short, 0.0, 0.0],
+                          tilt_deg=None if reached else tilt, joints_at_limit=list(limits))
+
+
+def test_task_points_say_which_the_hand_reaches_only_tilted_and_keep_the_envs_own_object() -> None:
+    fam = EnvFamilyCard(
+        family="PickPlace", env="PickPlace", envs=["PickPlace", "PickPlaceCan"], base_pos_m=[-0.56, 0, 0.9],
+        base_yaw_rad=0.0, reset_eef_pos_m=[0, 0, 1], surface="two bins", surface_z_m=0.82, grid_x_m=[], grid_y_m=[],
+        levels=[], task_points=[
+            _point("Milk's bin2 quadrant centre, 0.10 m above the floor (place)", [0.003, 0.158, 0.92], True, True),
+            _point("Can's bin2 quadrant centre, 0.10 m above the floor (place)", [0.198, 0.403, 0.92], False, True, 0.09, 44.0),
+            _point("bin1's far right spawn corner, 0.05 m above the floor (grasp)", [0.215, -0.415, 0.87], False, False,
+                   0.027, 21.0, ("robot0_joint_6",)),
+        ])
+    text = robot_cards._task_points_text(fam, "PickPlaceCan")
+    assert "Milk" not in text  # PickPlaceCan places only the can
+    assert "Can's bin2 quadrant centre (0.198, 0.403): place z 0.92 reached only tilted 44 deg (9.0 cm short held down)" in text
+    assert ("bin1's far right spawn corner (0.215, -0.415): grasp z 0.87 not reached (2.7 cm short even tilted, "
+            "robot0_joint_6 at a limit)") in text
+    assert "Milk's bin2 quadrant centre (0.003, 0.158): place z 0.92 reached" in robot_cards._task_points_text(fam, "PickPlace")
+
+
+def test_jaco_card_says_the_cans_quadrant_is_reached_only_with_the_hand_tilted() -> None:
+    """What an agent needs before it writes a PickPlaceCan carry for the Jaco (README note [b])."""
+    family = next(f for f in load_robot_card("Jaco").workspace if f.family == "PickPlace")
+    can = [p for p in family.task_points if p.name.startswith("Can's")]
+    assert can and all(p.reached_tilted and not p.reached for p in can)
+    text = robot_summary("Jaco", "PickPlaceCan")
+    assert "PickPlace task points, reached from the reset pose with the hand held as at reset" in text
+    assert "Can's bin2 quadrant centre" in text and "reached only tilted" in text and "Milk" not in text
 
 
 @pytest.mark.slow

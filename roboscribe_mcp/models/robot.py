@@ -98,6 +98,13 @@ class ReachFailure(_Strict):
     target_m: Vec3 = Field(description="the eef target in world coordinates")
     error_m: Vec3 = Field(description="target minus where the eef stopped, world axes (where an arm stalls against its "
                                       "limits or an object differs between machines; which targets fail does not)")
+    reached_tilted: bool = Field(description=(
+        "whether the eef got within reach_tolerance_m of the target when the hand was free to tilt (the "
+        "orientation part of the OSC_POSE action held at 0, from the same start)"))
+    tilted_error_m: Vec3 | None = Field(description="with the hand free to tilt: target minus where the eef stopped; "
+                                                    "null when reached")
+    tilt_deg: float = Field(description="with the hand free to tilt: how far its approach axis turned from its start "
+                                        "direction where it stopped, degrees")
 
 
 class ReachLevel(_Strict):
@@ -108,7 +115,26 @@ class ReachLevel(_Strict):
     tried: int = Field(description="targets tried at this height")
     reached_x_m: Range | None = Field(description="[min, max] world x of the reached targets; null when none")
     reached_y_m: Range | None = Field(description="[min, max] world y of the reached targets; null when none")
+    reached_tilted: int = Field(description=(
+        "targets reached with the start orientation held or, failing that, with the hand free to tilt; the gap to "
+        "`reached` is what a policy gains by letting the hand tilt near the edge of its reach"))
     failures: list[ReachFailure] = Field(description="the targets not reached, with the remaining error")
+
+
+class TaskPointReach(_Strict):
+    """A point a task's policy must reach (a place target, a far spawn corner, a peg), tried as the grid is."""
+
+    name: str = Field(description="what the point is, and its height, e.g. \"Can's bin2 quadrant centre, 0.10 m above the floor\"")
+    target_m: Vec3 = Field(description="the eef target in world coordinates")
+    reached: bool = Field(description="reached within reach_tolerance_m with the start orientation held (pointing down)")
+    error_m: Vec3 | None = Field(description="with the orientation held: target minus where the eef stopped; null when reached")
+    reached_tilted: bool = Field(description="reached with the hand free to tilt (orientation action 0); true when `reached`")
+    tilted_error_m: Vec3 | None = Field(description="with the hand free to tilt: target minus where the eef stopped; null "
+                                                    "when reached (or when `reached`, as it was not tried)")
+    tilt_deg: float | None = Field(description="with the hand free to tilt: how far its approach axis turned from its "
+                                               "start direction where it stopped, degrees; null when `reached`")
+    joints_at_limit: list[str] = Field(description=(
+        "arm joints within 0.05 rad of a limit where the last attempt stopped, when it fell short"))
 
 
 class EnvFamilyCard(_Strict):
@@ -125,6 +151,10 @@ class EnvFamilyCard(_Strict):
     grid_x_m: list[float] = Field(description="target x values of the sweep, world")
     grid_y_m: list[float] = Field(description="target y values of the sweep, world")
     levels: list[ReachLevel]
+    task_points: list[TaskPointReach] = Field(description=(
+        "points this family's tasks must reach, which the coarse grid may step over: for the bins each bin2 "
+        "quadrant centre at place and carry height and bin1's far spawn corners at grasp height, for the pegs "
+        "each peg's axis above its top"))
 
 
 class RobotCard(_Strict):
@@ -144,5 +174,6 @@ class RobotCard(_Strict):
     reach_tolerance_m: float = Field(description="a target counts as reached when the eef stops this close to it")
     reach_steps: int = Field(description=(
         "most steps allowed per target; from the reset pose the eef visits each (x, y) of the grid from its highest "
-        "target down, under P-control with the reset orientation held"))
+        "target down, under P-control with the reset orientation held, and a column it falls short in is tried "
+        "again from the reset pose with the hand free to tilt (the orientation action 0)"))
     workspace: list[EnvFamilyCard]

@@ -38,6 +38,7 @@ from roboscribe_mcp.models.robot import (
     ReachLevel,
     RobotCard,
     SpeedCard,
+    TaskPointReach,
 )
 from roboscribe_mcp.paths import resources_dir
 from roboscribe_mcp.sim.worker.envs import make_env, reset_with_seed
@@ -60,6 +61,11 @@ KP_ORI = 2.0  # action per radian
 GRID_POINTS = 4  # per axis: 4 x 4 targets at 3 heights keeps a card to a few minutes on a loaded machine
 GRID_INSET_M = 0.05
 LEVELS_ABOVE_LOW_M = (0.15, 0.30)
+LIMIT_MARGIN_RAD = 0.05  # an arm joint this close to a limit where a reach stopped is named as at its limit
+BIN_PLACE_HEIGHTS_M = ((0.10, "place"), (0.25, "carry"))  # eef above bin2's floor: a held object's lower and carry
+BIN_GRASP_HEIGHT_M = 0.05  # eef above bin1's floor at a grasp low on an object
+SPAWN_MARGIN_M = 0.08  # robosuite's 5 cm from the bin's edge, plus a small object's radius (its boundary stays inside)
+PEG_HEIGHTS_M = (0.03, 0.10)  # above the peg top: a nut just over it, and the carry
 JAMMED_RATIO = 0.05  # a joint that moves less than this share of its commanded delta is held by something
 
 
@@ -186,9 +192,37 @@ def summary(card: RobotCard, env: str | None = None) -> str:
             f"z{lv.height_above_surface_m:+.2f} m: {lv.reached}/{lv.tried}"
             + (f" (x {lv.reached_x_m[0]:.2f}..{lv.reached_x_m[1]:.2f}, y {lv.reached_y_m[0]:.2f}..{lv.reached_y_m[1]:.2f})"
                if lv.reached_x_m and lv.reached_y_m else "")
+            + (f", {lv.reached_tilted}/{lv.tried} with the hand free to tilt" if lv.reached_tilted > lv.reached else "")
             for lv in fam.levels)
-        lines.append(f"{fam.family}: base at {fam.base_pos_m}; targets reached over the {fam.surface}: {reach}.")
+        lines.append(f"{fam.family}: base at {fam.base_pos_m}; targets reached over the {fam.surface}, hand held pointing "
+                     f"as at reset: {reach}.")
+        points = _task_points_text(fam, env)
+        if points:
+            lines.append(f"{fam.family} task points, reached from the reset pose with the hand held as at reset, else "
+                         f"with the orientation action 0 so it may tilt: {points}.")
     return "\n".join(lines)
+
+
+def _task_points_text(fam: EnvFamilyCard, env: str | None) -> str:
+    """The family's task points, grouped by point; a PickPlace<Object> env keeps its own object's quadrant."""
+    suffix = env[len("PickPlace"):] if env and env.startswith("PickPlace") else ""
+    groups: dict[str, list[str]] = {}
+    for p in fam.task_points:
+        what, _, height = p.name.partition(", ")
+        owner = what.split("'s ", 1)[0]
+        if suffix and owner not in (suffix, "bin1"):
+            continue
+        label = height.split("(")[-1].rstrip(")") if "(" in height else height
+        if p.reached:
+            outcome = "reached"
+        elif p.reached_tilted:
+            outcome = f"reached only tilted {p.tilt_deg:.0f} deg ({_cm(float(np.linalg.norm(p.error_m)))} short held down)"
+        else:
+            limits = f", {' and '.join(p.joints_at_limit)} at a limit" if p.joints_at_limit else ""
+            outcome = f"not reached ({_cm(float(np.linalg.norm(p.tilted_error_m)))} short even tilted{limits})"
+        groups.setdefault(f"{what} ({p.target_m[0]:.3f}, {p.target_m[1]:.3f})", []).append(
+            f"{label} z {p.target_m[2]:.2f} {outcome}")
+    return "; ".join(f"{what}: {', '.join(parts)}" for what, parts in groups.items())
 
 
 ROBOT_BLOCK_START = "# --- robot constants"
@@ -349,6 +383,13 @@ class _Hand:
         origin = self.data.site_xpos[self.site]
         return self.extent(self.right_pads, axis, origin)[0] - self.extent(self.left_pads, axis, origin)[1]
 
+    def approach_axis(self) -> np.ndarray:
+        """The direction the hand points: from the gripper's root body toward the grip site, across the pad axis."""
+        finger = self.pad_axis()
+        toward_site = self.data.site_xpos[self.site] - self.data.xpos[self.root_body]
+        approach = toward_site - (toward_site @ finger) * finger
+        return approach / np.linalg.norm(approach)
+
     def hand_rot(self) -> np.ndarray:
         return self.data.xmat[self.hand_body].reshape(3, 3).copy()
 
@@ -426,9 +467,7 @@ def _gripper_card(env) -> GripperCard:
     site = hand.eef_pos()
     rot = hand.hand_rot()
     finger = hand.pad_axis()
-    toward_site = site - hand.data.xpos[hand.root_body]
-    approach = toward_site - (toward_site @ finger) * finger
-    approach /= np.linalg.norm(approach)
+    approach = hand.approach_axis()
     across = np.cross(approach, finger)
 
     pads = hand.left_pads + hand.right_pads
@@ -588,8 +627,9 @@ def _area(env, family: Family, low_height: float):
     return "table top (z = table top)", float(offset[2]), xs, ys, levels
 
 
-def _reach(env, hand: _Hand, target: np.ndarray, goal_rot: np.ndarray) -> np.ndarray:
-    """Drive the eef toward `target` holding the orientation `goal_rot`, as a policy would; the remaining error."""
+def _reach(env, hand: _Hand, target: np.ndarray, goal_rot: np.ndarray | None) -> np.ndarray:
+    """Drive the eef toward `target` as a policy would, holding the orientation `goal_rot`, or with the hand free
+    to tilt when it is None (the orientation action 0); the remaining error."""
     action = np.zeros(env.action_dim)
     history = [hand.eef_pos()]
     for step in range(REACH_STEPS):
@@ -598,27 +638,108 @@ def _reach(env, hand: _Hand, target: np.ndarray, goal_rot: np.ndarray) -> np.nda
             break
         if step >= STALL_STEPS and np.linalg.norm(history[-1] - history[-1 - STALL_STEPS]) < STALL_MOVE_M:
             break
-        rot = hand.hand_rot()
-        ori_err = 0.5 * sum(np.cross(rot[:, i], goal_rot[:, i]) for i in range(3))
         action[:3] = np.clip(KP_POS * err, -1, 1)
-        action[3:6] = np.clip(KP_ORI * ori_err, -1, 1)
+        if goal_rot is not None:
+            rot = hand.hand_rot()
+            ori_err = 0.5 * sum(np.cross(rot[:, i], goal_rot[:, i]) for i in range(3))
+            action[3:6] = np.clip(KP_ORI * ori_err, -1, 1)
         env.step(action)
         history.append(hand.eef_pos())
     return target - history[-1]
 
 
-def _column(env, hand: _Hand, x: float, y: float, zs: list[float]) -> list[np.ndarray]:
-    """From the reset pose, reach (x, y) at each height of `zs` in turn, highest first; the errors in zs order.
+@dataclass
+class _Attempt:
+    """Where one reach toward a target ended."""
+
+    error: np.ndarray
+    tilt_deg: float
+    at_limit: list[str]
+
+    @property
+    def reached(self) -> bool:
+        return bool(np.linalg.norm(self.error) < REACH_TOL_M)
+
+
+def _joints_at_limit(env) -> list[str]:
+    arm = env.robots[0]
+    m, d = env.sim.model._model, env.sim.data._data
+    out = []
+    for name in arm.robot_joints:
+        j = m.joint(name).id
+        if m.jnt_limited[j]:
+            q, (low, high) = d.qpos[m.jnt_qposadr[j]], m.jnt_range[j]
+            if q < low + LIMIT_MARGIN_RAD or q > high - LIMIT_MARGIN_RAD:
+                out.append(name)
+    return out
+
+
+def _column(env, hand: _Hand, x: float, y: float, zs: list[float], tilt: bool = False) -> list[_Attempt]:
+    """From the reset pose, reach (x, y) at each height of `zs` in turn, highest first; the attempts in zs order.
+    With `tilt` the hand is free to tilt, otherwise it holds its reset orientation.
 
     Approaching from above is what a policy does, so a low target counts as reachable when the arm can get
     down to it, not when a straight path from the reset pose happens to clear the bin walls.
     """
     reset_with_seed(env, SEED)
-    goal_rot = hand.hand_rot()
-    errors = {}
+    goal_rot = None if tilt else hand.hand_rot()
+    start_axis = hand.approach_axis()
+    attempts = {}
     for z in sorted(zs, reverse=True):
-        errors[z] = _reach(env, hand, np.array([x, y, z]), goal_rot)
-    return [errors[z] for z in zs]
+        error = _reach(env, hand, np.array([x, y, z]), goal_rot)
+        turned = math.degrees(math.acos(float(np.clip(hand.approach_axis() @ start_axis, -1.0, 1.0))))
+        attempts[z] = _Attempt(error, _r(turned, 0), _joints_at_limit(env))
+    return [attempts[z] for z in zs]
+
+
+def _task_points(env, hand: _Hand, family: Family, floor_z: float) -> list[tuple[str, float, float, list[tuple[float, str]]]]:
+    """The points `family`'s tasks must reach: (what, x, y, [(z, height label), ...])."""
+    if family.area == "bins":
+        b1, half = np.asarray(env.bin1_pos), np.asarray(env.bin_size[:2]) / 2
+        points = []
+        for name, place in zip(env.obj_names, env.target_bin_placements):
+            points.append((f"{name}'s bin2 quadrant centre", float(place[0]), float(place[1]),
+                           [(floor_z + h, f"{h:.2f} m above the floor ({what})") for h, what in BIN_PLACE_HEIGHTS_M]))
+        # Objects spawn within bin1's half-size less robosuite's 5 cm margin, their boundary inside it.
+        corner = half - SPAWN_MARGIN_M
+        for sx, sy, label in ((1, 1, "far left"), (1, -1, "far right"), (-1, 1, "near left"), (-1, -1, "near right")):
+            points.append((f"bin1's {label} spawn corner", float(b1[0] + sx * corner[0]), float(b1[1] + sy * corner[1]),
+                           [(floor_z + BIN_GRASP_HEIGHT_M, f"{BIN_GRASP_HEIGHT_M:.2f} m above the floor (grasp)")]))
+        return points
+    if family.env == "NutAssembly":
+        m = env.sim.model._model
+        points = []
+        for body, shape in (("peg1", "square"), ("peg2", "round")):
+            b = m.body(body).id
+            geoms = [g for g in range(m.ngeom) if m.geom_bodyid[g] == b]
+            top = max(float(hand.points(g)[:, 2].max()) for g in geoms)
+            pos = env.sim.data.xpos[b]
+            points.append((f"{shape} peg's axis (the nut's centre; a hand on the handle is 4-8 cm out from it)",
+                           float(pos[0]), float(pos[1]),
+                           [(top + h, f"{h:.2f} m above the peg top") for h in PEG_HEIGHTS_M]))
+        return points
+    return []
+
+
+def _task_point_cards(env, hand: _Hand, family: Family, floor_z: float) -> list[TaskPointReach]:
+    out = []
+    for what, x, y, heights in _task_points(env, hand, family, floor_z):
+        zs = [z for z, _ in heights]
+        down = _column(env, hand, x, y, zs)
+        tilted = _column(env, hand, x, y, zs, tilt=True) if not all(a.reached for a in down) else down
+        for (z, label), d, t in zip(heights, down, tilted, strict=True):
+            last = d if d.reached else t
+            out.append(TaskPointReach(
+                name=f"{what}, {label}",
+                target_m=_rv([x, y, z]),
+                reached=d.reached,
+                error_m=None if d.reached else _rv(d.error),
+                reached_tilted=d.reached or t.reached,
+                tilted_error_m=None if d.reached or t.reached else _rv(t.error),
+                tilt_deg=None if d.reached else t.tilt_deg,
+                joints_at_limit=[] if last.reached else last.at_limit,
+            ))
+    return out
 
 
 def _family_card(robot: str, family: Family, low_height: float, control_freq: int) -> EnvFamilyCard:
@@ -632,16 +753,23 @@ def _family_card(robot: str, family: Family, low_height: float, control_freq: in
         surface, z, grid_x, grid_y, heights = _area(env, family, low_height)
         reset_eef = hand.eef_pos()
         zs = [z + h for h in heights]
-        errors = {(x, y): _column(env, hand, x, y, zs) for x in grid_x for y in grid_y}
+        attempts = {(x, y): _column(env, hand, x, y, zs) for x in grid_x for y in grid_y}
+        # A column the hand cannot reach pointing down is tried again with the hand free to tilt.
+        tilted = {xy: _column(env, hand, *xy, zs, tilt=True) for xy, col in attempts.items()
+                  if not all(a.reached for a in col)}
         levels = []
         for i, height in enumerate(heights):
-            reached, failures = [], []
-            for (x, y), errs in errors.items():
+            reached, failures, reached_tilted = [], [], 0
+            for (x, y), col in attempts.items():
                 target = np.array([x, y, zs[i]])
-                if np.linalg.norm(errs[i]) < REACH_TOL_M:
+                if col[i].reached:
                     reached.append(target)
+                    reached_tilted += 1
                 else:
-                    failures.append(ReachFailure(target_m=_rv(target), error_m=_rv(errs[i])))
+                    t = tilted[(x, y)][i]
+                    reached_tilted += t.reached
+                    failures.append(ReachFailure(target_m=_rv(target), error_m=_rv(col[i].error), reached_tilted=t.reached,
+                                                 tilted_error_m=None if t.reached else _rv(t.error), tilt_deg=t.tilt_deg))
             pts = np.array(reached)
             levels.append(ReachLevel(
                 height_above_surface_m=_r(height),
@@ -649,8 +777,10 @@ def _family_card(robot: str, family: Family, low_height: float, control_freq: in
                 tried=len(grid_x) * len(grid_y),
                 reached_x_m=_rv([pts[:, 0].min(), pts[:, 0].max()]) if reached else None,
                 reached_y_m=_rv([pts[:, 1].min(), pts[:, 1].max()]) if reached else None,
+                reached_tilted=reached_tilted,
                 failures=failures,
             ))
+        task_points = _task_point_cards(env, hand, family, z)
         return EnvFamilyCard(
             family=family.name,
             env=family.env,
@@ -663,6 +793,7 @@ def _family_card(robot: str, family: Family, low_height: float, control_freq: in
             grid_x_m=_rv(grid_x),
             grid_y_m=_rv(grid_y),
             levels=levels,
+            task_points=task_points,
         )
     finally:
         env.close()
@@ -684,6 +815,24 @@ def _self_contacts(env) -> list[str]:
         if on_robot(contact.geom1) and on_robot(contact.geom2):
             pairs.add(" / ".join(sorted((m.geom(contact.geom1).name, m.geom(contact.geom2).name))))
     return sorted(pairs)
+
+
+def measure_workspace(robot: str, gripper: GripperCard, control_freq: int = 20, workers: int = 1,
+                      alongside: Any = None) -> tuple[list[EnvFamilyCard], Any]:
+    """Sweep every env family's work area for `robot` (most of a card's time); with workers > 1 in that many spawned
+    processes while this one runs `alongside()` (whose result is returned with the sweeps)."""
+    # The lowest target height puts the open fingertips 1 cm above the surface (2 cm at least).
+    low = max(0.02, math.ceil((gripper.fingertip_below_grip_site_m + 0.01) * 100) / 100)
+    if workers > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(min(workers, len(FAMILIES)), mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = [pool.submit(_family_card, robot, family, low, control_freq) for family in FAMILIES]
+            extra = alongside() if alongside else None
+            return [f.result() for f in futures], extra
+    extra = alongside() if alongside else None
+    return [_family_card(robot, family, low, control_freq) for family in FAMILIES], extra
 
 
 def measure_robot_card(robot: str, control_freq: int = 20, workers: int = 1) -> RobotCard:
@@ -716,19 +865,8 @@ def measure_robot_card(robot: str, control_freq: int = 20, workers: int = 1) -> 
         noise = float(arm.initialization_noise["magnitude"])
     finally:
         env.close()
-    # The lowest target height puts the open fingertips 1 cm above the surface (2 cm at least).
-    low = max(0.02, math.ceil((gripper.fingertip_below_grip_site_m + 0.01) * 100) / 100)
-    if workers > 1:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
-        with ProcessPoolExecutor(min(workers, len(FAMILIES)), mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = [pool.submit(_family_card, robot, family, low, control_freq) for family in FAMILIES]
-            joint_speeds, ratios, output_max = _joint_speeds(robot, control_freq)
-            workspace = [f.result() for f in futures]
-    else:
-        joint_speeds, ratios, output_max = _joint_speeds(robot, control_freq)
-        workspace = [_family_card(robot, family, low, control_freq) for family in FAMILIES]
+    workspace, (joint_speeds, ratios, output_max) = measure_workspace(
+        robot, gripper, control_freq, workers, alongside=functools.partial(_joint_speeds, robot, control_freq))
     return RobotCard(
         robot=robot,
         robosuite_version=robosuite.__version__,
@@ -774,8 +912,9 @@ def drifted_fields(old: Any, new: Any, path: str = "") -> list[str]:
 
 # Where an unreachable target leaves the eef (an arm pressed against its limits or an object) differs between CPUs
 # (seen between two x86_64 VMs: the same failed targets, the stall points up to 0.7 m apart); which targets fail
-# does not, so the drift check compares those and not this.
-_MACHINE_DEPENDENT = re.compile(r"\.failures\[\d+\]\.error_m\[\d+\]: ")
+# does not, so the drift check compares those and not where the eef stopped: its error, how far the hand had
+# tilted, which joints were at a limit.
+_MACHINE_DEPENDENT = re.compile(r"\.(failures|task_points)\[\d+\]\.(error_m|tilted_error_m|tilt_deg|joints_at_limit)\b")
 
 
 def check_card(robot: str, workers: int = 1) -> list[str]:
@@ -797,6 +936,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--robot", action="append", help="robot to measure (repeatable); default: every supported robot")
     parser.add_argument("--check", action="store_true", help="compare with the shipped cards instead of writing them")
     parser.add_argument("--workers", type=int, default=2, help="processes for the workspace sweeps (default 2)")
+    parser.add_argument("--workspace-only", action="store_true",
+                        help="re-measure only the workspace sweeps and write them into the shipped card, leaving its "
+                             "other fields as shipped (the drift test still regenerates the whole card)")
     args = parser.parse_args(argv)
     robots = [resolve_robot(r) for r in args.robot] if args.robot else list(SUPPORTED_ROBOTS)
     drift = []
@@ -809,7 +951,14 @@ def main(argv: list[str] | None = None) -> int:
         else:
             path = cards_dir() / f"{robot}.json"
             path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(card_json(measure_robot_card(robot, workers=args.workers)), encoding="utf-8")
+            if args.workspace_only:
+                # Read as JSON: a card written before a workspace field was added does not validate until rewritten.
+                shipped = json.loads(path.read_text(encoding="utf-8"))
+                sweeps = measure_workspace(robot, GripperCard.model_validate(shipped["gripper"]), workers=args.workers)[0]
+                card = RobotCard.model_validate({**shipped, "workspace": [w.model_dump() for w in sweeps]})
+            else:
+                card = measure_robot_card(robot, workers=args.workers)
+            path.write_text(card_json(card), encoding="utf-8")
             status = f"wrote {path}"
         print(f"{robot}: {status} ({time.perf_counter() - start:.0f} s)", flush=True)
     if drift:
