@@ -249,3 +249,18 @@ def test_every_robot_and_controller_records_its_robot_side_series(tmp_path: Path
         assert tables.gap_unit == "m" and len(tables.joint_names) >= 6, cfg
         assert 0.0 <= closed < opened - 0.002, (cfg, opened, closed)  # every gripper closes in the air
         assert (tables.cmd_scale is not None) == cfg.controller.startswith("OSC"), cfg
+
+
+def test_an_unnamed_geom_is_named_by_its_body_in_contacts() -> None:
+    """robosuite's bins are unnamed boxes: a contact with a bin floor said "#7", which an agent had to guess."""
+    from roboscribe_mcp.models.common import EnvConfig
+    from roboscribe_mcp.sim.worker import robot_signals
+    from roboscribe_mcp.sim.worker.envs import make_env
+
+    env = make_env(EnvConfig(env="PickPlaceBread", horizon=20))
+    try:
+        names = robot_signals.build_tables(env).geom_names
+    finally:
+        env.close()
+    assert not [n for n in names if n.startswith("#")]
+    assert any(n.startswith("bin1 geom #") for n in names) and any(n.startswith("bin2 geom #") for n in names)

@@ -221,3 +221,22 @@ def test_four_object_pick_place_offers_bin1_pos_at_the_source_bin(live):
     env, _ = live("PickPlace")
     facts = scene.compute_extra_obs(env, scene.resolve_extra_obs("PickPlace", ["bin1_pos"]))
     assert np.allclose(facts["bin1_pos"], _geometry("PickPlace")["bin1_pos"], atol=1e-3)
+
+
+def test_pick_place_cards_place_bin2s_dividers_where_the_live_model_has_them(live):
+    """An agent's bread came to rest on a divider the card did not mention (trial 3): the figures are the model's."""
+    env, _ = live("PickPlaceCan")
+    m, d = env.sim.model._model, env.sim.data._data
+    bin2 = m.body("bin2").id
+    # The dividers are bin2's collision boxes that stand inside its walls, one thin in x and one thin in y.
+    boxes = [g for g in range(m.ngeom) if m.geom_bodyid[g] == bin2 and m.geom_contype[g] and m.geom_size[g][2] > 0.03]
+    half = np.asarray(env.bin_size[:2]) / 2
+    inner = [g for g in boxes if np.all(np.abs(d.geom_xpos[g][:2] - d.xpos[bin2][:2]) < half - 0.05)]
+    across_x = [g for g in inner if m.geom_size[g][0] < m.geom_size[g][1]]  # thin in x: runs along y
+    across_y = [g for g in inner if m.geom_size[g][1] < m.geom_size[g][0]]
+    assert len(across_x) == len(across_y) == 1
+    for name in ("PickPlace", "PickPlaceBread", "PickPlaceCan", "PickPlaceCereal", "PickPlaceMilk"):
+        geo = _geometry(name)
+        assert np.allclose(geo["bin2_dividers_xy"], [d.geom_xpos[across_x[0]][0], d.geom_xpos[across_y[0]][1]], atol=1e-3)
+        assert math.isclose(geo["bin_divider_thickness"], 2 * m.geom_size[across_x[0]][0], abs_tol=1e-4)
+        assert math.isclose(geo["bin_wall_top_z"], d.geom_xpos[across_x[0]][2] + m.geom_size[across_x[0]][2], abs_tol=1e-3)

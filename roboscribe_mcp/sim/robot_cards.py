@@ -195,7 +195,8 @@ def summary(card: RobotCard, env: str | None = None) -> str:
             + (f", {lv.reached_tilted}/{lv.tried} with the hand free to tilt" if lv.reached_tilted > lv.reached else "")
             for lv in fam.levels)
         lines.append(f"{fam.family}: base at {fam.base_pos_m}; targets reached over the {fam.surface}, hand held pointing "
-                     f"as at reset: {reach}.")
+                     f"as at reset (x, y: the box around those reached, not all of it reached; the card lists the "
+                     f"misses): {reach}.")
         points = _task_points_text(fam, env)
         if points:
             lines.append(f"{fam.family} task points, reached from the reset pose with the hand held as at reset, else "

@@ -135,7 +135,9 @@ def build_tables(env) -> RobotTables:
         finger_qpos_idx=model.jnt_qposadr[finger_ids].astype(int),
         finger_range=model.jnt_range[finger_ids].copy(),
         robot_geom=robot_geom,
-        geom_names=[name(mujoco.mjtObj.mjOBJ_GEOM, i) for i in range(model.ngeom)],
+        # An unnamed geom (robosuite's bin floors, walls and dividers) is named by its body, so a contact says "bin1".
+        geom_names=[mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, i)
+                    or f"{name(mujoco.mjtObj.mjOBJ_BODY, int(model.geom_bodyid[i]))} geom #{i}" for i in range(model.ngeom)],
         eef_site=int(robot.eef_site_id[arm]),
         gripper_action_idx=grip_idx,
         cmd_scale=cmd_scale,
