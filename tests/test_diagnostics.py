@@ -82,6 +82,19 @@ def test_a_long_final_phase_is_reported_as_stuck():
     assert cls == "stuck_in_phase" and "'grasp'" in evidence and step == 10
 
 
+def test_a_stuck_phase_says_where_the_object_ended_so_one_phase_does_not_hide_different_causes():
+    """Trial 3: six episodes stuck in 'retreat' held three causes (bread in the hand, on a divider, pushed)."""
+    n = 100
+    obj = np.tile([0.0, 0, 0.8], (n, 1))
+    obj[40:, :] = [0.01, 0.1, 0.9]  # set down 10 cm up, on something
+    eef = obj.copy()
+    eef[60:, 2] += 0.2
+    trace = _trace(eef, obj, ["reach"] * 10 + ["retreat"] * 90)
+    cls, evidence, _ = diagnostics.classify(_failed(trace), trace, horizon=100)
+    assert cls == "stuck_in_phase"
+    assert "ended at [0.010, 0.100, 0.900], 0.142 m from where it rested, +0.100 m in height" in evidence
+
+
 def test_runtime_outcomes_map_to_their_own_failure_class():
     result = EpisodeResult(index=0, seed=1, success=False, outcome="crash", steps=3, error="boom", signal="SIGSEGV")
     cls, evidence, _ = diagnostics.classify(result, None, horizon=10)

@@ -326,6 +326,11 @@ def _cycled_evidence(trace: Trace, spans: list[PhaseSpan], focus: _Focus, cycle:
 def _stuck_evidence(trace: Trace, last: PhaseSpan, focus: _Focus) -> str:
     spec = focus.spec
     notes = [f"stuck in phase {last.name!r} for {last.steps} steps from step {last.start}, working on {focus.about}"]
+    # Where the object ended tells apart the causes behind one stuck phase (still in the hand, set down on
+    # something, pushed by a missed grasp, never touched).
+    end = focus.positions[-1] - focus.positions[focus.rest]
+    notes.append(f"{spec.name} ended at {_fmt(focus.positions[-1])}, {float(np.linalg.norm(end)):.3f} m from where it "
+                 f"rested, {float(end[2]):+.3f} m in height")
     notes += [n for n in (_progress_note(trace, spec, last.start), _eef_stall_note(trace, last.start)) if n]
     if focus.held is not None:
         notes.append(f"{spec.grasped_probe} {focus.held[last.start]:.0f} at step {last.start}, {focus.held[-1]:.0f} at the end")
