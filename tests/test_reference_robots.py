@@ -47,7 +47,11 @@ def test_robot_constants_block_states_the_cards_gripper_and_hand_facts(robot: st
         "PALM_ABOVE_SITE_M": g.hand_underside_above_grip_site_m,
         "FINGER_AXIS_IN_HAND": tuple(g.finger_axis_in_hand), "ARM_DOF": card.arm_dof,
         "JAMMED_JOINTS": consts["JAMMED_JOINTS"], "LAST_JOINT_RANGE_RAD": tuple(card.joints[-1].range_rad) if card.joints[-1].range_rad else None,
+        "LAST_JOINT_YAW_SIGN": 1 if card.speeds.osc_pose_last_joint_per_yaw > 0 else -1,
+        "PAD_SPAN_ACROSS_M": tuple(g.pad_span_across_grip_site_m),
     }
+    # measured: the Kinova3's and the Jaco's last joint turns with the hand's yaw, the others' against it
+    assert consts["LAST_JOINT_YAW_SIGN"] == (1 if robot in ("Kinova3", "Jaco") else -1)
     assert consts["JAMMED_JOINTS"] == ((0,) if robot == "Sawyer" else ())  # the Sawyer's base joint is jammed
 
 

@@ -43,6 +43,8 @@ FINGER_AXIS_IN_HAND = (0.0, -1.0, 0.0)   # axis the pads close along, in the rob
 ARM_DOF = 7                              # arm joints (robot0_joint_pos has this many)
 JAMMED_JOINTS = ()                       # arm joints that barely move when commanded (the arm reaches less than its limits suggest)
 LAST_JOINT_RANGE_RAD = (-2.9, 2.9)       # limits of the wrist's last joint (rad; None: continuous)
+LAST_JOINT_YAW_SIGN = -1                 # which way the wrist's last joint turns as the hand's yaw grows (pointing down; -1: against it)
+PAD_SPAN_ACROSS_M = (-0.008, 0.008)      # [low, high] of the open pads across the finger and approach axes (the hand's +-x) from robot0_eef_pos (m)
 # --- end robot constants ---
 CONTROLLER = "OSC_POSE"
 HORIZON = 500

@@ -45,6 +45,8 @@ FINGER_AXIS_IN_HAND = (0.0, -1.0, 0.0)   # axis the pads close along, in the rob
 ARM_DOF = 7                              # arm joints (robot0_joint_pos has this many)
 JAMMED_JOINTS = ()                       # arm joints that barely move when commanded (the arm reaches less than its limits suggest)
 LAST_JOINT_RANGE_RAD = (-2.9, 2.9)       # limits of the wrist's last joint (rad; None: continuous)
+LAST_JOINT_YAW_SIGN = -1                 # which way the wrist's last joint turns as the hand's yaw grows (pointing down; -1: against it)
+PAD_SPAN_ACROSS_M = (-0.008, 0.008)      # [low, high] of the open pads across the finger and approach axes (the hand's +-x) from robot0_eef_pos (m)
 # --- end robot constants ---
 CONTROLLER = "OSC_POSE"
 HORIZON = 500
@@ -55,7 +57,8 @@ NUT, PEG, HANDLE = "SquareNut", "peg1_pos", "SquareNut_handle_pos"
 # at the robot so the eef stays 6 cm short of the peg; at pi/2 or 0 the arm is near full stretch there
 # and OSC cannot pull a straight arm back
 PLACE_YAW = np.pi
-# the wrist's last joint turns with the eef yaw; keep it this far inside its range (rad)
+# the wrist's last joint turns with the eef yaw (LAST_JOINT_YAW_SIGN: against it on most arms, with it on some);
+# keep it this far inside its range (rad)
 LAST_JOINT_LIMIT = (max(abs(v) for v in LAST_JOINT_RANGE_RAD) - 0.1) if LAST_JOINT_RANGE_RAD else np.inf
 MAX_TURN = 1.0             # largest yaw step asked of the wrist at once (rad)
 KP_POS = 10.0              # action per metre of position error (1.0 = 5 cm step)
@@ -70,7 +73,14 @@ TILT_MAX, TILT_STEP, TILT_STALL_GAIN = np.radians(20.0), np.radians(2.0), 0.0005
 # back, the fingers reach on; the nut tilts with them)
 PITCH_MAX = np.radians(20.0)
 HOVER = 0.08               # reach height above the handle (m)
-GRASP_OUT = 0.008          # grasp this far beyond the handle site, away from the nut's ring (m)
+# grasp this far beyond the handle site, away from the nut's ring (m). The handle (square-nut.xml) runs
+# HANDLE_HALF either side of its site, its free part from the ring's outer face (4.375 cm from the nut's centre)
+# to its tip (7.925 cm): a hand whose pads stand wider along its x than that (PAD_SPAN_ACROSS_M: a three-finger
+# hand's pair, 7.1 cm, the thumb opposite) cannot put them both on it, and at 8 mm out the inner one lands on the
+# ring; it grasps inboard instead, its outer pad's outer edge at the tip and the inner one beside the ring
+HANDLE_HALF, HANDLE_FREE = 0.02525, 0.0355
+PAD_REACH = max(abs(v) for v in PAD_SPAN_ACROSS_M)
+GRASP_OUT = 0.008 if PAD_SPAN_ACROSS_M[1] - PAD_SPAN_ACROSS_M[0] < HANDLE_FREE else HANDLE_HALF - PAD_REACH
 # grip site height above the handle centre when closing: the pads' centre 4 mm above the handle's, the
 # fingertips no lower than 8 mm below it (the handle is 2 cm tall, resting on the table)
 GRASP_DZ = max(0.004 + PAD_CENTRE_BELOW_SITE_M + 0.003, FINGERTIP_BELOW_SITE_M - 0.008)
@@ -161,7 +171,7 @@ def wrist_turn(obs, dyaw, period):
     """The yaw turn equivalent to dyaw modulo `period` that is smallest while keeping the wrist's last joint in range."""
     q_last = obs["robot0_joint_pos"][ARM_DOF - 1]
     turns = [wrap(dyaw, period) + k * period for k in range(-3, 4)]
-    return min(turns, key=lambda a: (max(0.0, abs(q_last - a) - LAST_JOINT_LIMIT), abs(a)))
+    return min(turns, key=lambda a: (max(0.0, abs(q_last + LAST_JOINT_YAW_SIGN * a) - LAST_JOINT_LIMIT), abs(a)))
 
 
 def action(obs, target_pos, target_yaw, grip, tilt_max=None, pitch=0.0):

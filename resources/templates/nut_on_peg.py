@@ -39,6 +39,8 @@ FINGER_AXIS_IN_HAND = (0.0, -1.0, 0.0)   # axis the pads close along, in the rob
 ARM_DOF = 7                              # arm joints (robot0_joint_pos has this many)
 JAMMED_JOINTS = ()                       # arm joints that barely move when commanded (the arm reaches less than its limits suggest)
 LAST_JOINT_RANGE_RAD = (-2.9, 2.9)       # limits of the wrist's last joint (rad; None: continuous)
+LAST_JOINT_YAW_SIGN = -1                 # which way the wrist's last joint turns as the hand's yaw grows (pointing down; -1: against it)
+PAD_SPAN_ACROSS_M = (-0.008, 0.008)      # [low, high] of the open pads across the finger and approach axes (the hand's +-x) from robot0_eef_pos (m)
 # --- end robot constants ---
 CONTROLLER = "OSC_POSE"
 HORIZON = 500
@@ -56,7 +58,8 @@ CARRY_Z = 0.08         # TUNE: object-centre clearance above the target's top wh
 RELEASE_DZ = 0.02      # TUNE: open once the object's centre is this far below the target's top (m)
 HOVER = 0.08           # reach height above the grasp point (m)
 KP_POS, KP_ROT = 10.0, 4.0   # action per metre / per radian of error (1.0 = 5 cm / 0.5 rad goal step)
-# the wrist's last joint turns with the eef yaw; keep it this far inside its range (rad)
+# the wrist's last joint turns with the eef yaw (LAST_JOINT_YAW_SIGN: against it on most arms, with it on some);
+# keep it this far inside its range (rad)
 LAST_JOINT_LIMIT = (max(abs(v) for v in LAST_JOINT_RANGE_RAD) - 0.1) if LAST_JOINT_RANGE_RAD else np.inf
 MAX_TURN = 1.0         # largest yaw step asked of the wrist at once (rad)
 POS_TOL, YAW_TOL = 0.006, 0.05
@@ -143,7 +146,7 @@ def wrist_turn(obs, dyaw, period):
     is smallest while keeping the wrist's last joint in range."""
     q_last = obs["robot0_joint_pos"][ARM_DOF - 1]
     turns = [wrap(dyaw, period) + k * period for k in range(-3, 4)]
-    return min(turns, key=lambda a: (max(0.0, abs(q_last - a) - LAST_JOINT_LIMIT), abs(a)))
+    return min(turns, key=lambda a: (max(0.0, abs(q_last + LAST_JOINT_YAW_SIGN * a) - LAST_JOINT_LIMIT), abs(a)))
 
 
 def action(obs, target_pos, target_yaw, grip):

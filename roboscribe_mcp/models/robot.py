@@ -71,6 +71,10 @@ class GripperCard(_Strict):
     pad_size_m: Vec3 = Field(description="one pad's extent: [along the finger axis, across it, along the approach axis]")
     pad_centre_below_grip_site_m: float = Field(description="pad centre below the grip site (robot0_eef_pos); negative = above")
     pad_span_below_grip_site_m: Range = Field(description="[top, bottom] of the pads below the grip site; negative = above")
+    pad_span_across_grip_site_m: Range = Field(description=(
+        "[low, high] of the pads, open, along the hand's axis across the finger and approach axes (the "
+        "robot0_eef_quat frame's x for the grippers here), from the grip site: how far apart a hand's pads stand on "
+        "one side (the Jaco's index and pinky) along what the pads close across"))
     fingertip_below_grip_site_m: float = Field(description="lowest point of the open fingers below the grip site")
     hand_underside_above_grip_site_m: float = Field(description=(
         "lowest point of the hand (the gripper without its fingers) above the grip site: anything taller than this "
@@ -85,6 +89,9 @@ class SpeedCard(_Strict):
     osc_pose_eef_m_per_s: dict[str, float] = Field(description=(
         "steady eef speed under OSC_POSE for an action of 1.0 along one base axis ('+x', '-x', ... '-z'), m/s"))
     osc_pose_yaw_rad_per_s: float = Field(description="steady turn rate about base z for az = 1.0 under OSC_POSE, rad/s")
+    osc_pose_last_joint_per_yaw: float = Field(description=(
+        "how far the arm's last joint turns per radian the hand turns about base z under OSC_POSE (az = 1.0 from "
+        "the reset pose, the hand pointing down): negative when the joint turns against the yaw, positive with it"))
     joint_position_rad_per_s: list[float] = Field(description=(
         "steady speed of each arm joint for an action of 1.0 on that joint alone under JOINT_POSITION, rad/s"))
     joint_position_step_ratio: list[float] = Field(description=(

@@ -230,6 +230,10 @@ def policy_constants_block(card: RobotCard) -> str:
          "arm joints that barely move when commanded (the arm reaches less than its limits suggest)"),
         ("LAST_JOINT_RANGE_RAD", tuple(card.joints[-1].range_rad) if card.joints[-1].range_rad else None,
          "limits of the wrist's last joint (rad; None: continuous)"),
+        ("LAST_JOINT_YAW_SIGN", 1 if card.speeds.osc_pose_last_joint_per_yaw > 0 else -1,
+         "which way the wrist's last joint turns as the hand's yaw grows (pointing down; -1: against it)"),
+        ("PAD_SPAN_ACROSS_M", tuple(g.pad_span_across_grip_site_m),
+         "[low, high] of the open pads across the finger and approach axes (the hand's +-x) from robot0_eef_pos (m)"),
     ]
     width = max(len(f"{name} = {_py(value)}") for name, value, _ in rows)
     lines = [f"{ROBOT_BLOCK_START}: from roboscribe://robots/{card.robot} (another robot's file: "
@@ -472,6 +476,7 @@ def _gripper_card(env) -> GripperCard:
         pad_size_m=_rv(pad_size),
         pad_centre_below_grip_site_m=_r((pad_centre - site) @ approach),
         pad_span_below_grip_site_m=_rv(pad_n),
+        pad_span_across_grip_site_m=_rv(hand.extent(pads, across, site)),
         fingertip_below_grip_site_m=_r(hand.extent(hand.finger_geoms, approach, site)[1]),
         hand_underside_above_grip_site_m=_r(-hand.extent(hand.hand_geoms, approach, site)[1]),
         hand_length_m=_r(along[1] - along[0]),
@@ -488,7 +493,7 @@ def _rotvec(rot: np.ndarray) -> np.ndarray:
     return axis * angle
 
 
-def _osc_speeds(env, control_freq: int) -> tuple[dict[str, float], float]:
+def _osc_speeds(env, control_freq: int) -> tuple[dict[str, float], float, float]:
     hand = _Hand(env)
     window = SPEED_STEPS - SPEED_WINDOW_START
     speeds: dict[str, float] = {}
@@ -506,12 +511,15 @@ def _osc_speeds(env, control_freq: int) -> tuple[dict[str, float], float]:
     reset_with_seed(env, SEED)
     action = np.zeros(env.action_dim)
     action[5] = 1.0
-    rots = []
+    last = env.robots[0]._ref_joint_pos_indexes[-1]
+    rots, lasts = [], []
     for _ in range(SPEED_STEPS):
         env.step(action)
         rots.append(hand.hand_rot())
+        lasts.append(float(env.sim.data.qpos[last]))
     turned = _rotvec(rots[-1] @ rots[SPEED_WINDOW_START - 1].T)[2]
-    return speeds, _r(turned / window * control_freq, 2)
+    last_turned = lasts[-1] - lasts[SPEED_WINDOW_START - 1]
+    return speeds, _r(turned / window * control_freq, 2), _r(last_turned / turned, 2)
 
 
 def _joint_speeds(robot: str, control_freq: int) -> tuple[list[float], list[float], float]:
@@ -712,7 +720,7 @@ def measure_robot_card(robot: str, control_freq: int = 20, workers: int = 1) -> 
             ))
         contacts = _self_contacts(env)
         gripper = _gripper_card(env)
-        eef_speeds, yaw_speed = _osc_speeds(env, control_freq)
+        eef_speeds, yaw_speed, last_per_yaw = _osc_speeds(env, control_freq)
         noise = float(arm.initialization_noise["magnitude"])
     finally:
         env.close()
@@ -741,6 +749,7 @@ def measure_robot_card(robot: str, control_freq: int = 20, workers: int = 1) -> 
         speeds=SpeedCard(
             osc_pose_eef_m_per_s=eef_speeds,
             osc_pose_yaw_rad_per_s=yaw_speed,
+            osc_pose_last_joint_per_yaw=last_per_yaw,
             joint_position_rad_per_s=joint_speeds,
             joint_position_step_ratio=ratios,
             joint_position_output_max_rad=_r(output_max, 3),
