@@ -8,8 +8,10 @@ Phases: reach -> descend -> grasp -> lift -> carry -> lower -> release -> done.
 Strategy: the handle sticks out along the nut's local +x and the fingers close along the eef's local y,
 so the gripper's yaw must equal the nut's yaw (from the (x, y, z, w) quaternion: atan2(2(wz + xy),
 1 - 2(y^2 + z^2))) modulo pi, the gripper being symmetric under a half turn. Every yaw goal is the
-smallest equivalent turn that keeps the wrist's last joint inside its range, servoed from the current eef quaternion
-with the gripper pointing straight down. The grasp is 8 mm beyond the handle site, clear of the ring.
+smallest equivalent turn that keeps the wrist's last joint inside its range (it turns against the yaw on most
+arms, with it on some: LAST_JOINT_YAW_SIGN), servoed from the current eef quaternion with the gripper pointing
+straight down. The grasp is 8 mm beyond the handle site, clear of the ring; a hand whose pads on one side stand
+wider than the handle's free part (PAD_SPAN_ACROSS_M) grasps inboard, its outer pad's edge at the handle's tip.
 To place, the grasped offset (eef - nut centre, in the nut's frame) is rotated by the nut's yaw at
 placing: eef target = peg + Rz(yaw + turn still to go) @ offset puts the nut's centre over the peg.
 Placing yaw is pi (handle toward the robot): any multiple of pi/2 fits the square peg (4-fold symmetry),
@@ -19,7 +21,8 @@ tilted 30 deg wedges on the peg: it places at a quarter turn from pi (the eef be
 hand more level than short of it), whichever is the smaller turn, steers the yaw about world z, and levels the
 hand while carrying beyond a tilt that it relaxes each time the carry stalls; any other arm whose carry stalls with
 the yaw reached (at full stretch short of the peg) pitches its hand a little more toward the peg each time, up to
-20 deg. Any arm closes where its descent stalls (a tilted hand's fingers on the table).
+12 deg (a nut pitched more wedges on the peg top). Any arm closes where its descent stalls (a tilted hand's
+fingers on the table).
 Success needs the nut's centre within 3 cm of the peg in x and y, below table + 5 cm, and the
 eef more than ~4.2 cm from the nut's centre (holding the handle 6 cm out already is).
 """
@@ -70,8 +73,9 @@ KP_LEVEL = 4.0             # action per radian of tilt beyond the allowed tilt
 TILT_MAX, TILT_STEP, TILT_STALL_GAIN = np.radians(20.0), np.radians(2.0), 0.0005
 # an arm pointing straight down at full stretch short of the peg (its wrist bend near its limit): each time the
 # carry stalls with the yaw reached, pitch the hand TILT_STEP more toward the peg, up to PITCH_MAX (the wrist stays
-# back, the fingers reach on; the nut tilts with them)
-PITCH_MAX = np.radians(20.0)
+# back, the fingers reach on; the nut tilts with them, and held 8-10 cm out by a three-finger hand's weak grip and
+# pitched 20 deg it wedged on the peg top, centre 2-3 cm down)
+PITCH_MAX = np.radians(12.0)
 HOVER = 0.08               # reach height above the handle (m)
 # grasp this far beyond the handle site, away from the nut's ring (m). The handle (square-nut.xml) runs
 # HANDLE_HALF either side of its site, its free part from the ring's outer face (4.375 cm from the nut's centre)
