@@ -11,7 +11,8 @@ so the gripper's yaw must equal the nut's yaw (from the (x, y, z, w) quaternion:
 smallest equivalent turn that keeps the wrist's last joint inside its range (it turns against the yaw on most
 arms, with it on some: LAST_JOINT_YAW_SIGN), servoed from the current eef quaternion with the gripper pointing
 straight down. The grasp is 8 mm beyond the handle site, clear of the ring; a hand whose pads on one side stand
-wider than the handle's free part (PAD_SPAN_ACROSS_M) grasps inboard, its outer pad's edge at the handle's tip.
+wider than the handle's free part (PAD_SPAN_ACROSS_M) grasps inboard, its outer pad's edge at the handle's tip,
+and closes CLOSE_STEPS + 25 steps.
 To place, the grasped offset (eef - nut centre, in the nut's frame) is rotated by the nut's yaw at
 placing: eef target = peg + Rz(yaw + turn still to go) @ offset puts the nut's centre over the peg.
 Placing yaw is pi (handle toward the robot): any multiple of pi/2 fits the square peg (4-fold symmetry),
@@ -97,6 +98,12 @@ GRASP_MIN = 4  # close at least this many steps
 STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
 # close at most this many steps, and before fingers that leave their range under a held close do so
 GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - 5)
+# a hand grasping the handle inboard (pads wider than it) holds it by one pad against the other side's: it closes
+# CLOSE_STEPS + 25, as Stack's face grasp does, since force-limited finger servos press only as hard as the
+# integrated command has run past where the fingers stopped (the nut slipped out in the lift or the carry)
+INBOARD = PAD_SPAN_ACROSS_M[1] - PAD_SPAN_ACROSS_M[0] >= HANDLE_FREE
+if INBOARD:
+    GRASP_MAX = CLOSE_STEPS + 25
 EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
 # steps with the gripper opening before retreating: a slow gripper needs half its full opening time
 RELEASE_STEPS = 15 if OPEN_STEPS is None else max(15, min(OPEN_STEPS // 2, 80))
