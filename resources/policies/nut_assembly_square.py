@@ -8,8 +8,11 @@ Phases: reach -> descend -> grasp -> lift -> carry -> lower -> release -> done.
 Strategy: the handle sticks out along the nut's local +x and the fingers close along the eef's local y,
 so the gripper's yaw must equal the nut's yaw (from the (x, y, z, w) quaternion: atan2(2(wz + xy),
 1 - 2(y^2 + z^2))) modulo pi, the gripper being symmetric under a half turn. Every yaw goal is the
-smallest equivalent turn that keeps the wrist's last joint inside its range, servoed from the current eef quaternion
-with the gripper pointing straight down. The grasp is 8 mm beyond the handle site, clear of the ring.
+smallest equivalent turn that keeps the wrist's last joint inside its range (it turns against the yaw on most
+arms, with it on some: LAST_JOINT_YAW_SIGN), servoed from the current eef quaternion with the gripper pointing
+straight down. The grasp is 8 mm beyond the handle site, clear of the ring; a hand whose pads on one side stand
+wider than the handle's free part (PAD_SPAN_ACROSS_M) grasps inboard, its outer pad's edge at the handle's tip,
+and closes CLOSE_STEPS + 25 steps.
 To place, the grasped offset (eef - nut centre, in the nut's frame) is rotated by the nut's yaw at
 placing: eef target = peg + Rz(yaw + turn still to go) @ offset puts the nut's centre over the peg.
 Placing yaw is pi (handle toward the robot): any multiple of pi/2 fits the square peg (4-fold symmetry),
@@ -19,7 +22,8 @@ tilted 30 deg wedges on the peg: it places at a quarter turn from pi (the eef be
 hand more level than short of it), whichever is the smaller turn, steers the yaw about world z, and levels the
 hand while carrying beyond a tilt that it relaxes each time the carry stalls; any other arm whose carry stalls with
 the yaw reached (at full stretch short of the peg) pitches its hand a little more toward the peg each time, up to
-20 deg. Any arm closes where its descent stalls (a tilted hand's fingers on the table).
+12 deg (a nut pitched more wedges on the peg top). Any arm closes where its descent stalls (a tilted hand's
+fingers on the table).
 Success needs the nut's centre within 3 cm of the peg in x and y, below table + 5 cm, and the
 eef more than ~4.2 cm from the nut's centre (holding the handle 6 cm out already is).
 """
@@ -45,6 +49,8 @@ FINGER_AXIS_IN_HAND = (0.0, -1.0, 0.0)   # axis the pads close along, in the rob
 ARM_DOF = 7                              # arm joints (robot0_joint_pos has this many)
 JAMMED_JOINTS = ()                       # arm joints that barely move when commanded (the arm reaches less than its limits suggest)
 LAST_JOINT_RANGE_RAD = (-2.9, 2.9)       # limits of the wrist's last joint (rad; None: continuous)
+LAST_JOINT_YAW_SIGN = -1                 # which way the wrist's last joint turns as the hand's yaw grows (pointing down; -1: against it)
+PAD_SPAN_ACROSS_M = (-0.008, 0.008)      # [low, high] of the open pads across the finger and approach axes (the hand's +-x) from robot0_eef_pos (m)
 # --- end robot constants ---
 CONTROLLER = "OSC_POSE"
 HORIZON = 500
@@ -55,7 +61,8 @@ NUT, PEG, HANDLE = "SquareNut", "peg1_pos", "SquareNut_handle_pos"
 # at the robot so the eef stays 6 cm short of the peg; at pi/2 or 0 the arm is near full stretch there
 # and OSC cannot pull a straight arm back
 PLACE_YAW = np.pi
-# the wrist's last joint turns with the eef yaw; keep it this far inside its range (rad)
+# the wrist's last joint turns with the eef yaw (LAST_JOINT_YAW_SIGN: against it on most arms, with it on some);
+# keep it this far inside its range (rad)
 LAST_JOINT_LIMIT = (max(abs(v) for v in LAST_JOINT_RANGE_RAD) - 0.1) if LAST_JOINT_RANGE_RAD else np.inf
 MAX_TURN = 1.0             # largest yaw step asked of the wrist at once (rad)
 KP_POS = 10.0              # action per metre of position error (1.0 = 5 cm step)
@@ -67,10 +74,18 @@ KP_LEVEL = 4.0             # action per radian of tilt beyond the allowed tilt
 TILT_MAX, TILT_STEP, TILT_STALL_GAIN = np.radians(20.0), np.radians(2.0), 0.0005
 # an arm pointing straight down at full stretch short of the peg (its wrist bend near its limit): each time the
 # carry stalls with the yaw reached, pitch the hand TILT_STEP more toward the peg, up to PITCH_MAX (the wrist stays
-# back, the fingers reach on; the nut tilts with them)
-PITCH_MAX = np.radians(20.0)
+# back, the fingers reach on; the nut tilts with them, and held 8-10 cm out by a three-finger hand's weak grip and
+# pitched 20 deg it wedged on the peg top, centre 2-3 cm down)
+PITCH_MAX = np.radians(12.0)
 HOVER = 0.08               # reach height above the handle (m)
-GRASP_OUT = 0.008          # grasp this far beyond the handle site, away from the nut's ring (m)
+# grasp this far beyond the handle site, away from the nut's ring (m). The handle (square-nut.xml) runs
+# HANDLE_HALF either side of its site, its free part from the ring's outer face (4.375 cm from the nut's centre)
+# to its tip (7.925 cm): a hand whose pads stand wider along its x than that (PAD_SPAN_ACROSS_M: a three-finger
+# hand's pair, 7.1 cm, the thumb opposite) cannot put them both on it, and at 8 mm out the inner one lands on the
+# ring; it grasps inboard instead, its outer pad's outer edge at the tip and the inner one beside the ring
+HANDLE_HALF, HANDLE_FREE = 0.02525, 0.0355
+PAD_REACH = max(abs(v) for v in PAD_SPAN_ACROSS_M)
+GRASP_OUT = 0.008 if PAD_SPAN_ACROSS_M[1] - PAD_SPAN_ACROSS_M[0] < HANDLE_FREE else HANDLE_HALF - PAD_REACH
 # grip site height above the handle centre when closing: the pads' centre 4 mm above the handle's, the
 # fingertips no lower than 8 mm below it (the handle is 2 cm tall, resting on the table)
 GRASP_DZ = max(0.004 + PAD_CENTRE_BELOW_SITE_M + 0.003, FINGERTIP_BELOW_SITE_M - 0.008)
@@ -83,6 +98,12 @@ GRASP_MIN = 4  # close at least this many steps
 STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
 # close at most this many steps, and before fingers that leave their range under a held close do so
 GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - 5)
+# a hand grasping the handle inboard (pads wider than it) holds it by one pad against the other side's: it closes
+# CLOSE_STEPS + 25, as Stack's face grasp does, since force-limited finger servos press only as hard as the
+# integrated command has run past where the fingers stopped (the nut slipped out in the lift or the carry)
+INBOARD = PAD_SPAN_ACROSS_M[1] - PAD_SPAN_ACROSS_M[0] >= HANDLE_FREE
+if INBOARD:
+    GRASP_MAX = CLOSE_STEPS + 25
 EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
 # steps with the gripper opening before retreating: a slow gripper needs half its full opening time
 RELEASE_STEPS = 15 if OPEN_STEPS is None else max(15, min(OPEN_STEPS // 2, 80))
@@ -161,7 +182,7 @@ def wrist_turn(obs, dyaw, period):
     """The yaw turn equivalent to dyaw modulo `period` that is smallest while keeping the wrist's last joint in range."""
     q_last = obs["robot0_joint_pos"][ARM_DOF - 1]
     turns = [wrap(dyaw, period) + k * period for k in range(-3, 4)]
-    return min(turns, key=lambda a: (max(0.0, abs(q_last - a) - LAST_JOINT_LIMIT), abs(a)))
+    return min(turns, key=lambda a: (max(0.0, abs(q_last + LAST_JOINT_YAW_SIGN * a) - LAST_JOINT_LIMIT), abs(a)))
 
 
 def action(obs, target_pos, target_yaw, grip, tilt_max=None, pitch=0.0):
