@@ -14,12 +14,14 @@ yaw; the hand is 3.1 cm above the eef and would land on the can's top from lower
 joint (JAMMED_JOINTS) reaches with the hand tilted, 30-50 deg over the far side of bin1, and until it grasps
 turns it about its own axis so the fingers close along the axis it tilts about: closing across the tilt,
 the lower finger lands on the can's top and tips it over; holding the can, it does not turn the hand),
-lift it straight up
+the can's axis
+aimed GRASP_ACROSS off the eef when the finger axis slants across the hand (a three-finger hand's thumb standing
+3 mm across from the middle of its pair: aimed there, the thumb pushes the can through its axis), lift it straight up
 until its centre is CARRY_DZ above the bin base (clear of the 10 cm bin walls and the bin2 dividers),
 steer the can itself over the target, lower it until its bottom is RELEASE_GAP above the bin floor,
-open, and go straight up. An arm that stalls short of the target while carrying (a 7-joint arm at its reach
-cannot point the hand down there) lets the hand tilt from then on, through the release and retreat (turning it
-back down while the fingers open drags the can out); one that stalls lowering opens from there if the can's
+open, and go straight up. An arm that stalls at the hover height short of the can, or short of the target
+while carrying (a 7-joint arm at its reach cannot point the hand down there), lets the hand tilt from then on,
+through the descent, grasp, release and retreat (turning it back down while the fingers open drags the can out); one that stalls lowering opens from there if the can's
 bottom is within STALL_DROP + RELEASE_GAP of the floor. Success = can inside its quadrant and the eef more than 4.3 cm from it.
 """
 
@@ -61,9 +63,18 @@ CAN_HALF = 0.04  # the can's half height (m)
 # off the floor
 GRASP_DZ = max(PAD_CENTRE_BELOW_SITE_M, CAN_HALF - PALM_ABOVE_SITE_M + 0.005, FINGERTIP_BELOW_SITE_M - CAN_HALF + 0.006)
 XY_TOL = 0.01  # xy error to leave reach, and to close the gripper (m)
+# a finger axis slanted across the hand (a three-finger hand whose thumb's pad stands across from the
+# middle of the pair's by this share of the pads' distance) has the can's axis aimed that far across from the
+# eef, at the open gap: on the thumb's line, so the thumb pushes it through its axis, not round toward one finger
+# of the pair (aimed at the eef, 9 of 22 failures closed on the thumb and one finger and dropped the can); 0 for
+# fingers that close straight across the hand (m, in the robot0_eef_quat frame)
+_f = np.asarray(FINGER_AXIS_IN_HAND, dtype=float) / np.linalg.norm(FINGER_AXIS_IN_HAND)
+_main = np.eye(3)[int(np.argmax(np.abs(_f[:2])))]
+GRASP_ACROSS = GAP_OPEN_M * (_f - (_f @ _main) * _main - _f[2] * np.eye(3)[2])
 # an arm whose OSC stalls short of a small xy error (the fast descent pushes the eef 2-3 cm off the can, and a
 # 1 cm step command no longer moves it) gets this share of its summed xy error added, per step, while
-# descending; at most I_MAX of it (m)
+# descending; at most I_MAX of it (m); an axis whose error has changed sign drops its sum (a slow arm's fast descent
+# overshot 1.3 cm at far reach and the wound-up sum swung the hand 3.7 cm back, onto the can's top: seed 13)
 KI_XY, I_MAX = 0.1, 0.05
 # the reach aims short of the can by the eef's xy motion over this many steps, so it does not coast past it (an arm
 # that overshoots to a straight elbow can no longer be pulled back by OSC)
@@ -117,6 +128,7 @@ def _approach_grip():
 def _integrated(err):
     """err with the summed xy error (KI_XY of it per step, at most I_MAX) added, against a stalled OSC."""
     _s["i_xy"] = _s["i_xy"] + KI_XY * np.asarray(err[:2])
+    _s["i_xy"] = np.where(_s["i_xy"] * np.asarray(err[:2]) < 0, 0.0, _s["i_xy"])
     n = np.linalg.norm(_s["i_xy"])
     if n > I_MAX:
         _s["i_xy"] *= I_MAX / n
@@ -208,25 +220,34 @@ def get_action(obs):
     rel = _quat2mat(obs["robot0_eef_quat"]).T @ (obj - eef)
     if PHASE in ("lift", "carry", "lower") and np.linalg.norm(rel - _s["rel"]) > SLIP_DIST:
         PHASE = "reach"
-        _s.update(i_xy=np.zeros(2), opening=0)
+        _s.update(i_xy=np.zeros(2), opening=0, hist=[])
+    # where the eef goes for the can: GRASP_ACROSS off its axis, in the hand's frame
+    over = obj - _quat2mat(obs["robot0_eef_quat"]) @ GRASP_ACROSS
 
-    # reach: above the can (rise first if below the hover height, so we never sweep through a wall)
+    # reach: above the can (rise first if below the hover height, so we never sweep through a wall); an arm that
+    # stalls at the hover height short of the can (a three-finger arm pointing down, 1.7-2.1 cm short of bin1's far corner)
+    # lets the hand tilt from then on, as the carry does
     if PHASE == "reach":
-        err = obj + [0, 0, HOVER] - eef
+        err = over + [0, 0, HOVER] - eef
         if err[2] > 0.03:
             err[:2] *= 0.2
+            _s["hist"] = []
+        else:
+            _s["hist"].append(np.linalg.norm(err[:2]))
+        if len(_s["hist"]) > STALL_STEPS and _s["hist"][-STALL_STEPS - 1] - _s["hist"][-1] < STALL_M and _s["hist"][-1] > XY_TOL:
+            _s["tilt"] = True
         if np.linalg.norm(err[:2]) < XY_TOL and abs(err[2]) < 0.02:
             PHASE, _s["i_xy"] = "descend", np.zeros(2)
         err[:2] -= LEAD_STEPS * vel[:2]
-        return _action(obs, err, _approach_grip(), align=True)
+        return _action(obs, err, _approach_grip(), align=True, free=_s["tilt"])
 
     # descend
     if PHASE == "descend":
-        err = obj + [0, 0, GRASP_DZ] - eef
+        err = over + [0, 0, GRASP_DZ] - eef
         if abs(err[2]) < Z_TOL and np.linalg.norm(err[:2]) < XY_TOL:
             PHASE, _s["count"], _s["grasp_pos"] = "grasp", 0, eef.copy()
             _s.update(still=0, peak=0.0, held=0, q=np.array(obs["robot0_gripper_qpos"]))
-        return _action(obs, _integrated(err), _approach_grip(), align=True)
+        return _action(obs, _integrated(err), _approach_grip(), align=True, free=_s["tilt"])
 
     # grasp
     if PHASE == "grasp":
@@ -234,7 +255,7 @@ def get_action(obs):
             # where the closed fingers hold it (a three-finger close shoved the can 2.4 cm off the eef: the offset
             # from before the close, 2.4-3 cm off once the hand tilted, read as a slip: seed 6 let go over bin2)
             PHASE, _s["rel"] = "lift", rel
-        return _action(obs, _s["grasp_pos"] - eef, GRIPPER_CLOSE, align=True)
+        return _action(obs, _s["grasp_pos"] - eef, GRIPPER_CLOSE, align=True, free=_s["tilt"])
 
     # lift: straight up out of bin1
     if PHASE == "lift":
