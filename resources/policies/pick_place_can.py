@@ -20,7 +20,11 @@ steer the can itself over the target, lower it until its bottom is RELEASE_GAP a
 open, and go straight up. An arm that stalls short of the target while carrying (a 7-joint arm at its reach
 cannot point the hand down there) lets the hand tilt from then on, through the release and retreat (turning it
 back down while the fingers open drags the can out); one that stalls lowering opens from there if the can's
-bottom is within STALL_DROP + RELEASE_GAP of the floor. Success = can inside its quadrant and the eef more than 4.3 cm from it.
+bottom is within STALL_DROP + RELEASE_GAP of the floor. Fingers that leave their range under a held close and close on nothing
+to within 5 mm of the can's width (PINCH: a soft linkage) close on nothing and reopen while reaching, so
+that they close on the can into a fingertip pinch rather than a creeping inner-knuckle squeeze, descend fully
+open, and close on the can for PINCH_CLOSE_STEPS before easing off. Success = can inside its quadrant and the eef
+more than 4.3 cm from it.
 """
 
 import numpy as np
@@ -71,11 +75,24 @@ LEAD_STEPS = 3
 # fingers that open much wider than the can are closed to this gap before descending, so they clear the bin walls
 PRESHAPE_GAP = 0.08
 PRESHAPE_STEPS = 0 if OPEN_STEPS is None else max(0, int((GAP_OPEN_M - PRESHAPE_GAP) / ((GAP_OPEN_M - GAP_CLOSED_M) / CLOSE_STEPS)))
+CAN_WIDTH = 0.05  # the can's diameter (m)
+# fingers that leave their range under a held close and close on nothing to no narrower than CAN_WIDTH - 5 mm (a
+# soft linkage, 4.7-5.0 cm on nothing) hold the can only by the linkage's last travel, in one of two modes:
+# the inner knuckles squeezing the can's top, the inner finger joint turned to -0.7 rad (the squeeze creeps and the
+# linkage leaves its range 60-80 steps after the close began, flinging the can), or the fingertips pinching it, the
+# inner finger joint near -0.4 (it holds). Which one depends on how the fingers were opened: opened from a close they
+# rest with the inner finger joint at -0.44 rad (from reset, -0.35) and close into the pinch. Such fingers close on
+# nothing for PRECLOSE_STEPS while reaching, then open fully (no preshape: its close, run on through the descent, is
+# what broke the linkage) and close on the can for PINCH_CLOSE_STEPS before the ease
+PINCH = CLOSE_LIMIT_STEPS is not None and OPEN_STEPS is not None and GAP_CLOSED_M > CAN_WIDTH - 0.005
+PRECLOSE_STEPS = int(0.6 * CLOSE_LIMIT_STEPS) if PINCH else 0
+PINCH_CLOSE_STEPS = 2 * CLOSE_LIMIT_STEPS // 3 if PINCH else None
 Z_TOL = 0.01  # z error to close the gripper (m)
 GRASP_MIN = 4  # close at least this many steps
 STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
 # close at most this many steps, and before fingers that leave their range under a held close do so
 GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - 5)
+GRASP_MAX = PINCH_CLOSE_STEPS if PINCH else GRASP_MAX
 EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
 CARRY_DZ = 0.20  # carry the can's centre this far above target_bin_pos z (m)
 PLACE_SHIFT = np.array([-0.045, -0.06])  # aim this far from the quadrant centre, toward the robot: the centre
@@ -105,10 +122,13 @@ def reset():
 
 
 def _approach_grip():
-    """The gripper command while reaching and descending: open, then (fingers much wider than the can) narrowed."""
+    """The gripper command while reaching and descending: open, then (fingers much wider than the can) narrowed;
+    pinching fingers (PINCH) closed on nothing first, then open."""
+    _s["opening"] += 1
+    if PINCH:
+        return GRIPPER_CLOSE if _s["opening"] <= PRECLOSE_STEPS else GRIPPER_OPEN
     if not PRESHAPE_STEPS:
         return GRIPPER_OPEN
-    _s["opening"] += 1
     if _s["opening"] <= OPEN_STEPS:
         return GRIPPER_OPEN
     return GRIPPER_CLOSE if _s["opening"] <= OPEN_STEPS + PRESHAPE_STEPS else 0.0
@@ -215,7 +235,9 @@ def get_action(obs):
         err = obj + [0, 0, HOVER] - eef
         if err[2] > 0.03:
             err[:2] *= 0.2
-        if np.linalg.norm(err[:2]) < XY_TOL and abs(err[2]) < 0.02:
+        # (pinching fingers descend once reopened most of the way from their pre-close)
+        opened = not PINCH or _s["opening"] >= PRECLOSE_STEPS + OPEN_STEPS // 2
+        if np.linalg.norm(err[:2]) < XY_TOL and abs(err[2]) < 0.02 and opened:
             PHASE, _s["i_xy"] = "descend", np.zeros(2)
         err[:2] -= LEAD_STEPS * vel[:2]
         return _action(obs, err, _approach_grip(), align=True)
