@@ -21,7 +21,7 @@ open, and go straight up. An arm that stalls short of the target while carrying 
 cannot point the hand down there) lets the hand tilt from then on, through the release and retreat (turning it
 back down while the fingers open drags the can out); one that stalls lowering opens from there if the can's
 bottom is within STALL_DROP + RELEASE_GAP of the floor. Fingers that leave their range under a held close and close on nothing
-to within 5 mm of the can's width (PINCH: a soft linkage) close on nothing and reopen while reaching, so
+to within 5 mm of the can's width (PINCH: a soft linkage) close on nothing and reopen over the can, so
 that they close on the can into a fingertip pinch rather than a creeping inner-knuckle squeeze, descend fully
 open, and close on the can for PINCH_CLOSE_STEPS before easing off. Success = can inside its quadrant and the eef
 more than 4.3 cm from it.
@@ -82,7 +82,8 @@ CAN_WIDTH = 0.05  # the can's diameter (m)
 # linkage leaves its range 60-80 steps after the close began, flinging the can), or the fingertips pinching it, the
 # inner finger joint near -0.4 (it holds). Which one depends on how the fingers were opened: opened from a close they
 # rest with the inner finger joint at -0.44 rad (from reset, -0.35) and close into the pinch. Such fingers close on
-# nothing for PRECLOSE_STEPS while reaching, then open fully (no preshape: its close, run on through the descent, is
+# nothing for PRECLOSE_STEPS once over the can (pre-closed at the start of a long reach, 60-130 steps, the close
+# still broke the linkage: seeds 3, 4, 13), then open fully (no preshape: its close, run on through the descent, is
 # what broke the linkage) and close on the can for PINCH_CLOSE_STEPS before the ease
 PINCH = CLOSE_LIMIT_STEPS is not None and OPEN_STEPS is not None and GAP_CLOSED_M > CAN_WIDTH - 0.005
 PRECLOSE_STEPS = int(0.6 * CLOSE_LIMIT_STEPS) if PINCH else 0
@@ -118,12 +119,14 @@ def reset():
     PHASE = "reach"
     _s.clear()
     _s.update(count=0, grasp_pos=None, rel=np.zeros(3), still=0, q=None, peak=0.0, held=0, i_xy=np.zeros(2), opening=0,
-              prev=None, tilt=False, hist=[])
+              prev=None, tilt=False, hist=[], hover=False)
 
 
 def _approach_grip():
     """The gripper command while reaching and descending: open, then (fingers much wider than the can) narrowed;
     pinching fingers (PINCH) closed on nothing first, then open."""
+    if PINCH and not _s["hover"]:
+        return GRIPPER_OPEN
     _s["opening"] += 1
     if PINCH:
         return GRIPPER_CLOSE if _s["opening"] <= PRECLOSE_STEPS else GRIPPER_OPEN
@@ -228,16 +231,18 @@ def get_action(obs):
     rel = _quat2mat(obs["robot0_eef_quat"]).T @ (obj - eef)
     if PHASE in ("lift", "carry", "lower") and np.linalg.norm(rel - _s["rel"]) > SLIP_DIST:
         PHASE = "reach"
-        _s.update(i_xy=np.zeros(2), opening=0)
+        _s.update(i_xy=np.zeros(2), opening=0, hover=False)
 
     # reach: above the can (rise first if below the hover height, so we never sweep through a wall)
     if PHASE == "reach":
         err = obj + [0, 0, HOVER] - eef
         if err[2] > 0.03:
             err[:2] *= 0.2
-        # (pinching fingers descend once reopened most of the way from their pre-close)
+        # (pinching fingers pre-close once over the can, and descend once reopened most of the way)
+        over = np.linalg.norm(err[:2]) < XY_TOL and abs(err[2]) < 0.02
+        _s["hover"] = _s["hover"] or over
         opened = not PINCH or _s["opening"] >= PRECLOSE_STEPS + OPEN_STEPS // 2
-        if np.linalg.norm(err[:2]) < XY_TOL and abs(err[2]) < 0.02 and opened:
+        if over and opened:
             PHASE, _s["i_xy"] = "descend", np.zeros(2)
         err[:2] -= LEAD_STEPS * vel[:2]
         return _action(obs, err, _approach_grip(), align=True)
