@@ -129,5 +129,6 @@ def test_prompts_inline_only_their_env_familys_constraints() -> None:
     assert "## Lift" in body and "## The Panda with its PandaGripper" in body
     assert "## Door" not in body and "## Nut assembly" not in body and "## Wipe" not in body
     assert "roboscribe://constraints/door/Panda" in body
-    # 34 KB when it inlined every section; about 25.5 KB with the robot-generic template and its constants block
-    assert len(body.encode("utf-8")) < 27_000
+    # 34 KB when it inlined every section; about 27 KB with the robot-generic template, its constants block (two
+    # more constants for the wrist's yaw sign and the pads' spread) and the card's tilted reach
+    assert len(body.encode("utf-8")) < 27_500

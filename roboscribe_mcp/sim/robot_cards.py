@@ -188,15 +188,20 @@ def summary(card: RobotCard, env: str | None = None) -> str:
     for fam in card.workspace:
         if env is not None and env not in fam.envs:
             continue
+        def box(lv) -> str:
+            return (f"x {lv.reached_x_m[0]:.2f}..{lv.reached_x_m[1]:.2f}, y {lv.reached_y_m[0]:.2f}..{lv.reached_y_m[1]:.2f}"
+                    if lv.reached_x_m and lv.reached_y_m else "")
+        boxes = {box(lv) for lv in fam.levels}
+        one_box = len(boxes) == 1
         reach = "; ".join(
             f"z{lv.height_above_surface_m:+.2f} m: {lv.reached}/{lv.tried}"
-            + (f" (x {lv.reached_x_m[0]:.2f}..{lv.reached_x_m[1]:.2f}, y {lv.reached_y_m[0]:.2f}..{lv.reached_y_m[1]:.2f})"
-               if lv.reached_x_m and lv.reached_y_m else "")
-            + (f", {lv.reached_tilted}/{lv.tried} with the hand free to tilt" if lv.reached_tilted > lv.reached else "")
+            + (f" ({box(lv)})" if box(lv) and not one_box else "")
+            + (f", {lv.reached_tilted} tilted" if lv.reached_tilted > lv.reached else "")
             for lv in fam.levels)
-        lines.append(f"{fam.family}: base at {fam.base_pos_m}; targets reached over the {fam.surface}, hand held pointing "
-                     f"as at reset (x, y: the box around those reached, not all of it reached; the card lists the "
-                     f"misses): {reach}.")
+        within = f"; those reached lie within {boxes.pop()}" if one_box and "" not in boxes else ""
+        lines.append(f"{fam.family}: base at {fam.base_pos_m}; targets reached over the {fam.surface} with the hand held "
+                     f"as at reset (and with it free to tilt): {reach}{within} (x, y: boxes around the reached, not "
+                     f"all reached; the card lists the misses).")
         points = _task_points_text(fam, env)
         if points:
             lines.append(f"{fam.family} task points, reached from the reset pose with the hand held as at reset, else "
