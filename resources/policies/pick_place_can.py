@@ -204,9 +204,10 @@ def _align_yaw(obs, R):
     if LAST_JOINT_RANGE_RAD is not None:
         q_last = obs["robot0_joint_pos"][ARM_DOF - 1]
         lo, hi = LAST_JOINT_RANGE_RAD
-        # the last joint turns as the hand turns about its approach axis (a yaw turn about world z, the hand
-        # pointing down, takes it the other way): keep it 0.1 rad inside its range
-        if not lo + 0.1 < q_last + turn < hi - 0.1:
+        # a turn about the hand's approach axis (pointing down) is a yaw of -turn about world z, which moves the
+        # last joint by LAST_JOINT_YAW_SIGN times that yaw (about as much, on an arm whose joint turns against it):
+        # keep it 0.1 rad inside its range
+        if not lo + 0.1 < q_last - LAST_JOINT_YAW_SIGN * turn < hi - 0.1:
             turn = turn - np.pi if turn > 0 else turn + np.pi
     return float(turn)
 

@@ -183,7 +183,8 @@ def summary(card: RobotCard, env: str | None = None) -> str:
     ratios = s.joint_position_step_ratio
     lines.append(
         f"Speed at a full action: OSC_POSE {min(eef.values()):.2f}-{max(eef.values()):.2f} m/s, yaw "
-        f"{s.osc_pose_yaw_rad_per_s:.2f} rad/s; JOINT_POSITION moves {min(ratios):.2f}-{max(ratios):.2f} of the "
+        f"{s.osc_pose_yaw_rad_per_s:.2f} rad/s (the wrist's last joint turns "
+        f"{'with' if s.osc_pose_last_joint_per_yaw > 0 else 'against'} it, {s.osc_pose_last_joint_per_yaw:+.2f} rad per rad); JOINT_POSITION moves {min(ratios):.2f}-{max(ratios):.2f} of the "
         f"commanded {s.joint_position_output_max_rad:g} rad per step.")
     for fam in card.workspace:
         if env is not None and env not in fam.envs:
