@@ -178,9 +178,22 @@ def test_jaco_card_says_the_cans_quadrant_is_reached_only_with_the_hand_tilted()
     assert "Can's bin2 quadrant centre" in text and "reached only tilted" in text and "Milk" not in text
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("robot", ["Panda", "Sawyer"])
-def test_regenerated_card_matches_the_shipped_one(robot: str) -> None:
-    """About 2.5 minutes per robot on a loaded 2-core machine (measured 140 s Panda, 148 s Sawyer) in one process;
-    the workspace sweeps run in two."""
+def _assert_card_has_not_drifted(robot: str) -> None:
     assert check_card(robot, workers=2) == [], f"{robot}'s card drifted; rerun python -m {robot_cards.__name__} --robot {robot}"
+
+
+# One class per robot: `--dist loadscope` keeps a module's functions on one worker but gives each class its own
+# scope, so the two longest tests of the suite run on different workers instead of one after the other.
+@pytest.mark.slow
+class TestPandaCardDrift:
+    def test_regenerated_card_matches_the_shipped_one(self) -> None:
+        """About 4 minutes in CI (248 s measured) with the tilted retries; the workspace sweeps run in two processes."""
+        _assert_card_has_not_drifted("Panda")
+
+
+@pytest.mark.slow
+class TestSawyerCardDrift:
+    def test_regenerated_card_matches_the_shipped_one(self) -> None:
+        """About 6.5 minutes in CI (397 s measured): its jammed base joint fails most targets held, and each such
+        column is tried again tilted."""
+        _assert_card_has_not_drifted("Sawyer")
