@@ -22,6 +22,7 @@ from roboscribe_mcp.errors import EnvCardError
 from roboscribe_mcp.models.env import EnvCard
 from roboscribe_mcp.models.robot import RobotCard
 from roboscribe_mcp.sim.robot_cards import _axis_name, _below, load_robot_card
+from roboscribe_mcp.sim.robot_cards import _cm as cm  # one wording of centimetres for the cards and the texts
 
 _BLOCK = re.compile(r"\{\{([?!])([A-Za-z0-9_,]+)\}\}(.*?)\{\{/\}\}", re.DOTALL)
 _FIELD = re.compile(r"\{\{([a-z_]+)\}\}")
@@ -31,10 +32,6 @@ GRASP_SETTLE_STEPS = 15
 GRASP_SETTLE_MARGIN = 2
 RESET_DRIFT_M = 0.005  # a gap change from reset under action 0 worth a warning
 CUBE_MAX_WIDTH_M = 0.044  # Lift's cube at its largest; Stack's cubeA is 4 cm
-
-
-def cm(metres: float) -> str:
-    return f"{metres * 100:.1f} cm"
 
 
 def _ranges(ranges: list[list[float]]) -> str:
