@@ -42,6 +42,7 @@ from roboscribe_mcp.models.robot import (
 )
 from roboscribe_mcp.paths import resources_dir
 from roboscribe_mcp.sim.worker.envs import make_env, reset_with_seed
+from roboscribe_mcp.sim.worker.robot_signals import build_tables
 
 SEED = 0
 GRIP_HOLD_STEPS = 150  # the slowest gripper (Jaco) needs up to ~100 steps to close
@@ -339,6 +340,7 @@ class _Hand:
         self.hand_body = ident(mujoco.mjtObj.mjOBJ_BODY, robot.robot_model.eef_name["right"])
         self.root_body = ident(mujoco.mjtObj.mjOBJ_BODY, gripper.root_body)
         self.site = robot.eef_site_id["right"]
+        self.arm = build_tables(env)  # the arm's joint names, qpos indexes and ranges, as the trace records them
         self.joints = [ident(mujoco.mjtObj.mjOBJ_JOINT, j) for j in gripper.joints]
         self.actuators = [ident(mujoco.mjtObj.mjOBJ_ACTUATOR, a) for a in gripper.actuators]
         self.left_pads = [ident(mujoco.mjtObj.mjOBJ_GEOM, n) for n in gripper.important_geoms["left_fingerpad"]]
@@ -676,17 +678,11 @@ class _Attempt:
         return bool(np.linalg.norm(self.error) < REACH_TOL_M)
 
 
-def _joints_at_limit(env) -> list[str]:
-    arm = env.robots[0]
-    m, d = env.sim.model._model, env.sim.data._data
-    out = []
-    for name in arm.robot_joints:
-        j = m.joint(name).id
-        if m.jnt_limited[j]:
-            q, (low, high) = d.qpos[m.jnt_qposadr[j]], m.jnt_range[j]
-            if q < low + LIMIT_MARGIN_RAD or q > high - LIMIT_MARGIN_RAD:
-                out.append(name)
-    return out
+def _joints_at_limit(env, hand: _Hand) -> list[str]:
+    q = env.sim.data.qpos[hand.arm.qpos_idx]
+    low, high = hand.arm.joint_range[:, 0], hand.arm.joint_range[:, 1]
+    near = (q < low + LIMIT_MARGIN_RAD) | (q > high - LIMIT_MARGIN_RAD)  # an unlimited joint's NaN range never is
+    return [name for name, hit in zip(hand.arm.joint_names, near) if hit]
 
 
 def _column(env, hand: _Hand, x: float, y: float, zs: list[float], tilt: bool = False) -> list[_Attempt]:
@@ -703,7 +699,7 @@ def _column(env, hand: _Hand, x: float, y: float, zs: list[float], tilt: bool = 
     for z in sorted(zs, reverse=True):
         error = _reach(env, hand, np.array([x, y, z]), goal_rot)
         turned = math.degrees(math.acos(float(np.clip(hand.approach_axis() @ start_axis, -1.0, 1.0))))
-        attempts[z] = _Attempt(error, _r(turned, 0), _joints_at_limit(env))
+        attempts[z] = _Attempt(error, _r(turned, 0), _joints_at_limit(env, hand))
     return [attempts[z] for z in zs]
 
 
