@@ -141,8 +141,6 @@ def test_drift_leaves_out_only_where_an_unreachable_target_left_the_eef() -> Non
     assert counted_drift(drift) == drift[5:]
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("robot", ["Panda", "Sawyer"])
 def _point(name: str, target: list[float], reached: bool, tilted: bool, short: float = 0.0, tilt: float | None = None,
            limits: tuple[str, ...] = ()) -> TaskPointReach:
     return TaskPointReach(name=name, target_m=target, reached=reached, error_m=None if reached else [short, 0.0, 0.0],
