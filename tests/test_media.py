@@ -11,7 +11,7 @@ from roboscribe_mcp.errors import BadFrameRequest
 from roboscribe_mcp.models.eval import EpisodeResult
 from roboscribe_mcp.sim.media import MAX_FRAMES, check_frames, contact_sheet, step_caption
 from roboscribe_mcp.sim.trace import Trace
-from roboscribe_mcp.sim.worker.render import FOCUS_DISTANCE_M, aim
+from roboscribe_mcp.sim.worker.render import FOCUS_DISTANCE_M, FOCUS_MIN_DOWN_DEG, aim
 
 
 def test_chosen_steps_are_sorted_without_repeats() -> None:
@@ -69,7 +69,7 @@ def test_a_contact_sheet_is_a_png_of_every_frame() -> None:
 
 
 @pytest.mark.parametrize("forward", [(0.0, -0.8, -0.6), (0.9, 0.0, -0.436), (0.0, 0.0, -1.0)])
-def test_a_close_up_looks_at_the_target_the_way_the_chosen_camera_looks(forward) -> None:
+def test_a_close_up_looks_at_the_target_the_way_the_chosen_camera_looks_and_down_over_walls(forward) -> None:
     import mujoco
 
     forward = np.array(forward) / np.linalg.norm(forward)
@@ -83,12 +83,15 @@ def test_a_close_up_looks_at_the_target_the_way_the_chosen_camera_looks(forward)
     cam = mujoco.MjvCamera()
     target = np.array([0.1, -0.2, 0.85])
     aim(cam, sim, "frontview", target)
-    az, el = np.radians(cam.azimuth), np.radians(cam.elevation)
-    looks = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    az = np.radians(cam.azimuth)
     assert cam.type == mujoco.mjtCamera.mjCAMERA_FREE
     assert np.allclose(cam.lookat, target) and cam.distance == FOCUS_DISTANCE_M
-    assert np.allclose(looks, forward, atol=1e-6)
-    if abs(forward[2]) >= 0.99:
+    # Heading the camera's way, and looking down at least FOCUS_MIN_DOWN_DEG, over a bin's wall (the front camera
+    # looks down 26 deg).
+    assert cam.elevation == pytest.approx(min(np.degrees(np.arcsin(forward[2])), -FOCUS_MIN_DOWN_DEG))
+    if abs(forward[2]) < 0.99:
+        assert np.allclose([np.cos(az), np.sin(az)], forward[:2] / np.linalg.norm(forward[:2]), atol=1e-6)
+    else:
         # Looking straight down, the picture's top stays where the camera's top was.
         assert np.allclose([np.cos(az), np.sin(az)], up[:2], atol=1e-6)
 

@@ -33,6 +33,7 @@ from roboscribe_mcp.sim.media import MAX_FRAMES, MAX_SHEET_PIXELS, MAX_SIZE, MIN
 from roboscribe_mcp.sim.policy_files import load_policy_file
 from roboscribe_mcp.sim.record import RecordOptions, check_recordable, check_target, parse_subtasks
 from roboscribe_mcp.sim.worker.recording import ActionNoise, RecordSpec
+from roboscribe_mcp.sim.worker.render import FOCUS_MIN_DOWN_DEG
 from roboscribe_mcp.sim.trace import MAX_TRACE_VALUES
 from roboscribe_mcp.sim.requests import build_request
 
@@ -309,7 +310,8 @@ async def show_episode(
     size: Annotated[int, Field(ge=MIN_SIZE, le=MAX_SIZE, description=(
         f"side of each square frame in pixels; a sheet holds at most {MAX_SHEET_PIXELS} pixels (4 frames at 512)"))] = 192,
     focus: Annotated[str | None, Field(max_length=64, description=(
-        "'gripper' or an object the env card traces (e.g. 'cube'): moves the camera to a close-up that follows it"))] = None,
+        "'gripper' or an object the env card traces (e.g. 'cube'): a close-up that follows it, heading the way the "
+        f"camera looks and looking down at least {FOCUS_MIN_DOWN_DEG:.0f} deg, over a bin's walls"))] = None,
 ) -> list[TextContent | ImageContent]:
     """Show frames of one episode of a finished run as an image, with a one-line caption.
 

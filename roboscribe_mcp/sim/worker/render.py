@@ -7,10 +7,14 @@ import numpy as np
 # Cameras carried by the robot: a close-up cannot start from their pose.
 MOVING_CAMERAS = frozenset({"robot0_eye_in_hand"})
 FOCUS_DISTANCE_M = 0.45
+# A close-up looks down at least this steeply, over the bins' walls and the table's edge (level with the hand, the
+# front camera's view into a bin is the wall).
+FOCUS_MIN_DOWN_DEG = 45.0
 
 
 def aim(cam, sim, camera: str, target: np.ndarray) -> None:
-    """Point MuJoCo's free camera at `target` from FOCUS_DISTANCE_M away, looking the way `camera` looks."""
+    """Point MuJoCo's free camera at `target` from FOCUS_DISTANCE_M away, heading the way `camera` looks and
+    looking down at least FOCUS_MIN_DOWN_DEG."""
     import mujoco
 
     xmat = sim.data.cam_xmat[sim.model.camera_name2id(camera)].reshape(3, 3)
@@ -21,7 +25,7 @@ def aim(cam, sim, camera: str, target: np.ndarray) -> None:
     cam.lookat[:] = target
     cam.distance = FOCUS_DISTANCE_M
     cam.azimuth = float(np.degrees(np.arctan2(heading[1], heading[0])))
-    cam.elevation = float(np.degrees(np.arcsin(np.clip(forward[2], -1.0, 1.0))))
+    cam.elevation = min(float(np.degrees(np.arcsin(np.clip(forward[2], -1.0, 1.0)))), -FOCUS_MIN_DOWN_DEG)
 
 
 def release_renderer(sim) -> None:
