@@ -25,7 +25,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from roboscribe_mcp.models import EnvConfig  # noqa: E402
 from roboscribe_mcp.models.common import SUPPORTED_ROBOTS  # noqa: E402
-from roboscribe_mcp.models.eval import EvalReport, EvalRequest, PolicySource  # noqa: E402
+from roboscribe_mcp.models.eval import EvalReport, EvalRequest, FailureCluster, PolicySource  # noqa: E402
 from roboscribe_mcp.paths import resources_dir  # noqa: E402
 from roboscribe_mcp.sim.engine import Engine  # noqa: E402
 from roboscribe_mcp.sim.policy_files import load_policy_file, policy_constants  # noqa: E402
@@ -44,8 +44,13 @@ def _evaluate(engine: Engine, source: PolicySource, seeds: int, seed_start: int)
     return cfg, report, (time.perf_counter() - started) / seeds
 
 
+def _cluster(c: FailureCluster) -> str:
+    ended = f" ({c.object_end})" if c.object_end else ""
+    return f"{c.failure_class} x{c.count}{ended} seeds {c.seeds[:8]}"
+
+
 def _failures(report: EvalReport) -> str:
-    return "; ".join(f"{c.failure_class} x{c.count} seeds {c.seeds[:8]}" for c in report.failure_clusters[:3])
+    return "; ".join(_cluster(c) for c in report.failure_clusters[:3])
 
 
 def per_policy(engine: Engine, paths: list[Path], args: argparse.Namespace) -> None:
@@ -60,7 +65,7 @@ def per_policy(engine: Engine, paths: list[Path], args: argparse.Namespace) -> N
               f"{report.wilson_low:.0%}-{report.wilson_high:.0%} | {steps} | {per_episode:.2f} |", flush=True)
         if report.failed:
             for cluster in report.failure_clusters[:3]:
-                print(f"|  | failures: {cluster.failure_class} x{cluster.count} seeds {cluster.seeds[:8]} | | | | |", flush=True)
+                print(f"|  | failures: {_cluster(cluster)} | | | | |", flush=True)
 
 
 def across_robots(engine: Engine, paths: list[Path], robots: list[str], args: argparse.Namespace) -> None:

@@ -7,7 +7,7 @@ import pytest
 from pydantic import ValidationError
 
 from roboscribe_mcp.models.common import EnvConfig
-from roboscribe_mcp.models.eval import EpisodeResult, EvalRequest
+from roboscribe_mcp.models.eval import EpisodeResult, EvalRequest, PhaseSpan
 from roboscribe_mcp.sim import diagnostics
 from roboscribe_mcp.sim.registry import get_card, list_envs
 from roboscribe_mcp.sim.trace import Trace
@@ -530,10 +530,69 @@ def test_a_pushed_lift_cube_is_not_placed_off_target_and_says_when_it_was_held()
     assert "cube was moved 0.060 m from where it rested, to [0.060, 0.000, 0.820], +0.000 m in height" in evidence
     assert ("cube_grasped read 1 only in steps 60-62 (3 steps; finger gap 0.040 m when phase 'lift' began at step "
             "100)") in evidence
-    # An object the task places somewhere (Stack's cubeA) moved as far and left there is placed off target.
+    # An object the task places somewhere (Stack's cubeA) pushed as far along the table was never placed either;
+    # carried there (raised on the way) and left, it was.
     stack = _multi_trace(eef, {"cubeA": cube}, phases, {"cubeA_grasped": held}, gripper=gripper)
     cls, _, _ = diagnostics.classify(_failed(stack), stack, horizon=n, card=get_card("Stack"))
+    assert cls == "timed_out"
+    assert diagnostics.object_ending(_failed(stack), stack, get_card("Stack")) == "cubeA left elsewhere at its resting height"
+    carried = cube.copy()
+    carried[50:80, 2] += np.linspace(0.0, 0.05, 30)
+    carried[80:, 2] += 0.045  # set down on something else (cubeB's top)
+    stack = _multi_trace(eef, {"cubeA": carried}, phases, {"cubeA_grasped": held}, gripper=gripper)
+    cls, _, _ = diagnostics.classify(_failed(stack), stack, horizon=n, card=get_card("Stack"))
     assert cls == "placed_off_target"
+
+
+def _ended(positions, held=None, gripper_gap=0.08, n=120) -> str | None:
+    cube = np.asarray(positions, float)
+    eef = cube + [0.0, 0.0, 0.2] if gripper_gap > 0.05 else cube.copy()
+    probes = {"cube_grasped": np.asarray(held if held is not None else np.zeros(n), float)}
+    trace = _multi_trace(eef, {"cube": cube}, ["reach"] * 20 + ["lift"] * (n - 20), probes)
+    return diagnostics.object_ending(_failed(trace), trace, get_card("Lift"))
+
+
+def test_how_the_object_ended_is_named_without_figures():
+    n = 120
+    rest = np.tile([0.0, 0.0, 0.82], (n, 1))
+    assert _ended(rest) == "cube never moved"
+    held = np.zeros(n)
+    held[60:] = 1
+    raised = rest.copy()
+    raised[60:, 2] = 0.9
+    assert _ended(raised, held) == "cube still in the hand"
+    fell = rest.copy()
+    fell[60:, 2] = 0.1
+    assert _ended(fell) == "cube fell off its support"
+    shelf = rest.copy()
+    shelf[60:] = [0.1, 0.1, 0.9]
+    assert _ended(shelf) == "cube left higher than it rested"
+    slid = rest.copy()
+    slid[60:] = [0.1, 0.0, 0.82]
+    assert _ended(slid) == "cube left elsewhere at its resting height"
+    back = rest.copy()
+    back[50:70] = [0.0, 0.0, 0.85]
+    assert _ended(back) == "cube back where it rested"
+
+
+def test_one_stuck_phase_with_the_object_ending_two_ways_makes_two_clusters():
+    def ep(i: int, end: str) -> EpisodeResult:
+        return EpisodeResult(index=i, seed=i, success=False, outcome="horizon", steps=500, failure_class="stuck_in_phase",
+                             evidence=f"evidence {i}", phases=[PhaseSpan(name="retreat", start=0, end=500)],
+                             object_end=end)
+    results = [ep(0, "Bread left higher than it rested"), ep(1, "Bread fell off its support"),
+               ep(2, "Bread left higher than it rested"),
+               EpisodeResult(index=3, seed=3, success=False, outcome="exception", steps=1, failure_class="exception",
+                             evidence="ValueError")]
+    clusters = diagnostics.failure_clusters(results)
+    assert [(c.count, c.object_end, c.seeds) for c in clusters] == [
+        (2, "Bread left higher than it rested", [0, 2]), (1, "Bread fell off its support", [1]), (1, None, [3])]
+    text = diagnostics.diagnosis_text(env="PickPlaceBread", run_id="r", results=results, succeeded=0, interval=(0, 0.5),
+                                      stats=[], clusters=clusters, sandbox_note="s")
+    assert "- stuck_in_phase x2 (phase 'retreat', Bread left higher than it rested, seeds 0, 2): evidence 0" in text
+    assert "- exception x1 (phase None, seeds 3): ValueError" in text
+    crashed = EpisodeResult(index=3, seed=3, success=False, outcome="exception", steps=1)
+    assert diagnostics.object_ending(crashed, None) is None
 
 
 def test_fingers_pressed_on_the_table_are_a_robot_finding_and_a_brush_is_not():

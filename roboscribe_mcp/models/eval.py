@@ -149,6 +149,8 @@ class EpisodeResult(BaseModel):
     failure_class: FailureClass | None = None
     evidence: str | None = None
     failure_step: int | None = None
+    object_end: str | None = Field(None, description="how the failing phase's object ended, without figures "
+                                   "('Bread still in the hand', 'Can fell off its support'): the clusters' third key")
     phases: list[PhaseSpan] = Field(default_factory=list)
     final_phase: str | None = None
     probes_final: dict[str, float] = Field(default_factory=dict)
@@ -180,8 +182,11 @@ class PhaseStat(BaseModel):
 
 
 class FailureCluster(BaseModel):
+    """Failed episodes with the same failure class, final phase and object ending; the evidence is the first one's."""
+
     failure_class: FailureClass
     phase: str | None
+    object_end: str | None = None
     count: int
     seeds: list[int]
     episodes: list[int]

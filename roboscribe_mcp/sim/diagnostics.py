@@ -303,6 +303,53 @@ class _Focus:
     rest: int = 0
 
 
+def _focus(trace: Trace, card: EnvCard | None, spans: list[PhaseSpan]) -> _Focus | None:
+    """The object the final phase works on (see target_object) with its series; None when no object is traced."""
+    last = spans[-1]
+    phased = _declares_phases(spans)
+    picked = target_object(trace, card, last.name if phased else None, last.start if phased else trace.actions.shape[0] - 1)
+    if picked is None:
+        return None
+    spec, why = picked
+    positions = trace.objects[spec.name]
+    return _Focus(spec=spec, about=f"{spec.name} ({why})" if why else spec.name, positions=positions,
+                  gaps=_nearest_hand_gaps(trace, positions, spec),
+                  held=trace.probes.get(spec.grasped_probe) if spec.grasped_probe else None,
+                  rest=rest_index(trace, spec.name))
+
+
+def object_ending(result: EpisodeResult, trace: Trace | None, card: EnvCard | None = None) -> str | None:
+    """How the final phase's object ended, in a few words without figures ('Bread left higher than it rested'):
+    the failure clusters' third key, so that one stuck phase with several causes is not one cluster. None for
+    a success, a policy error or crash, and a trace without steps or objects."""
+    if result.success or result.outcome in _OUTCOME_CLASS or trace is None or trace.actions.shape[0] == 0:
+        return None
+    focus = _focus(trace, card, phase_spans(trace))
+    if focus is None:
+        return None
+    positions, rest, name = focus.positions, focus.rest, focus.spec.name
+    rise = positions[-1, 2] - positions[rest, 2]
+    moved = np.linalg.norm(positions - positions[rest], axis=1)
+    held_probe = focus.held is not None and focus.held.size and focus.held[-1] > 0.5
+    quats = trace.object_quats.get(name)
+    turned = quats is not None and quats.shape[0] and object_tilt(quats, np.full(quats.shape[0], rest))[-1] > TIPPED_DEG
+    if held_probe or (focus.gaps[-1] < REACH_M and rise > LIFTED_M):
+        how = "still in the hand"
+    elif rise < -FELL_M:
+        how = "fell off its support"
+    elif turned:
+        how = "turned over"
+    elif moved.max() < MOVED_M:
+        how = "never moved"
+    elif rise > LIFTED_M:
+        how = "left higher than it rested"
+    elif moved[-1] > LIFTED_M:
+        how = "left elsewhere at its resting height"
+    else:
+        how = "back where it rested"
+    return f"{name} {how}"
+
+
 def _cycled_evidence(trace: Trace, spans: list[PhaseSpan], focus: _Focus, cycle: tuple[list[str], list[PhaseSpan]]) -> str:
     loop, opener = cycle
     spec, name = focus.spec, focus.spec.name
@@ -376,18 +423,12 @@ def _classify_trace(trace: Trace, horizon: int, card: EnvCard | None) -> tuple[s
     # Phases repeat legitimately from one object to the next: only a loop since the last object got done is a cycle.
     since = max(_done_steps(trace, _objects(trace, card)).values(), default=0)
     cycle = _cycle(spans, since) if phased else None
-    picked = target_object(trace, card, last.name if phased else None, last.start if phased else trace.actions.shape[0] - 1)
-    if picked is None:
+    focus = _focus(trace, card, spans)
+    if focus is None:
         if stuck:
             return "stuck_in_phase", f"stuck in phase {last.name!r} for {last.steps} steps from step {last.start}{_probe_note(trace, last.start)}", last.start
         return "timed_out", f"reached the horizon ({horizon} steps) without success{_probe_note(trace, horizon - 1)}{phase_note}", horizon - 1
-    spec, why = picked
-    name = spec.name
-    positions = trace.objects[name]
-    rest = rest_index(trace, name)
-    focus = _Focus(spec=spec, about=f"{name} ({why})" if why else name, positions=positions,
-                   gaps=_nearest_hand_gaps(trace, positions, spec),
-                   held=trace.probes.get(spec.grasped_probe) if spec.grasped_probe else None, rest=rest)
+    spec, name, positions, rest = focus.spec, focus.spec.name, focus.positions, focus.rest
     gaps, held = focus.gaps, focus.held
     closest = since + int(np.argmin(gaps[since:]))
     # Measured from where the object came to rest, not from where robosuite placed it above its support.
@@ -422,7 +463,8 @@ def _classify_trace(trace: Trace, horizon: int, card: EnvCard | None) -> tuple[s
                 f"{gap_text(trace, closest)}) but {name} never moved more than {moved.max():.3f} m{never_held}; "
                 f"working on {focus.about}{phase_note}", closest)
     progress = _progress_note(trace, spec, last.start if phased else 0)
-    if moved[-1] > LIFTED_M and spec.goal == "place":
+    # Placed means carried there: an object pushed or knocked over along its support was never placed anywhere.
+    if moved[-1] > LIFTED_M and rise[peak] > LIFTED_M and spec.goal == "place":
         return ("placed_off_target",
                 f"{name} was moved {moved[-1]:.3f} m and ended at {_fmt(positions[-1])} without meeting the success "
                 f"criterion{'; ' + progress if progress else _probe_note(trace, len(positions) - 1)}{phase_note}", len(positions) - 1)
@@ -683,21 +725,22 @@ def phase_statistics(results: list[EpisodeResult]) -> list[PhaseStat]:
 
 
 def failure_clusters(results: list[EpisodeResult]) -> list[FailureCluster]:
-    """Failed episodes grouped by (failure class, final phase), largest first."""
-    groups: dict[tuple[str, str | None], list[EpisodeResult]] = defaultdict(list)
+    """Failed episodes grouped by (failure class, final phase, how the object ended), largest first."""
+    groups: dict[tuple[str, str | None, str | None], list[EpisodeResult]] = defaultdict(list)
     for ep in results:
         if not ep.success and ep.failure_class:
-            groups[(ep.failure_class, ep.phases[-1].name if ep.phases else ep.final_phase)].append(ep)
+            groups[(ep.failure_class, ep.phases[-1].name if ep.phases else ep.final_phase, ep.object_end)].append(ep)
     clusters = [
         FailureCluster(
             failure_class=cls,
             phase=phase,
+            object_end=end,
             count=len(eps),
             seeds=[e.seed for e in eps],
             episodes=[e.index for e in eps],
             evidence=eps[0].evidence or "",
         )
-        for (cls, phase), eps in groups.items()
+        for (cls, phase, end), eps in groups.items()
     ]
     return sorted(clusters, key=lambda c: -c.count)
 
@@ -746,7 +789,9 @@ def diagnosis_text(
             transition = ""
             if sequence and c.phase in sequence and sequence.index(c.phase) + 1 < len(sequence):
                 transition = f"; never made the transition {c.phase!r} -> {sequence[sequence.index(c.phase) + 1]!r}"
-            lines.append(f"- {c.failure_class} x{c.count} (phase {c.phase!r}, seeds {seeds}){transition}: {_clip_evidence(c.evidence)}")
+            ended = f", {c.object_end}" if c.object_end else ""
+            lines.append(f"- {c.failure_class} x{c.count} (phase {c.phase!r}{ended}, seeds {seeds}){transition}: "
+                         f"{_clip_evidence(c.evidence)}")
         first = next(ep for ep in results if not ep.success)
         lines.append(f"Frames of a failure: call show_episode(run_id={run_id!r}, episode={first.index}). Its per-step "
                      f"series (joints against their limits, finger gap, commanded vs achieved eef motion, contacts): "

@@ -23,6 +23,7 @@ def annotate_episode(result: EpisodeResult, trace: Trace | None, horizon: int, c
         result.phases = diagnostics.phase_spans(trace)
     failure_class, evidence, step = diagnostics.classify(result, trace, horizon, card=card)
     result.failure_class, result.evidence = failure_class, evidence
+    result.object_end = diagnostics.object_ending(result, trace, card)
     if step is not None and result.failure_step is None:
         result.failure_step = step
     return result
