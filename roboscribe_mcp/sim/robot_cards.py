@@ -703,6 +703,13 @@ def _column(env, hand: _Hand, x: float, y: float, zs: list[float], tilt: bool = 
     return [attempts[z] for z in zs]
 
 
+def _held_then_tilted(env, hand: _Hand, x: float, y: float, zs: list[float]) -> tuple[list[_Attempt], list[_Attempt]]:
+    """The column reached with the hand held as at reset, and again free to tilt where that missed a height (the
+    held attempts themselves when it missed none)."""
+    down = _column(env, hand, x, y, zs)
+    return down, down if all(a.reached for a in down) else _column(env, hand, x, y, zs, tilt=True)
+
+
 def _task_points(env, hand: _Hand, family: Family, floor_z: float) -> list[tuple[str, float, float, list[tuple[float, str]]]]:
     """The points `family`'s tasks must reach: (what, x, y, [(z, height label), ...])."""
     if family.area == "bins":
@@ -735,9 +742,7 @@ def _task_points(env, hand: _Hand, family: Family, floor_z: float) -> list[tuple
 def _task_point_cards(env, hand: _Hand, family: Family, floor_z: float) -> list[TaskPointReach]:
     out = []
     for what, x, y, heights in _task_points(env, hand, family, floor_z):
-        zs = [z for z, _ in heights]
-        down = _column(env, hand, x, y, zs)
-        tilted = _column(env, hand, x, y, zs, tilt=True) if not all(a.reached for a in down) else down
+        down, tilted = _held_then_tilted(env, hand, x, y, [z for z, _ in heights])
         for (z, label), d, t in zip(heights, down, tilted, strict=True):
             last = d if d.reached else t
             out.append(TaskPointReach(
@@ -764,10 +769,9 @@ def _family_card(robot: str, family: Family, low_height: float, control_freq: in
         surface, z, grid_x, grid_y, heights = _area(env, family, low_height)
         reset_eef = hand.eef_pos()
         zs = [z + h for h in heights]
-        attempts = {(x, y): _column(env, hand, x, y, zs) for x in grid_x for y in grid_y}
-        # A column the hand cannot reach pointing down is tried again with the hand free to tilt.
-        tilted = {xy: _column(env, hand, *xy, zs, tilt=True) for xy, col in attempts.items()
-                  if not all(a.reached for a in col)}
+        columns = {(x, y): _held_then_tilted(env, hand, x, y, zs) for x in grid_x for y in grid_y}
+        attempts = {xy: held for xy, (held, _) in columns.items()}
+        tilted = {xy: free for xy, (_, free) in columns.items()}
         levels = []
         for i, height in enumerate(heights):
             reached, failures, reached_tilted = [], [], 0
