@@ -575,6 +575,20 @@ def test_how_the_object_ended_is_named_without_figures():
     assert _ended(back) == "cube back where it rested"
 
 
+def test_an_object_knocked_over_before_it_came_to_rest_ended_turned_over():
+    """IIWA PickPlaceMilk, seed 12 (trial 4): the fingers' swing at reset laid the carton down in steps 1-3; it
+    came to rest lying, so measured from its rest alone it ended 'back where it rested'."""
+    n = 120
+    milk = np.tile([0.06, -0.06, 0.87], (n, 1))
+    milk[:4] = np.linspace([0.01, -0.11, 0.885], [0.06, -0.06, 0.87], 4)
+    quats = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1))  # robosuite's (x, y, z, w)
+    quats[3:] = [np.sin(np.pi / 4), 0.0, 0.0, np.cos(np.pi / 4)]  # 90 deg about x
+    trace = _multi_trace(milk + [0, 0, 0.2], {"Milk": milk}, ["reach"] * n, {"Milk_grasped": np.zeros(n)})
+    trace.object_quats["Milk"] = quats
+    assert diagnostics.rest_index(trace, "Milk") > 0
+    assert diagnostics.object_ending(_failed(trace), trace, get_card("PickPlaceMilk")) == "Milk turned over"
+
+
 def test_one_stuck_phase_with_the_object_ending_two_ways_makes_two_clusters():
     def ep(i: int, end: str) -> EpisodeResult:
         return EpisodeResult(index=i, seed=i, success=False, outcome="horizon", steps=500, failure_class="stuck_in_phase",

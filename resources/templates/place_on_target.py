@@ -4,8 +4,10 @@ Copy, then adapt the lines marked `# TUNE:`. As it stands it is a working Stack 
 control_freq 20, horizon 500; the tuned reference, roboscribe://reference/stack, measured 50/50 seeds).
 For PickPlace<Obj>: OBJ = "Can" (or Milk, Bread, Cereal), TARGET = "target_bin_pos" (a scene fact, so
 EXTRA_OBS = [TARGET]), PLACE_DZ = 0.02 (floor) + the object's origin height above its bottom + 0.02
-(drop gap), CARRY_DZ = 0.20-0.24 (the bin walls are 10 cm tall), CARRY_TOL = PLACE_TOL = 0.01, and see
-roboscribe://reference/pick_place_<object> for each object's grasp height, yaw and reach limit (TARGET_SHIFT).
+(drop gap), CARRY_DZ = 0.20-0.24 (the bin walls are 10 cm tall), CARRY_TOL = PLACE_TOL = 0.01; each
+object's grasp height and yaw are in the constraints' PickPlace section ("Grasp heights", roboscribe://constraints),
+the arm's reach over bin2 in the robot card's task points (inspect_env), and the tuned policies in
+roboscribe://reference/pick_place_<object> (with its reach limit, TARGET_SHIFT).
 Set up that way for the can (YAW_PERIOD None, GRASP_DZ 0.015, PLACE_DZ 0.08, CARRY_DZ 0.20, TARGET_SHIFT
 [-0.045, -0.06, 0]) it placed the can on 5/5 seeds (0-4); as Stack it stacked 50/50 (seeds 0-49).
 

@@ -192,7 +192,8 @@ def concrete_resources(settings: ServerSettings) -> list[MCPResource]:
     ]
     for robot in SUPPORTED_ROBOTS:
         out.append(MCPResource(uri=f"roboscribe://robots/{robot}", name=f"robot card {robot}",
-                               description=f"{robot}: measured joints, gripper, hand geometry, speeds and reach",
+                               description=f"{robot}: measured joints, gripper, hand geometry, speeds and reach "
+                                           f"({robot_cards.CARD_CONVENTIONS})",
                                mime_type="application/json"))
     for stem, path in prompting.py_files("policies").items():
         generic = robot_cards.ROBOT_BLOCK_START in path.read_text(encoding="utf-8")

@@ -332,7 +332,9 @@ def object_ending(result: EpisodeResult, trace: Trace | None, card: EnvCard | No
     moved = np.linalg.norm(positions - positions[rest], axis=1)
     held_probe = focus.held is not None and focus.held.size and focus.held[-1] > 0.5
     quats = trace.object_quats.get(name)
-    turned = quats is not None and quats.shape[0] and object_tilt(quats, np.full(quats.shape[0], rest))[-1] > TIPPED_DEG
+    # From how it rested and from how it started: knocked over in the first steps, it comes to rest lying down.
+    turned = quats is not None and quats.shape[0] and max(
+        object_tilt(quats, np.full(quats.shape[0], start))[-1] for start in (0, rest)) > TIPPED_DEG
     if held_probe or (focus.gaps[-1] < REACH_M and rise > LIFTED_M):
         how = "still in the hand"
     elif rise < -FELL_M:

@@ -63,6 +63,10 @@ GRID_POINTS = 4  # per axis: 4 x 4 targets at 3 heights keeps a card to a few mi
 GRID_INSET_M = 0.05
 LEVELS_ABOVE_LOW_M = (0.15, 0.30)
 LIMIT_MARGIN_RAD = 0.05  # an arm joint this close to a limit where a reach stopped is named as at its limit
+# How to read a card's reach figures, for a reader of the JSON who does not have the schema's field descriptions.
+CARD_CONVENTIONS = (f"error_m: the target minus where the eef stopped, world axes, so +x means it stopped short of a "
+                    f"target farther along +x; joints_at_limit: arm joints within {LIMIT_MARGIN_RAD} rad of a limit "
+                    f"where the reach stopped")
 BIN_PLACE_HEIGHTS_M = ((0.10, "place"), (0.25, "carry"))  # eef above bin2's floor: a held object's lower and carry
 BIN_GRASP_HEIGHT_M = 0.05  # eef above bin1's floor at a grasp low on an object
 SPAWN_MARGIN_M = 0.08  # robosuite's 5 cm from the bin's edge, plus a small object's radius (its boundary stays inside)
