@@ -100,7 +100,13 @@ def test_where_action_0_takes_the_fingers_from_reset_is_said_where_it_moves_them
     # robosuite's integrated finger command starts at 0: the Robotiq140 half closes by itself, the Jaco half opens.
     iiwa = robot_text.gripper_command(load_robot_card("IIWA"))
     assert iiwa.endswith("with action 0 the pads close from 12.6 cm to 5.8 cm by themselves: send -1 from the first "
-                         "step to keep the hand open")
+                         "step to keep the hand open, though even with -1 from the first step the pads swing from 12.6 cm "
+                         "to 6.5 cm in the first steps, as robosuite's finger command starts mid-range, and come within "
+                         "5 mm of open (12.5 cm) by step 5: an object standing within about 3.0 cm of a pad at reset can "
+                         "be knocked, whatever the policy sends")
+    # Measured by the card generator (IIWA PickPlaceMilk, seed 12: the swing laid the carton down at step 1).
+    assert load_robot_card("IIWA").gripper.gap_min_opening_from_reset_m == 0.065
+    assert robot_text.reset_swing(load_robot_card("Jaco").gripper) == ""
     assert robot_text.reset_drift(load_robot_card("Jaco")).endswith("send -1 from the first step to open it fully (9.5 cm)")
     assert robot_text.reset_drift(load_robot_card("Panda")) == ""
     summary = robot_cards.summary(load_robot_card("Panda"))

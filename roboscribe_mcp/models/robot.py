@@ -46,6 +46,13 @@ class GripperCard(_Strict):
         "distance between the pad surfaces after 30 steps of gripper action 0 from reset: the integrated "
         "command starts at 0 at reset, so fingers whose reset pose is elsewhere move to where that command puts "
         "them unless the first actions drive them"))
+    gap_min_opening_from_reset_m: float = Field(description=(
+        "the narrowest distance between the pad surfaces in the first 30 steps of the open command from reset: "
+        "robosuite's integrated command starts at 0, mid-range, so fingers that start open swing toward the middle "
+        "in the first steps before the command opens them"))
+    steps_to_open_from_reset: int = Field(description=(
+        "steps of the open command from reset until the pads are within 5 mm of where 30 such steps leave them, "
+        "counted from after the narrowest point"))
     close_command: float = Field(description="gripper action that brings the pads together")
     gap_at_reset_m: float = Field(description="distance between the pad surfaces right after reset")
     gap_open_m: float = Field(description="distance between the pad surfaces after holding open_command")

@@ -165,6 +165,9 @@ def summary(card: RobotCard, env: str | None = None) -> str:
         lines.append(f"Note: the finger command is 0 at reset, so with action 0 the pads go from {_cm(g.gap_at_reset_m)} "
                      f"to {_cm(g.gap_holding_zero_from_reset_m)} by themselves; send {open_} from the first step "
                      + ("to keep the hand open." if closing else f"to open it fully ({_cm(g.gap_open_m)})."))
+    swing = reset_swing(g)
+    if swing:
+        lines.append(f"Note: {swing}.")
     if g.leaves_joint_range_after_steps is not None:
         lines.append(f"Note: holding {close} on nothing, the finger joints leave their range after "
                      f"{g.leaves_joint_range_after_steps} steps (gap {_cm(g.gap_after_close_hold_m)} after "
@@ -435,6 +438,28 @@ def _hold(env, hand: _Hand, grip: float, steps: int) -> tuple[list[float], list[
     return gaps, broken
 
 
+def _reset_swing(env, hand: _Hand, opens: float) -> tuple[float, int]:
+    """The open command from reset: the narrowest gap on the way (the fingers swing toward robosuite's mid-range
+    starting command first), and the step, after it, from which the gap is within REOPEN_TOL_M of where it ends."""
+    reset_with_seed(env, SEED)
+    gaps = _hold(env, hand, opens, RESET_HOLD_STEPS)[0]
+    low = int(np.argmin(gaps))
+    back = next(k for k in range(low, len(gaps)) if abs(gaps[k] - gaps[-1]) <= REOPEN_TOL_M)
+    return gaps[low], back + 1
+
+
+def reset_swing(g: GripperCard) -> str:
+    """'even with -1 from the first step the pads swing from 12.6 cm to 6.5 cm in the first steps, ...' when the
+    open command from reset narrows the pads on its way ('' otherwise)."""
+    if g.gap_min_opening_from_reset_m >= min(g.gap_at_reset_m, g.gap_open_m) - REOPEN_TOL_M:
+        return ""
+    knock = (g.gap_at_reset_m - g.gap_min_opening_from_reset_m) / 2
+    return (f"even with {g.open_command:+g} from the first step the pads swing from {_cm(g.gap_at_reset_m)} to "
+            f"{_cm(g.gap_min_opening_from_reset_m)} in the first steps, as robosuite's finger command starts mid-range, "
+            f"and come within 5 mm of open ({_cm(g.gap_open_m)}) by step {g.steps_to_open_from_reset}: an object "
+            f"standing within about {_cm(knock)} of a pad at reset can be knocked, whatever the policy sends")
+
+
 def _steps_to_cover(trace: list[float], start: float) -> int:
     """Steps until the gap has gone GAP_TRAVEL of its way from `start` to where it ended, and stays there.
 
@@ -477,6 +502,7 @@ def _gripper_card(env) -> GripperCard:
     # Gripper action 0 from reset: robosuite's integrated command starts at 0 and stays there.
     reset_with_seed(env, SEED)
     held_zero = _hold(env, hand, 0.0, RESET_HOLD_STEPS)[0][-1]
+    swing_min, swing_open = _reset_swing(env, hand, opens)
 
     # Geometry with the gripper open (the end of an open hold), from a fresh reset.
     reset_with_seed(env, SEED)
@@ -511,6 +537,8 @@ def _gripper_card(env) -> GripperCard:
         open_command=opens,
         command_step=_r(float(hand.gripper.speed), 3),
         gap_holding_zero_from_reset_m=_r(held_zero),
+        gap_min_opening_from_reset_m=_r(swing_min),
+        steps_to_open_from_reset=swing_open,
         close_command=-opens,
         gap_at_reset_m=_r(gap_reset),
         gap_open_m=_r(gap_open),

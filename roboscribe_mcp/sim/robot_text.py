@@ -21,7 +21,7 @@ from collections.abc import Callable
 from roboscribe_mcp.errors import EnvCardError
 from roboscribe_mcp.models.env import EnvCard
 from roboscribe_mcp.models.robot import RobotCard
-from roboscribe_mcp.sim.robot_cards import _axis_name, _below, load_robot_card
+from roboscribe_mcp.sim.robot_cards import _axis_name, _below, load_robot_card, reset_swing
 from roboscribe_mcp.sim.robot_cards import _cm as cm  # one wording of centimetres for the cards and the texts
 
 _BLOCK = re.compile(r"\{\{([?!])([A-Za-z0-9_,]+)\}\}(.*?)\{\{/\}\}", re.DOTALL)
@@ -86,6 +86,9 @@ def gripper_command(card: RobotCard, with_reset: bool = True) -> str:
     drift = reset_drift(card) if with_reset else ""
     if drift:
         text += f"; {drift}"
+    swing = reset_swing(card.gripper) if with_reset else ""
+    if swing:
+        text += f", though {swing}" if drift else f"; {swing}"
     return text
 
 
