@@ -444,6 +444,21 @@ def test_an_object_knocked_over_before_it_is_held_is_named_with_when_and_what_to
     assert diagnostics.SCENE_SEPARATOR + "Milk tipped over from step 37" in evidence
 
 
+def test_an_object_knocked_inside_a_step_is_named_with_the_fingers_swing():
+    """IIWA PickPlaceMilk, seed 12 (trial 4): the Robotiq140 swung from 12.6 to 6.6 cm at step 1 and laid the
+    carton down, and no contact was left at any step's end."""
+    n = 60
+    milk = np.tile([0.06, -0.06, 0.87], (n, 1))
+    gripper = np.full(n, 0.125)
+    gripper[:6] = [0.126, 0.066, 0.083, 0.097, 0.111, 0.122]
+    trace = _multi_trace(milk + [0.0, 0.0, 0.05], {"Milk": milk}, ["reach"] * n, {"Milk_grasped": np.zeros(n)},
+                         gripper=gripper)
+    trace.object_quats = {"Milk": _tilted_quats(n, 0, 3, 90.0)}
+    (step, text), = diagnostics.tipped_findings(trace)
+    assert step == 1 and ("touching nothing at the step's end while the finger gap closed 0.126 -> 0.066 m (in the "
+                          "first steps: robosuite's finger command starts mid-range") in text
+
+
 def test_an_object_turned_while_held_is_not_knocked_over():
     n = 80
     frame = np.tile([0.0, 0.0, 0.85], (n, 1))

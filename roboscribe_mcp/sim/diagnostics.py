@@ -54,6 +54,8 @@ HELD_RAISE_M = 0.01
 SETTLE_STEPS = 10
 REST_SPEED_M = 0.0005
 SCENE_SEPARATOR = "; scene: "
+SWING_M = 0.01  # the finger gap closing this much in a step or two as an object tipped, with no contact left
+SWING_EARLY_STEPS = 10
 # The gripper on the table this many steps running is a finding (a brush in passing is not).
 TABLE_CONTACT_MIN_STEPS = 5
 MAX_DIAGNOSIS_CHARS = 6000
@@ -654,7 +656,8 @@ def tipped_findings(trace: Trace, card: EnvCard | None = None) -> list[tuple[int
         began = int(upright[-1]) + 1 if upright.size else 0
         distance = f", eef {np.linalg.norm(trace.eef_pos[began] - positions[began]):.3f} m from it" if positions is not None else ""
         touching = trace.contacts_at(began)
-        touch = ", touching " + ", ".join(f"{robot}-{other}" for robot, other in touching) if touching else ""
+        touch = ", touching " + ", ".join(f"{robot}-{other}" for robot, other in touching) if touching else \
+            _swing_note(trace, began)
         phase = trace.phase_names[trace.phase_ids[began]]
         where = f"phase {phase!r}" if phase != "-" else f"step {began}"
         stood = "how it started" if since[-1] == 0 else f"how it was let go at step {since[-1]}"
@@ -663,6 +666,18 @@ def tipped_findings(trace: Trace, card: EnvCard | None = None) -> list[tuple[int
         out.append((began, f"{name} tipped over from step {began} while not held ({where}{distance}{touch}), "
                            f"past {TIPPED_DEG:.0f} deg at step {start}; {end}"))
     return sorted(out)
+
+
+def _swing_note(trace: Trace, t: int) -> str:
+    """', touching nothing at the step's end while the finger gap closed 0.126 -> 0.066 m (...)' when the fingers
+    closed by SWING_M around step t: contacts are read once a step, and a finger that struck an object inside a
+    step has left it by then. Early in the episode that is robosuite's finger command starting mid-range."""
+    window = trace.gripper[max(t - 1, 0): t + 2]
+    if trace.gripper_unit != "m" or not window.size or window[0] - window.min() < SWING_M:
+        return ""
+    early = (" (in the first steps: robosuite's finger command starts mid-range, so even the open command swings "
+             "them; the robot card's gap_min_opening_from_reset_m)" if t < SWING_EARLY_STEPS else "")
+    return f", touching nothing at the step's end while the finger gap closed {window[0]:.3f} -> {window.min():.3f} m{early}"
 
 
 def robot_findings(trace: Trace) -> list[tuple[int, str]]:
