@@ -570,7 +570,10 @@ def _ended(positions, held=None, gripper_gap=0.08, n=120) -> str | None:
 def test_how_the_object_ended_is_named_without_figures():
     n = 120
     rest = np.tile([0.0, 0.0, 0.82], (n, 1))
-    assert _ended(rest) == "cube never moved"
+    assert _ended(rest) == "cube still where it rested"
+    nudged = rest.copy()
+    nudged[60:] = [0.014, 0.0, 0.82]  # trial 5: 0.014 and 0.006 m were one failure in two clusters
+    assert _ended(nudged) == "cube still where it rested"
     held = np.zeros(n)
     held[60:] = 1
     raised = rest.copy()

@@ -77,6 +77,9 @@ class EnvCard(BaseModel):
 
     name: str = Field(description="robosuite environment name, as passed to robosuite.make")
     description: str = Field(description="the task in one line")
+    worded_for: str | None = Field(None, description=(
+        "the robot whose gripper and arm this card's wording and figures are for (filled in when the card is served; "
+        "roboscribe://envs/{env}/{robot} words it for another robot)"))
     two_arm: bool = Field(False, description="True for tasks that need two arms (two robots or one bimanual robot)")
     objects: list[ObjectSpec]
     keywords: list[str] = Field(description="words and short phrases that point to this task, for detect_env")

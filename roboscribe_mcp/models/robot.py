@@ -167,8 +167,8 @@ class EnvFamilyCard(_Strict):
     levels: list[ReachLevel]
     task_points: list[TaskPointReach] = Field(description=(
         "points this family's tasks must reach, which the coarse grid may step over: for the bins each bin2 "
-        "quadrant centre at place and carry height and bin1's far spawn corners at grasp height, for the pegs "
-        "each peg's axis above its top"))
+        "quadrant centre at place and carry height and bin1's four spawn corners at hover and then grasp height "
+        "(reached from above, as a policy comes down on an object), for the pegs each peg's axis above its top"))
 
 
 class RobotCard(_Strict):

@@ -305,8 +305,9 @@ async def show_episode(
         f"steps to show, 0 (the start) to the episode's step count (the final state), at most {MAX_FRAMES}; the "
         "frame at step t is the scene the policy saw before its action t. Default: the key frames"))] = None,
     camera: Annotated[str, Field(max_length=64, description=(
-        "camera to look through: frontview, agentview, birdview, sideview or robot0_eye_in_hand (on the gripper), or "
-        "any other camera of the scene"))] = "frontview",
+        "camera to look through: frontview, agentview, birdview or robot0_eye_in_hand (on the gripper) in every "
+        "scene, sideview in the table scenes (not the bins), or any other camera of the scene; a name the scene "
+        "lacks is answered with its list"))] = "frontview",
     size: Annotated[int, Field(ge=MIN_SIZE, le=MAX_SIZE, description=(
         f"side of each square frame in pixels; a sheet holds at most {MAX_SHEET_PIXELS} pixels (4 frames at 512)"))] = 192,
     focus: Annotated[str | None, Field(max_length=64, description=(

@@ -343,8 +343,9 @@ def object_ending(result: EpisodeResult, trace: Trace | None, card: EnvCard | No
         how = "fell off its support"
     elif turned:
         how = "turned over"
-    elif moved.max() < MOVED_M:
-        how = "never moved"
+    elif moved.max() < LIFTED_M:
+        # Nudged under 3 cm is one ending with never touched: the split made two clusters of one failure.
+        how = "still where it rested"
     elif rise > LIFTED_M:
         how = "left higher than it rested"
     elif moved[-1] > LIFTED_M:

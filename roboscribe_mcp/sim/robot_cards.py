@@ -69,6 +69,7 @@ CARD_CONVENTIONS = (f"error_m: the target minus where the eef stopped, world axe
                     f"where the reach stopped")
 BIN_PLACE_HEIGHTS_M = ((0.10, "place"), (0.25, "carry"))  # eef above bin2's floor: a held object's lower and carry
 BIN_GRASP_HEIGHT_M = 0.05  # eef above bin1's floor at a grasp low on an object
+BIN_HOVER_HEIGHT_M = 0.25  # eef above bin1's floor before it descends to a grasp, as a policy comes from above
 SPAWN_MARGIN_M = 0.08  # robosuite's 5 cm from the bin's edge, plus a small object's radius (its boundary stays inside)
 PEG_HEIGHTS_M = (0.03, 0.10)  # above the peg top: a nut just over it, and the carry
 JAMMED_RATIO = 0.05  # a joint that moves less than this share of its commanded delta is held by something
@@ -754,7 +755,8 @@ def _task_points(env, hand: _Hand, family: Family, floor_z: float) -> list[tuple
         corner = half - SPAWN_MARGIN_M
         for sx, sy, label in ((1, 1, "far left"), (1, -1, "far right"), (-1, 1, "near left"), (-1, -1, "near right")):
             points.append((f"bin1's {label} spawn corner", float(b1[0] + sx * corner[0]), float(b1[1] + sy * corner[1]),
-                           [(floor_z + BIN_GRASP_HEIGHT_M, f"{BIN_GRASP_HEIGHT_M:.2f} m above the floor (grasp)")]))
+                           [(floor_z + h, f"{h:.2f} m above the floor ({what})")
+                            for h, what in ((BIN_HOVER_HEIGHT_M, "hover"), (BIN_GRASP_HEIGHT_M, "grasp"))]))
         return points
     if family.env == "NutAssembly":
         m = env.sim.model._model

@@ -32,6 +32,7 @@ GRASP_SETTLE_STEPS = 15
 GRASP_SETTLE_MARGIN = 2
 RESET_DRIFT_M = 0.005  # a gap change from reset under action 0 worth a warning
 CUBE_MAX_WIDTH_M = 0.044  # Lift's cube at its largest; Stack's cubeA is 4 cm
+SQUEEZE_SPARE_M = 0.005  # a side the pads can grasp: this much over their closed gap and under their open one
 
 
 def _ranges(ranges: list[list[float]]) -> str:
@@ -137,6 +138,7 @@ def facts(card: RobotCard) -> dict[str, str]:
         "gap_open": cm(g.gap_open_m),
         "gap_reset": cm(g.gap_at_reset_m),
         "gap_closed": cm(g.gap_closed_m),
+        "squeeze_range": f"{cm(g.gap_closed_m + SQUEEZE_SPARE_M)} to {cm(g.gap_open_m - SQUEEZE_SPARE_M)}",
         "steps_to_close": str(g.steps_to_close),
         "settle_steps": str(grasp_settle_steps(card)),
         "open_timing": (f"a full open from closed takes {g.steps_to_open} steps on nothing" if g.steps_to_open is not None
