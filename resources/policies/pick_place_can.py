@@ -16,7 +16,9 @@ turns it about its own axis so the fingers close along the axis it tilts about: 
 the lower finger lands on the can's top and tips it over; holding the can, it does not turn the hand),
 the can's axis
 aimed GRASP_ACROSS off the eef when the finger axis slants across the hand (a three-finger hand's thumb standing
-3 mm across from the middle of its pair: aimed there, the thumb pushes the can through its axis), lift it straight up
+3 mm across from the middle of its pair: aimed there, the thumb pushes the can through its axis; such a hand keeps
+the eef on that aim while its slow fingers close, until one slows on the can, and starts the lift over
+LIFT_RAMP_STEPS), lift it straight up
 until its centre is CARRY_DZ above the bin base (clear of the 10 cm bin walls and the bin2 dividers),
 steer the can itself over the target, lower it until its bottom is RELEASE_GAP above the bin floor,
 open, and go straight up. An arm that stalls at the hover height short of the can, or short of the target
@@ -77,6 +79,16 @@ XY_TOL = 0.01  # xy error to leave reach, and to close the gripper (m)
 _f = np.asarray(FINGER_AXIS_IN_HAND, dtype=float) / np.linalg.norm(FINGER_AXIS_IN_HAND)
 _main = np.eye(3)[int(np.argmax(np.abs(_f[:2])))]
 GRASP_ACROSS = GAP_OPEN_M * (_f - (_f @ _main) * _main - _f[2] * np.eye(3)[2])
+# such a hand (the thumb across from a pair of force-limited fingers) keeps the eef's xy on that aim, off the can as
+# it stands, while its slow fingers close, until the first of them slows on the can, then holds there: held at the
+# eef's position from the end of the descent, the arm drifted 7 mm in the 40 steps before the fingers touched and
+# the pair pushed the can out past the thumb (seeds 4, 6, 38); followed through the whole close, the hand went with
+# the can the fingers pushed and let it go in the lift (seeds 27, 32). It also starts the lift at a tenth of full
+# speed, up by a tenth a step (LIFT_RAMP_STEPS): its fingers press 0.3 N each at most and the can, held centred by
+# all three, slid out in the first 3 steps of the full-speed lift (seeds 5, 19)
+THUMB_ACROSS = bool(np.any(np.abs(GRASP_ACROSS) > 1e-4))
+TOUCH_FRACTION = 0.5  # a finger has touched when its step falls below this share of the fastest finger step
+LIFT_RAMP_STEPS = 10 if THUMB_ACROSS else 0
 # an arm whose OSC stalls short of a small xy error (the fast descent pushes the eef 2-3 cm off the can, and a
 # 1 cm step command no longer moves it) gets this share of its summed xy error added, per step, while
 # descending; at most I_MAX of it (m); an axis whose error has changed sign drops its sum (a slow arm's fast descent
@@ -121,8 +133,9 @@ SLIP_DIST = 0.03  # can moved this far (hand frame) from where it sat in the clo
 # lets the hand tilt from then on: carrying, the can's xy error fell less than STALL_M over STALL_STEPS steps
 STALL_STEPS, STALL_M = 10, 0.002
 # lowering, such an arm stalled 1.6-4 cm above the release height (seed 4: OSC at full reach, no contact but the
-# can's): it opens there if the can's bottom is within STALL_DROP + RELEASE_GAP of the bin floor (m)
-STALL_DROP = 0.03
+# can's): it opens there if the can's bottom is within STALL_DROP + RELEASE_GAP of the bin floor (m); at 3 cm the
+# Jaco, stalled 3.2-3.7 cm above it, crept the rest in 100-140 steps and ran out of time (seeds 3, 17, 24, 30, 45)
+STALL_DROP = 0.05
 
 _s = {}
 
@@ -132,7 +145,7 @@ def reset():
     PHASE = "reach"
     _s.clear()
     _s.update(count=0, grasp_pos=None, rel=np.zeros(3), still=0, q=None, peak=0.0, held=0, i_xy=np.zeros(2), opening=0,
-              prev=None, tilt=False, hist=[], hover=False)
+              prev=None, tilt=False, hist=[], hover=False, touch=False, fpeak=0.0)
 
 
 def _approach_grip():
@@ -276,15 +289,24 @@ def get_action(obs):
         err = over + [0, 0, GRASP_DZ] - eef
         if abs(err[2]) < Z_TOL and np.linalg.norm(err[:2]) < XY_TOL:
             PHASE, _s["count"], _s["grasp_pos"] = "grasp", 0, eef.copy()
-            _s.update(still=0, peak=0.0, held=0, q=np.array(obs["robot0_gripper_qpos"]))
+            _s.update(still=0, peak=0.0, held=0, q=np.array(obs["robot0_gripper_qpos"]), touch=not THUMB_ACROSS, fpeak=0.0)
         return _action(obs, _integrated(err), _approach_grip(), align=True, free=_s["tilt"])
 
     # grasp
     if PHASE == "grasp":
+        q_before = _s["q"]
         if _closing(obs):
             # where the closed fingers hold it (a three-finger close shoved the can 2.4 cm off the eef: the offset
             # from before the close, 2.4-3 cm off once the hand tilted, read as a slip: seed 6 let go over bin2)
             PHASE, _s["rel"] = "lift", rel
+        if not _s["touch"]:
+            # (a thumb across from its pair: on the aim until a finger slows on the can, then held there)
+            dq = np.abs(_s["q"] - q_before)
+            _s["fpeak"] = max(_s["fpeak"], dq.max())
+            if _s["count"] >= GRASP_MIN and dq.min() < TOUCH_FRACTION * _s["fpeak"]:
+                _s["touch"], _s["grasp_pos"][:2] = True, eef[:2]
+            else:
+                _s["grasp_pos"][:2] = (over + [0, 0, GRASP_DZ])[:2]
         return _action(obs, _s["grasp_pos"] - eef, GRIPPER_CLOSE, align=True, free=_s["tilt"])
 
     # lift: straight up out of bin1
@@ -292,7 +314,10 @@ def get_action(obs):
         err = np.array([0, 0, carry_z - obj[2]])
         if err[2] < 0.03:
             PHASE, _s["hist"] = "carry", []
-        return _action(obs, err, _holding())
+        act = _action(obs, err, _holding())
+        if LIFT_RAMP_STEPS:
+            act[2] = min(act[2], _s["held"] / LIFT_RAMP_STEPS)
+        return act
 
     # carry: steer the can over its target quadrant (the hand let tilt once the arm stalls short of it)
     if PHASE == "carry":
