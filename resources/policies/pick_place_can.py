@@ -133,8 +133,8 @@ SLIP_DIST = 0.03  # can moved this far (hand frame) from where it sat in the clo
 # lets the hand tilt from then on: carrying, the can's xy error fell less than STALL_M over STALL_STEPS steps
 STALL_STEPS, STALL_M = 10, 0.002
 # lowering, such an arm stalled 1.6-4 cm above the release height (seed 4: OSC at full reach, no contact but the
-# can's): it opens there if the can's bottom is within STALL_DROP + RELEASE_GAP of the bin floor (m); at 3 cm the
-# Jaco, stalled 3.2-3.7 cm above it, crept the rest in 100-140 steps and ran out of time (seeds 3, 17, 24, 30, 45)
+# can's): it opens there if the can's bottom is within STALL_DROP + RELEASE_GAP of the bin floor (m); at 3 cm a
+# three-finger arm, stalled 3.2-3.7 cm above it, crept the rest in 100-140 steps and ran out of time (seeds 3, 17, 24, 30, 45)
 STALL_DROP = 0.05
 
 _s = {}
