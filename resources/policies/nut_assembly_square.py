@@ -10,7 +10,7 @@ so the gripper's yaw must equal the nut's yaw (from the (x, y, z, w) quaternion:
 1 - 2(y^2 + z^2))) modulo pi, the gripper being symmetric under a half turn. Every yaw goal is the
 smallest equivalent turn that keeps the wrist's last joint inside its range (it turns against the yaw on most
 arms, with it on some: LAST_JOINT_YAW_SIGN), servoed from the current eef quaternion with the gripper pointing
-straight down. The grasp is 8 mm beyond the handle site, clear of the ring; a hand whose pads on one side stand
+straight down; the carry keeps the way round it chose (it re-chooses only with the joint at its limit). The grasp is 8 mm beyond the handle site, clear of the ring; a hand whose pads on one side stand
 wider than the handle's free part (PAD_SPAN_ACROSS_M) grasps inboard, its outer pad's edge at the handle's tip,
 and closes CLOSE_STEPS + 25 steps.
 To place, the grasped offset (eef - nut centre, in the nut's frame) is rotated by the nut's yaw at
@@ -265,6 +265,14 @@ def get_action(obs):
     # and never swings beyond the peg while the wrist turns
     offset = rot_z(nut_yaw).T @ (eef - nut_pos)
     turn = wrist_turn(obs, place_yaw(obs, nut_yaw) - nut_yaw, 2 * np.pi)
+    if _state.get("turn") is not None and PHASE in ("carry", "lower"):
+        # keep the way round chosen when the carry began (the equivalent turn nearest the last one): re-chosen as
+        # the wrist's last joint nears its limit, a small turn still to go became a full turn the other way
+        kept = _state["turn"] + wrap(turn - _state["turn"])
+        q_last = obs["robot0_joint_pos"][ARM_DOF - 1]
+        if not (abs(q_last) > LAST_JOINT_LIMIT + 0.05 and abs(q_last + LAST_JOINT_YAW_SIGN * kept) > abs(q_last)):
+            turn = kept
+    _state["turn"] = turn
     carry_yaw = psi + turn
     over_peg = peg + rot_z(nut_yaw + turn) @ offset
     top = peg[2] + PEG_TOP
@@ -275,7 +283,7 @@ def get_action(obs):
         target[2] = top + CARRY_Z + offset[2]
         if nut_pos[2] > top + CARRY_Z - 0.02:
             PHASE = "carry"
-            _state.update(best=np.inf, since=0, tilt_max=TILT_MAX, pitch=0.0)
+            _state.update(best=np.inf, since=0, tilt_max=TILT_MAX, pitch=0.0, turn=None)
         return action(obs, target, psi, _holding())
 
     # carry: nut centre over the peg, handle turned to the place yaw

@@ -197,6 +197,14 @@ def get_action(obs):
 
     # place geometry: grasped offset in the object's frame, rotated by the yaw it will have at placing
     turn = wrist_turn(obs, PLACE_YAW - obj_yaw, 2 * np.pi)   # TUNE: period pi/2 if any square yaw will do
+    if _state.get("turn") is not None and PHASE in ("carry", "lower"):
+        # keep the way round chosen when the carry began (the equivalent turn nearest the last one): re-chosen as
+        # the wrist's last joint nears its limit, a small turn still to go became a full turn the other way
+        kept = _state["turn"] + wrap(turn - _state["turn"])
+        q_last = obs["robot0_joint_pos"][ARM_DOF - 1]
+        if not (abs(q_last) > LAST_JOINT_LIMIT + 0.05 and abs(q_last + LAST_JOINT_YAW_SIGN * kept) > abs(q_last)):
+            turn = kept
+    _state["turn"] = turn
     offset = rot_z(obj_yaw).T @ (eef - obj_pos)
     over_target = target_pos + rot_z(obj_yaw + turn) @ offset
     top = target_pos[2] + TARGET_TOP
@@ -205,7 +213,7 @@ def get_action(obs):
     if PHASE == "lift":
         goal = np.array([eef[0], eef[1], top + CARRY_Z + offset[2]])
         if obj_pos[2] > top + CARRY_Z - 0.02:
-            PHASE = "carry"
+            PHASE, _state["turn"] = "carry", None
         return action(obs, goal, psi, _holding())
 
     # carry: object centre over the target, turning to PLACE_YAW
