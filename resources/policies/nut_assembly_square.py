@@ -22,7 +22,8 @@ tilted 30 deg wedges on the peg: it places at a quarter turn from pi (the eef be
 hand more level than short of it), whichever is the smaller turn, steers the yaw about world z, and levels the
 hand while carrying beyond a tilt that it relaxes each time the carry stalls; any other arm whose carry stalls with
 the yaw reached (at full stretch short of the peg) pitches its hand a little more toward the peg each time, up to
-12 deg (a nut pitched more wedges on the peg top). Any arm closes where its descent stalls (a tilted hand's
+12 deg (a nut pitched more wedges on the peg top). The lift starts slowly (a weak grip lets the nut fall
+back at full speed). Any arm closes where its descent stalls (a tilted hand's
 fingers on the table).
 Success needs the nut's centre within 3 cm of the peg in x and y, below table + 5 cm, and the
 eef more than ~4.2 cm from the nut's centre (holding the handle 6 cm out already is).
@@ -284,7 +285,12 @@ def get_action(obs):
         if nut_pos[2] > top + CARRY_Z - 0.02:
             PHASE = "carry"
             _state.update(best=np.inf, since=0, tilt_max=TILT_MAX, pitch=0.0, turn=None)
-        return action(obs, target, psi, _holding())
+        # start the lift slowly (z action 0.15, 0.2, ... up to 1): at once at full speed (1.3 cm a step) the weak
+        # grip of a three-finger hand let the nut fall back (seed 46: every finger closed past the handle by step 6)
+        _state["lifted"] = _state.get("lifted", 0) + 1
+        a = action(obs, target, psi, _holding())
+        a[2] = min(a[2], 0.1 + 0.05 * _state["lifted"])
+        return a
 
     # carry: nut centre over the peg, handle turned to the place yaw
     if PHASE == "carry":

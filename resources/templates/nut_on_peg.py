@@ -214,7 +214,11 @@ def get_action(obs):
         goal = np.array([eef[0], eef[1], top + CARRY_Z + offset[2]])
         if obj_pos[2] > top + CARRY_Z - 0.02:
             PHASE, _state["turn"] = "carry", None
-        return action(obs, goal, psi, _holding())
+        # start slowly (z action 0.15, 0.2, ... up to 1): a weak grip lets the object fall back at full speed
+        _state["lifted"] = _state.get("lifted", 0) + 1
+        a = action(obs, goal, psi, _holding())
+        a[2] = min(a[2], 0.1 + 0.05 * _state["lifted"])
+        return a
 
     # carry: object centre over the target, turning to PLACE_YAW
     if PHASE == "carry":
