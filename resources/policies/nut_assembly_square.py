@@ -10,7 +10,7 @@ so the gripper's yaw must equal the nut's yaw (from the (x, y, z, w) quaternion:
 1 - 2(y^2 + z^2))) modulo pi, the gripper being symmetric under a half turn. Every yaw goal is the
 smallest equivalent turn that keeps the wrist's last joint inside its range (it turns against the yaw on most
 arms, with it on some: LAST_JOINT_YAW_SIGN), servoed from the current eef quaternion with the gripper pointing
-straight down. The grasp is 8 mm beyond the handle site, clear of the ring; a hand whose pads on one side stand
+straight down; the carry keeps the way round it chose (it re-chooses only with the joint at its limit). The grasp is 8 mm beyond the handle site, clear of the ring; a hand whose pads on one side stand
 wider than the handle's free part (PAD_SPAN_ACROSS_M) grasps inboard, its outer pad's edge at the handle's tip,
 and closes CLOSE_STEPS + 25 steps.
 To place, the grasped offset (eef - nut centre, in the nut's frame) is rotated by the nut's yaw at
@@ -22,7 +22,8 @@ tilted 30 deg wedges on the peg: it places at a quarter turn from pi (the eef be
 hand more level than short of it), whichever is the smaller turn, steers the yaw about world z, and levels the
 hand while carrying beyond a tilt that it relaxes each time the carry stalls; any other arm whose carry stalls with
 the yaw reached (at full stretch short of the peg) pitches its hand a little more toward the peg each time, up to
-12 deg (a nut pitched more wedges on the peg top). Any arm closes where its descent stalls (a tilted hand's
+12 deg (a nut pitched more wedges on the peg top). The lift starts slowly (a weak grip lets the nut fall
+back at full speed). Any arm closes where its descent stalls (a tilted hand's
 fingers on the table).
 Success needs the nut's centre within 3 cm of the peg in x and y, below table + 5 cm, and the
 eef more than ~4.2 cm from the nut's centre (holding the handle 6 cm out already is).
@@ -265,6 +266,14 @@ def get_action(obs):
     # and never swings beyond the peg while the wrist turns
     offset = rot_z(nut_yaw).T @ (eef - nut_pos)
     turn = wrist_turn(obs, place_yaw(obs, nut_yaw) - nut_yaw, 2 * np.pi)
+    if _state.get("turn") is not None and PHASE in ("carry", "lower"):
+        # keep the way round chosen when the carry began (the equivalent turn nearest the last one): re-chosen as
+        # the wrist's last joint nears its limit, a small turn still to go became a full turn the other way
+        kept = _state["turn"] + wrap(turn - _state["turn"])
+        q_last = obs["robot0_joint_pos"][ARM_DOF - 1]
+        if not (abs(q_last) > LAST_JOINT_LIMIT + 0.05 and abs(q_last + LAST_JOINT_YAW_SIGN * kept) > abs(q_last)):
+            turn = kept
+    _state["turn"] = turn
     carry_yaw = psi + turn
     over_peg = peg + rot_z(nut_yaw + turn) @ offset
     top = peg[2] + PEG_TOP
@@ -275,8 +284,13 @@ def get_action(obs):
         target[2] = top + CARRY_Z + offset[2]
         if nut_pos[2] > top + CARRY_Z - 0.02:
             PHASE = "carry"
-            _state.update(best=np.inf, since=0, tilt_max=TILT_MAX, pitch=0.0)
-        return action(obs, target, psi, _holding())
+            _state.update(best=np.inf, since=0, tilt_max=TILT_MAX, pitch=0.0, turn=None)
+        # start the lift slowly (z action 0.15, 0.2, ... up to 1): at once at full speed (1.3 cm a step) the weak
+        # grip of a three-finger hand let the nut fall back (seed 46: every finger closed past the handle by step 6)
+        _state["lifted"] = _state.get("lifted", 0) + 1
+        a = action(obs, target, psi, _holding())
+        a[2] = min(a[2], 0.1 + 0.05 * _state["lifted"])
+        return a
 
     # carry: nut centre over the peg, handle turned to the place yaw
     if PHASE == "carry":
