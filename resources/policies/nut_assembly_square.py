@@ -93,6 +93,7 @@ GRASP_DZ = max(0.004 + PAD_CENTRE_BELOW_SITE_M + 0.003, FINGERTIP_BELOW_SITE_M -
 CARRY_Z = 0.08             # nut-centre height above the peg top while carrying (m)
 PEG_TOP = 0.10             # peg body position is its centre; its half height is 0.1 m
 RELEASE_DZ = 0.02          # open when the nut's centre is this far below the peg top (m)
+LOWER_XY_TOL = 0.005       # lower only while the nut's centre is this close to the peg's axis (m; the hole leaves 6.75 mm)
 POS_TOL, YAW_TOL = 0.006, 0.05
 STALL_STEPS, STALL_GAIN = 10, 0.001  # descent stalled: no 1 mm closer to the grasp point in 10 steps
 GRASP_MIN = 4  # close at least this many steps
@@ -311,7 +312,11 @@ def get_action(obs):
     # lower: slide the nut down over the peg
     if PHASE == "lower":
         target = over_peg.copy()
-        target[2] = top - 2 * RELEASE_DZ + offset[2]
+        # down only while the nut's centre is within LOWER_XY_TOL of the peg's axis, else hold the height and
+        # re-centre: the carry's last motion carried on as the lower began, 2.6 cm past the axis by the peg top
+        # (a 7-joint arm on seed 26: knocked onto its edge there)
+        off_axis = np.linalg.norm((peg - nut_pos)[:2])
+        target[2] = top - 2 * RELEASE_DZ + offset[2] if off_axis < LOWER_XY_TOL else eef[2]
         if nut_pos[2] < top - RELEASE_DZ:
             PHASE, _state["t0"] = "release", _state["t"]
         return action(obs, target, carry_yaw, _holding(), _state["tilt_max"], _state["pitch"])

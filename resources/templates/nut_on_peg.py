@@ -56,6 +56,7 @@ GRASP_DZ = 0.003       # TUNE: grip site height above the handle centre when clo
 TARGET_TOP = 0.10      # TUNE: height of the target's top above TARGET (peg half height) (m)
 CARRY_Z = 0.08         # TUNE: object-centre clearance above the target's top while carrying (m)
 RELEASE_DZ = 0.02      # TUNE: open once the object's centre is this far below the target's top (m)
+LOWER_XY_TOL = 0.005   # TUNE: lower only while the object's centre is this close to the target's axis (m; under the hole's clearance)
 HOVER = 0.08           # reach height above the grasp point (m)
 KP_POS, KP_ROT = 10.0, 4.0   # action per metre / per radian of error (1.0 = 5 cm / 0.5 rad goal step)
 # the wrist's last joint turns with the eef yaw (LAST_JOINT_YAW_SIGN: against it on most arms, with it on some);
@@ -230,6 +231,10 @@ def get_action(obs):
     # lower: down over the target
     if PHASE == "lower":
         goal = over_target + [0, 0, top - 2 * RELEASE_DZ + offset[2] - over_target[2]]
+        # down only while the object's centre is within LOWER_XY_TOL of the target's axis, else hold the height
+        # and re-centre (the carry's last motion can carry it on past the axis onto the target's top)
+        if np.linalg.norm((target_pos - obj_pos)[:2]) >= LOWER_XY_TOL:
+            goal[2] = eef[2]
         if obj_pos[2] < top - RELEASE_DZ:
             PHASE, _state["t0"] = "release", _state["t"]
         return action(obs, goal, psi + turn, _holding())
