@@ -104,6 +104,26 @@ GRASP_MAX = CLOSE_STEPS + 5 if CLOSE_LIMIT_STEPS is None else min(CLOSE_STEPS + 
 INBOARD = PAD_SPAN_ACROSS_M[1] - PAD_SPAN_ACROSS_M[0] >= HANDLE_FREE
 if INBOARD:
     GRASP_MAX = CLOSE_STEPS + 25
+# a gripper that closes wider than the handle (GAP_CLOSED_M; the handle is HANDLE_WIDTH across) but opens wider
+# than the ring (RING_WIDTH across its outer faces, square-nut.xml) grasps the ring instead: the fingers across
+# the ring's two walls parallel to the handle, the grip site over the nut's centre, the pads' centre at the
+# walls' centre height but the fingertips RING_TIP_CLEAR off the table (the nut is 2 cm thick, its centre 1 cm up)
+HANDLE_WIDTH, RING_WIDTH, NUT_HALF_HEIGHT, RING_TIP_CLEAR = 0.03175, 0.0875, 0.01, 0.006
+RING = GAP_CLOSED_M > HANDLE_WIDTH and GAP_OPEN_M > RING_WIDTH + 0.01
+# the ring held by two pads turns about the line between them under the handle's weight (the nut tilted 1 -> 8 deg
+# in the carry and fell tilted onto the peg top): grip over its centre of mass, RING_COM_X toward the handle
+# (square-nut.xml's boxes, one density: the ring's walls and the handle)
+_RING_VOL = 2 * (0.021 * 0.0875 + 0.021 * 0.0625) * 0.02
+_HANDLE_VOL = 0.0505 * 0.03175 * 0.02
+RING_COM_X = 0.054 * _HANDLE_VOL / (_RING_VOL + _HANDLE_VOL)
+RING_DZ = max(PAD_CENTRE_BELOW_SITE_M, FINGERTIP_BELOW_SITE_M - NUT_HALF_HEIGHT + RING_TIP_CLEAR)
+# such a hand's palm is over the hole: it lowers the nut's centre to RING_HOVER above the peg top (its underside
+# 4 mm above it) and lets it fall once its centre is within RING_ALIGN of the peg's (the clearance is 6.75 mm) and
+# the eef has stopped (under RING_STILL a step, 2 steps running: coming off the carry at speed it ran 2 cm past
+# the peg and set the nut on the peg top); lowered on over the peg and opened there, the nut was thrown off
+RING_HOVER, RING_ALIGN, RING_STILL, RING_ENGAGE = NUT_HALF_HEIGHT + 0.004, 0.003, 0.001, 0.015
+RING_EASE_STEPS = 3
+RING_SINK, RING_SINK_STEPS = 0.006, 16
 EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
 # steps with the gripper opening before retreating: a slow gripper needs half its full opening time
 RELEASE_STEPS = 15 if OPEN_STEPS is None else max(15, min(OPEN_STEPS // 2, 80))
@@ -135,7 +155,7 @@ def _holding():
     if CLOSE_LIMIT_STEPS is None:
         return GRIPPER_CLOSE
     _state["held"] += 1
-    return GRIPPER_OPEN if _state["held"] <= EASE_STEPS else 0.0
+    return GRIPPER_OPEN if _state["held"] <= (RING_EASE_STEPS if RING else EASE_STEPS) else 0.0
 
 
 def quat_to_mat(q):
@@ -233,6 +253,8 @@ def get_action(obs):
     psi = eef_yaw(obs)
     grasp_yaw = psi + wrist_turn(obs, nut_yaw - psi, np.pi)   # fingers across the handle (gripper: pi)
     grip_point = handle + rot_z(nut_yaw) @ [GRASP_OUT, 0, GRASP_DZ]
+    if RING:   # across the ring: the fingers close along the nut's y, on its two outer faces
+        grip_point = nut_pos + rot_z(nut_yaw) @ [RING_COM_X, 0.0, RING_DZ]
 
     # reach: above the handle, yaw aligned
     if PHASE == "reach":
@@ -295,6 +317,24 @@ def get_action(obs):
         return action(obs, target, carry_yaw, _holding(), _state["tilt_max"], _state["pitch"])
 
     # lower: slide the nut down over the peg
+    if PHASE == "lower" and RING:
+        target = over_peg.copy()
+        target[2] = top + RING_HOVER + offset[2]
+        err = np.linalg.norm((peg - nut_pos)[:2])
+        still = np.linalg.norm(eef - _state.get("prev_eef", eef)) < RING_STILL
+        _state["prev_eef"] = eef.copy()
+        near = abs(nut_pos[2] - (top + RING_HOVER)) < 0.003
+        _state["aligned"] = _state.get("aligned", 0) + 1 if (near and still and err < RING_ALIGN) else 0
+        if _state["aligned"] >= 2:
+            _state["engage"] = True
+            if RING_ENGAGE is None:
+                PHASE, _state["t0"] = "release", _state["t"]
+        if _state.get("engage") and RING_ENGAGE is not None:   # aligned: on down until the hole is RING_ENGAGE over the peg's top
+            target[2] = top + NUT_HALF_HEIGHT - RING_ENGAGE + offset[2]
+            _state["engage_steps"] = _state.get("engage_steps", 0) + 1
+            if nut_pos[2] < top + NUT_HALF_HEIGHT - RING_ENGAGE + 0.002 or _state["engage_steps"] > 2 * STALL_STEPS:
+                PHASE, _state["t0"] = "release", _state["t"]
+        return action(obs, target, carry_yaw, _holding())
     if PHASE == "lower":
         target = over_peg.copy()
         target[2] = top - 2 * RELEASE_DZ + offset[2]
@@ -306,6 +346,10 @@ def get_action(obs):
     if PHASE == "release":
         if _state["t"] - _state["t0"] >= RELEASE_STEPS:
             PHASE = "done"
+        if RING and _state["t"] - _state["t0"] < RING_SINK_STEPS:   # follow the fingertips' rise down: the nut stays put
+            # and open at half speed (GRIPPER_OPEN every other step)
+            slow = GRIPPER_OPEN if (_state["t"] - _state["t0"]) % 2 == 0 else 0.0
+            return action(obs, eef - [0.0, 0.0, RING_SINK], psi, slow)
         return action(obs, eef, psi, GRIPPER_OPEN)
 
     # done: move up and away from the nut
