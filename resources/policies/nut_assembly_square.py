@@ -24,6 +24,10 @@ hand while carrying beyond a tilt that it relaxes each time the carry stalls; an
 the yaw reached (at full stretch short of the peg) pitches its hand a little more toward the peg each time, up to
 12 deg (a nut pitched more wedges on the peg top). Any arm closes where its descent stalls (a tilted hand's
 fingers on the table).
+A gripper that cannot close on the handle (GAP_CLOSED_M wider than its 3.2 cm) but opens wider than the ring
+(8.75 cm across its outer faces) grasps the ring's two walls parallel to the handle over the nut's centre of mass
+(1.1 cm toward the handle), lowers it 1.5 cm onto the peg once aligned within 3 mm above it, and opens there
+slowly, the eef following the fingertips down.
 Success needs the nut's centre within 3 cm of the peg in x and y, below table + 5 cm, and the
 eef more than ~4.2 cm from the nut's centre (holding the handle 6 cm out already is).
 """
@@ -117,10 +121,13 @@ _RING_VOL = 2 * (0.021 * 0.0875 + 0.021 * 0.0625) * 0.02
 _HANDLE_VOL = 0.0505 * 0.03175 * 0.02
 RING_COM_X = 0.054 * _HANDLE_VOL / (_RING_VOL + _HANDLE_VOL)
 RING_DZ = max(PAD_CENTRE_BELOW_SITE_M, FINGERTIP_BELOW_SITE_M - NUT_HALF_HEIGHT + RING_TIP_CLEAR)
-# such a hand's palm is over the hole: it lowers the nut's centre to RING_HOVER above the peg top (its underside
-# 4 mm above it) and lets it fall once its centre is within RING_ALIGN of the peg's (the clearance is 6.75 mm) and
-# the eef has stopped (under RING_STILL a step, 2 steps running: coming off the carry at speed it ran 2 cm past
-# the peg and set the nut on the peg top); lowered on over the peg and opened there, the nut was thrown off
+# such a hand's palm is over the hole, the fingertips outside the ring: it holds the nut's centre RING_HOVER over
+# the peg top (its underside 4 mm above) until the centre is within RING_ALIGN of the peg's (the clearance is
+# 6.75 mm) and the eef has stopped (under RING_STILL a step, 2 steps running: coming off the carry at speed it ran
+# 2 cm past the peg and set the nut on the peg top), then lowers it RING_ENGAGE onto the peg and opens there, at
+# half speed, the eef sinking RING_SINK a step: the Robotiq85 snaps a finger shut as it opens from a squeeze and
+# kicks the nut (released from above the peg it landed tilted on the peg top). Held eased by RING_EASE_STEPS
+# (1: the nut kicked out when lowered; 4: it slipped out in the lift)
 RING_HOVER, RING_ALIGN, RING_STILL, RING_ENGAGE = NUT_HALF_HEIGHT + 0.004, 0.003, 0.001, 0.015
 RING_EASE_STEPS = 3
 RING_SINK, RING_SINK_STEPS = 0.006, 16
@@ -316,7 +323,7 @@ def get_action(obs):
             PHASE = "lower"
         return action(obs, target, carry_yaw, _holding(), _state["tilt_max"], _state["pitch"])
 
-    # lower: slide the nut down over the peg
+    # lower: slide the nut down over the peg (a hand on the ring: align over it first, then onto it)
     if PHASE == "lower" and RING:
         target = over_peg.copy()
         target[2] = top + RING_HOVER + offset[2]
@@ -327,9 +334,7 @@ def get_action(obs):
         _state["aligned"] = _state.get("aligned", 0) + 1 if (near and still and err < RING_ALIGN) else 0
         if _state["aligned"] >= 2:
             _state["engage"] = True
-            if RING_ENGAGE is None:
-                PHASE, _state["t0"] = "release", _state["t"]
-        if _state.get("engage") and RING_ENGAGE is not None:   # aligned: on down until the hole is RING_ENGAGE over the peg's top
+        if _state.get("engage"):   # aligned: on down until the hole is RING_ENGAGE over the peg's top
             target[2] = top + NUT_HALF_HEIGHT - RING_ENGAGE + offset[2]
             _state["engage_steps"] = _state.get("engage_steps", 0) + 1
             if nut_pos[2] < top + NUT_HALF_HEIGHT - RING_ENGAGE + 0.002 or _state["engage_steps"] > 2 * STALL_STEPS:
