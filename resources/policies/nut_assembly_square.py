@@ -129,7 +129,7 @@ RING_DZ = max(PAD_CENTRE_BELOW_SITE_M, FINGERTIP_BELOW_SITE_M - NUT_HALF_HEIGHT 
 # kicks the nut (released from above the peg it landed tilted on the peg top). Held eased by RING_EASE_STEPS
 # (1: the nut kicked out when lowered; 4: it slipped out in the lift)
 RING_HOVER, RING_ALIGN, RING_STILL, RING_ENGAGE = NUT_HALF_HEIGHT + 0.004, 0.003, 0.001, 0.015
-RING_EASE_STEPS = 3
+RING_EASE_STEPS = 2
 RING_SINK, RING_SINK_STEPS = 0.006, 16
 EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
 # steps with the gripper opening before retreating: a slow gripper needs half its full opening time
