@@ -128,7 +128,7 @@ RING_DZ = max(PAD_CENTRE_BELOW_SITE_M, FINGERTIP_BELOW_SITE_M - NUT_HALF_HEIGHT 
 # half speed, the eef sinking RING_SINK a step: the Robotiq85 snaps a finger shut as it opens from a squeeze and
 # kicks the nut (released from above the peg it landed tilted on the peg top). Held eased by RING_EASE_STEPS
 # (1: the nut kicked out when lowered; 4: it slipped out in the lift)
-RING_HOVER, RING_ALIGN, RING_STILL, RING_ENGAGE = NUT_HALF_HEIGHT + 0.004, 0.003, 0.001, 0.015
+RING_HOVER, RING_ALIGN, RING_STILL, RING_ENGAGE = NUT_HALF_HEIGHT + 0.004, 0.003, 0.001, 0.03
 RING_EASE_STEPS = 2
 RING_SINK, RING_SINK_STEPS = 0.006, 16
 EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
