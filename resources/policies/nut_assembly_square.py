@@ -26,7 +26,7 @@ the yaw reached (at full stretch short of the peg) pitches its hand a little mor
 fingers on the table).
 A gripper that cannot close on the handle (GAP_CLOSED_M wider than its 3.2 cm) but opens wider than the ring
 (8.75 cm across its outer faces) grasps the ring's two walls parallel to the handle over the nut's centre of mass
-(1.1 cm toward the handle), lowers it 1.5 cm onto the peg once aligned within 3 mm above it, and opens there
+(1.1 cm toward the handle), lowers it 3 cm onto the peg once aligned within 3 mm above it, and opens there
 slowly, the eef following the fingertips down.
 Success needs the nut's centre within 3 cm of the peg in x and y, below table + 5 cm, and the
 eef more than ~4.2 cm from the nut's centre (holding the handle 6 cm out already is).
@@ -126,8 +126,9 @@ RING_DZ = max(PAD_CENTRE_BELOW_SITE_M, FINGERTIP_BELOW_SITE_M - NUT_HALF_HEIGHT 
 # 6.75 mm) and the eef has stopped (under RING_STILL a step, 2 steps running: coming off the carry at speed it ran
 # 2 cm past the peg and set the nut on the peg top), then lowers it RING_ENGAGE onto the peg and opens there, at
 # half speed, the eef sinking RING_SINK a step: the Robotiq85 snaps a finger shut as it opens from a squeeze and
-# kicks the nut (released from above the peg it landed tilted on the peg top). Held eased by RING_EASE_STEPS
-# (1: the nut kicked out when lowered; 4: it slipped out in the lift)
+# kicks the nut (released from 4 mm above the peg it landed tilted on the peg top; 1.5 cm onto it, tipped over
+# its top: 46/50, 48/50 at 3 cm). Held eased by RING_EASE_STEPS (1: the nut kicked out when lowered;
+# 3: slipped out in the lift, 42/50; 4: in every lift)
 RING_HOVER, RING_ALIGN, RING_STILL, RING_ENGAGE = NUT_HALF_HEIGHT + 0.004, 0.003, 0.001, 0.03
 RING_EASE_STEPS = 2
 RING_SINK, RING_SINK_STEPS = 0.006, 16
