@@ -320,7 +320,7 @@ def get_action(obs):
         # grip of a three-finger hand let the nut fall back (seed 46: every finger closed past the handle by step 6)
         _state["lifted"] = _state.get("lifted", 0) + 1
         a = action(obs, target, psi, _holding())
-        if not RING:   # a ring grasp, eased for a full-speed lift, let the nut slip in a slow one (UR5e: 7 of 8 such seeds)
+        if not RING:   # a ring grasp, eased for a full-speed lift, let the nut slip in a slow one (7 of 8 such seeds)
             a[2] = min(a[2], 0.1 + 0.05 * _state["lifted"])
         return a
 
