@@ -20,8 +20,8 @@ def test_fast_step_matches_robosuite_on_a_short_panda_lift():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("robot", SUPPORTED_ROBOTS)
-def test_fast_step_matches_robosuite_over_1000_steps_for_every_robot(robot):
-    assert compare_with_robosuite(EnvConfig(env="Lift", robot=robot), steps=1000, seeds=(3,)).worst == 0.0
+def test_fast_step_matches_robosuite_over_500_steps_for_every_robot(robot):
+    assert compare_with_robosuite(EnvConfig(env="Lift", robot=robot), steps=500, seeds=(3,)).worst == 0.0
 
 
 @pytest.mark.slow

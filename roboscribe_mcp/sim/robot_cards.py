@@ -5,7 +5,7 @@ the pad geoms, the grip site), drives the gripper open and closed in the air, co
 OSC_POSE and JOINT_POSITION, and sweeps eef targets over each env family's work surface. Everything starts from
 `reset_with_seed(env, 0)`, so a card is the same on every run and a drift test can regenerate and compare it.
 
-    python -m roboscribe_mcp.sim.robot_cards [--robot R ...] [--check] [--workers N]
+    python -m roboscribe_mcp.sim.robot_cards [--robot R ...] [--check] [--workers N] [--keep-workspace]
 
 writes resources/robots/<robot>.json, or with --check fails listing the fields that drifted. robosuite and
 mujoco are imported only inside the measuring functions, so the server can read cards without them.
@@ -603,8 +603,18 @@ def _osc_speeds(env, control_freq: int) -> tuple[dict[str, float], float, float]
     return speeds, _r(turned / window * control_freq, 2), _r(last_turned / turned, 2)
 
 
+def _make(cfg: EnvConfig):
+    """An env to measure in, stepped with the worker's fast step: bit for bit robosuite's (tests/test_fast_step.py),
+    so the card is the same, in about three quarters of the time."""
+    from roboscribe_mcp.sim.worker.fast_step import accelerate  # imports mujoco: not at the module's top
+
+    env = make_env(cfg)
+    accelerate(env)
+    return env
+
+
 def _joint_speeds(robot: str, control_freq: int) -> tuple[list[float], list[float], float]:
-    env = make_env(EnvConfig(env="Lift", robot=robot, controller="JOINT_POSITION", control_freq=control_freq))
+    env = _make(EnvConfig(env="Lift", robot=robot, controller="JOINT_POSITION", control_freq=control_freq))
     try:
         arm = env.robots[0]
         controller = arm.part_controllers["right"]
@@ -793,7 +803,7 @@ def _task_point_cards(env, hand: _Hand, family: Family, floor_z: float) -> list[
 
 
 def _family_card(robot: str, family: Family, low_height: float, control_freq: int) -> EnvFamilyCard:
-    env = make_env(EnvConfig(env=family.env, robot=robot, control_freq=control_freq))
+    env = _make(EnvConfig(env=family.env, robot=robot, control_freq=control_freq))
     try:
         reset_with_seed(env, SEED)
         hand = _Hand(env)
@@ -884,17 +894,19 @@ def measure_workspace(robot: str, gripper: GripperCard, control_freq: int = 20, 
     return [_family_card(robot, family, low, control_freq) for family in FAMILIES], extra
 
 
-def measure_robot_card(robot: str, control_freq: int = 20, workers: int = 1) -> RobotCard:
+def measure_robot_card(robot: str, control_freq: int = 20, workers: int = 1,
+                       workspace: list[EnvFamilyCard] | None = None) -> RobotCard:
     """Measure the card of `robot` from the live model (about a minute or two of simulation per robot).
 
     With workers > 1 the env families' workspace sweeps, each its own env and most of the time, run in that many
-    spawned processes while this one measures the joint speeds; the card is the same either way.
+    spawned processes while this one measures the joint speeds; the card is the same either way. Given a
+    `workspace` (a shipped card's), the sweeps are not run and the card carries it: the rest in under a minute.
     """
     import mujoco
     import robosuite
 
     robot = resolve_robot(robot)
-    env = make_env(EnvConfig(env="Lift", robot=robot, control_freq=control_freq))
+    env = _make(EnvConfig(env="Lift", robot=robot, control_freq=control_freq))
     try:
         reset_with_seed(env, SEED)
         arm = env.robots[0]
@@ -914,8 +926,11 @@ def measure_robot_card(robot: str, control_freq: int = 20, workers: int = 1) -> 
         noise = float(arm.initialization_noise["magnitude"])
     finally:
         env.close()
-    workspace, (joint_speeds, ratios, output_max) = measure_workspace(
-        robot, gripper, control_freq, workers, alongside=functools.partial(_joint_speeds, robot, control_freq))
+    if workspace is None:
+        workspace, (joint_speeds, ratios, output_max) = measure_workspace(
+            robot, gripper, control_freq, workers, alongside=functools.partial(_joint_speeds, robot, control_freq))
+    else:
+        joint_speeds, ratios, output_max = _joint_speeds(robot, control_freq)
     return RobotCard(
         robot=robot,
         robosuite_version=robosuite.__version__,
@@ -967,12 +982,14 @@ def drifted_fields(old: Any, new: Any, path: str = "") -> list[str]:
 _MACHINE_DEPENDENT = re.compile(r"\.(failures|task_points)\[\d+\]\.(error_m|tilted_error_m|tilt_deg|joints_at_limit)\b")
 
 
-def check_card(robot: str, workers: int = 1) -> list[str]:
+def check_card(robot: str, workers: int = 1, workspace: bool = True) -> list[str]:
     """Regenerate `robot`'s card and list how it differs from the shipped file (empty when it does not), leaving
-    out the machine-dependent stall points of unreachable targets."""
+    out the machine-dependent stall points of unreachable targets. Without `workspace`, all but the workspace
+    sweeps (the shipped sweeps are kept): the gripper, the joints and the speeds."""
     path = cards_dir() / f"{resolve_robot(robot)}.json"
     shipped = json.loads(path.read_text(encoding="utf-8")) if path.is_file() else {}
-    fresh = json.loads(card_json(measure_robot_card(robot, workers=workers)))
+    kept = None if workspace else RobotCard.model_validate(shipped).workspace
+    fresh = json.loads(card_json(measure_robot_card(robot, workers=workers, workspace=kept)))
     return counted_drift(drifted_fields(shipped, fresh))
 
 
@@ -989,13 +1006,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--workspace-only", action="store_true",
                         help="re-measure only the workspace sweeps and write them into the shipped card, leaving its "
                              "other fields as shipped (the drift test still regenerates the whole card)")
+    parser.add_argument("--keep-workspace", action="store_true",
+                        help="measure everything but the workspace sweeps, keeping the shipped card's (with --check: "
+                             "compare all but the sweeps, in under a minute per robot)")
     args = parser.parse_args(argv)
+    if args.workspace_only and args.keep_workspace:
+        parser.error("--workspace-only and --keep-workspace exclude each other")
     robots = [resolve_robot(r) for r in args.robot] if args.robot else list(SUPPORTED_ROBOTS)
     drift = []
     for robot in robots:
         start = time.perf_counter()
         if args.check:
-            fields = check_card(robot, workers=args.workers)
+            fields = check_card(robot, workers=args.workers, workspace=not args.keep_workspace)
             drift += [f"{robot}: {f}" for f in fields]
             status = f"{len(fields)} drifted fields" if fields else "up to date"
         else:
@@ -1006,6 +1028,8 @@ def main(argv: list[str] | None = None) -> int:
                 shipped = json.loads(path.read_text(encoding="utf-8"))
                 sweeps = measure_workspace(robot, GripperCard.model_validate(shipped["gripper"]), workers=args.workers)[0]
                 card = RobotCard.model_validate({**shipped, "workspace": [w.model_dump() for w in sweeps]})
+            elif args.keep_workspace:
+                card = measure_robot_card(robot, workers=args.workers, workspace=load_robot_card(robot).workspace)
             else:
                 card = measure_robot_card(robot, workers=args.workers)
             path.write_text(card_json(card), encoding="utf-8")
