@@ -357,6 +357,19 @@ def test_a_close_command_the_fingers_do_not_follow_is_reported_in_metres():
     assert "commanded closed from step 50 for 150 steps but the finger gap went from 0.080 m to 0.080 m" in findings[0][1]
 
 
+def test_a_close_held_apart_by_the_object_between_the_fingers_says_so_instead_of_did_not_close():
+    trace = _robot_trace()
+    trace.gripper_cmd[50:] = 1.0
+    trace.gripper[:] = 0.106
+    trace.gripper[50:] = 0.111
+    trace.gripper[50:61] = np.linspace(0.106, 0.111, 11)  # fingertips that splay as they wedge on a wide box
+    trace.contact_steps, trace.contact_geoms = np.array([0, 52]), ["gripper0_right_pad_collision", "Cereal_g0"]
+    trace.contact_pairs = np.array([[[-1, -1]], [[0, 1]]], dtype=np.int16)
+    text = diagnostics.gripper_close_findings(trace)[0][1]
+    assert "went from 0.106 m to 0.111 m" in text and "did not close" not in text
+    assert "the fingers were on Cereal_g0 from step 52, which held them apart (a gap that grows" in text
+
+
 def test_a_close_command_on_an_object_already_held_is_not_a_finding():
     trace = _robot_trace()
     trace.gripper_cmd[50:] = 1.0
@@ -442,6 +455,22 @@ def test_an_object_knocked_over_before_it_is_held_is_named_with_when_and_what_to
                              "it started at the end")]
     cls, evidence, _ = diagnostics.classify(_failed(trace), trace, horizon=n)
     assert diagnostics.SCENE_SEPARATOR + "Milk tipped over from step 37" in evidence
+
+
+def test_the_grasp_band_of_an_object_lying_down_says_it_is_for_the_object_standing():
+    """Trial 4: 'the gripper came within 0.001 m of where Milk can be held' for a carton knocked onto its side."""
+    n = 120
+    milk = np.tile([0.0, -0.2, 0.88], (n, 1))
+    eef = np.tile([0.0, -0.2, 1.1], (n, 1))
+    eef[30:] = milk[30:] + [0.03, 0, 0.02]
+    trace = _multi_trace(eef, {"Milk": milk}, ["approach"] * 40 + ["grasp"] * (n - 40), {"Milk_grasped": np.zeros(n)})
+    trace.object_quats = {"Milk": _tilted_quats(n, 35, 10, 88.0)}
+    _, evidence, _ = diagnostics.classify(_failed(trace), trace, horizon=n, card=get_card("PickPlaceMilk"))
+    assert ("where Milk can be held standing as it started (tilted 49 deg from that at step 40, its sides were "
+            "elsewhere)") in evidence
+    trace.object_quats = {"Milk": _tilted_quats(n, 35, 10, 0.0)}
+    _, upright, _ = diagnostics.classify(_failed(trace), trace, horizon=n, card=get_card("PickPlaceMilk"))
+    assert "standing as it started" not in upright
 
 
 def test_an_object_knocked_inside_a_step_is_named_with_the_fingers_swing():

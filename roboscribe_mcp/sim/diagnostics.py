@@ -117,10 +117,18 @@ def grasp_gaps(eef: np.ndarray, positions: np.ndarray, spec: TraceObject) -> np.
     return np.hypot(vertical, horizontal)
 
 
-def _where(spec: TraceObject) -> str:
-    if spec.grasp_z or spec.grasp_radius:
-        return f"where {spec.name} can be held"
-    return spec.name
+def _where(spec: TraceObject, trace: Trace | None = None, t: int | None = None) -> str:
+    """'where Milk can be held', saying so when the object was not standing at step t: the card's grasp band
+    (grasp_z, grasp_radius) is for the object as it started, and a carton lying down has its sides elsewhere."""
+    if not (spec.grasp_z or spec.grasp_radius):
+        return spec.name
+    quats = trace.object_quats.get(spec.name) if trace is not None and t is not None else None
+    if quats is not None and quats.shape[0] > t:
+        tilt = float(object_tilt(quats[: t + 1])[t])
+        if tilt > TIPPED_DEG:
+            return (f"where {spec.name} can be held standing as it started (tilted {tilt:.0f} deg from that at "
+                    f"step {t}, its sides were elsewhere)")
+    return f"where {spec.name} can be held"
 
 
 def _probe(trace: Trace, name: str | None, t: int) -> float | None:
@@ -369,7 +377,7 @@ def _cycled_evidence(trace: Trace, spans: list[PhaseSpan], focus: _Focus, cycle:
         caught = sum(float(focus.held[v.start:end].max(initial=0.0)) > 0.5 for v, end in zip(opener, ends))
         parts.append(f"{name} was held ({spec.grasped_probe}=1) during {caught} of the {len(opener)} rounds")
     nearest = opener[0].start + int(np.argmin(focus.gaps[opener[0].start:]))
-    parts.append(f"the gripper came within {focus.gaps[nearest]:.3f} m of {_where(spec)} (step {nearest})")
+    parts.append(f"the gripper came within {focus.gaps[nearest]:.3f} m of {_where(spec, trace, nearest)} (step {nearest})")
     parts.append(_where_it_ended(spec, focus.positions, focus.gaps, focus.rest))
     progress = _progress_note(trace, spec, opener[0].start)
     return "; ".join(parts + ([progress] if progress else []))
@@ -386,7 +394,7 @@ def _stuck_evidence(trace: Trace, last: PhaseSpan, focus: _Focus) -> str:
     notes += [n for n in (_progress_note(trace, spec, last.start), _eef_stall_note(trace, last.start)) if n]
     if focus.held is not None:
         notes.append(f"{spec.grasped_probe} {focus.held[last.start]:.0f} at step {last.start}, {focus.held[-1]:.0f} at the end")
-    notes.append(f"the gripper was {focus.gaps[last.start]:.3f} m from {_where(spec)} at step {last.start} and "
+    notes.append(f"the gripper was {focus.gaps[last.start]:.3f} m from {_where(spec, trace, last.start)} at step {last.start} and "
                  f"{focus.gaps[-1]:.3f} m at the end, {gap_text(trace, -1)}")
     return "; ".join(notes)
 
@@ -443,7 +451,7 @@ def _classify_trace(trace: Trace, horizon: int, card: EnvCard | None) -> tuple[s
     if gaps[closest] > REACH_M and spec.graspable:
         cycle_note = f"; it went round {' -> '.join(cycle[0])}, entering {cycle[1][0].name!r} {len(cycle[1])} times" if cycle else ""
         return ("never_reached",
-                f"the gripper came no closer than {gaps[closest]:.3f} m to {_where(spec)} (step {closest}, eef "
+                f"the gripper came no closer than {gaps[closest]:.3f} m to {_where(spec, trace, closest)} (step {closest}, eef "
                 f"{_fmt(trace.eef_pos[closest])}, {name} {_fmt(positions[closest])}); working on {focus.about}{cycle_note}"
                 f"{phase_note}", closest)
     if cycle is not None:
@@ -464,7 +472,7 @@ def _classify_trace(trace: Trace, horizon: int, card: EnvCard | None) -> tuple[s
     if moved.max() < MOVED_M:
         never_held = f"; {spec.grasped_probe} never read 1" if held is not None and held.max(initial=0.0) < 0.5 else ""
         return ("grasp_missed",
-                f"the gripper reached {gaps[closest]:.3f} m from {_where(spec)} at step {closest} ("
+                f"the gripper reached {gaps[closest]:.3f} m from {_where(spec, trace, closest)} at step {closest} ("
                 f"{gap_text(trace, closest)}) but {name} never moved more than {moved.max():.3f} m{never_held}; "
                 f"working on {focus.about}{phase_note}", closest)
     progress = _progress_note(trace, spec, last.start if phased else 0)
@@ -604,10 +612,28 @@ def gripper_close_findings(trace: Trace) -> list[tuple[int, str]]:
             continue
         before, after = float(trace.gripper[start]), float(trace.gripper[end])
         if before > shrink and after > before - shrink:
-            return [(start, f"the gripper was commanded closed from step {start} for {length} steps but the finger gap "
-                            f"went from {before:.3f}{unit} to {after:.3f}{unit} in {end - start} steps: the fingers did "
-                            "not close")]
+            text = (f"the gripper was commanded closed from step {start} for {length} steps but the finger gap went "
+                    f"from {before:.3f}{unit} to {after:.3f}{unit} in {end - start} steps: ")
+            touched = _fingers_on_something(trace, start, end)
+            if touched is None:
+                return [(start, text + "the fingers did not close")]
+            at, geom = touched
+            # A grasp already on the object (a wide box wedged between flaring fingertips) is not a gripper
+            # that failed to move: say what held the fingers apart.
+            splay = (" (a gap that grows under a close means the fingertips splay as they press on it)"
+                     if after > before + shrink / 2 else "")
+            return [(start, text + f"the fingers were on {geom} from step {at}, which held them apart{splay}")]
     return []
+
+
+def _fingers_on_something(trace: Trace, start: int, end: int) -> tuple[int, str] | None:
+    """The first step in [start, end] at which a gripper geom touched a scene geom other than the table, and that
+    geom; None when none did (or the trace has no contacts)."""
+    for t in range(start, end + 1):
+        for robot, other in trace.contacts_at(t):
+            if "gripper" in robot and not other.lower().startswith("table"):
+                return t, other
+    return None
 
 
 def table_contact_findings(trace: Trace) -> list[tuple[int, str]]:
