@@ -240,3 +240,10 @@ def test_pick_place_cards_place_bin2s_dividers_where_the_live_model_has_them(liv
         assert np.allclose(geo["bin2_dividers_xy"], [d.geom_xpos[across_x[0]][0], d.geom_xpos[across_y[0]][1]], atol=1e-3)
         assert math.isclose(geo["bin_divider_thickness"], 2 * m.geom_size[across_x[0]][0], abs_tol=1e-4)
         assert math.isclose(geo["bin_wall_top_z"], d.geom_xpos[across_x[0]][2] + m.geom_size[across_x[0]][2], abs_tol=1e-3)
+
+
+def test_a_served_card_says_which_robot_it_is_worded_for_and_where_to_get_another():
+    assert get_card("PickPlaceCereal", "UR5e").worded_for.startswith("UR5e (its gripper's keys")
+    assert "roboscribe://envs/PickPlaceCereal/<robot>" in get_card("PickPlaceCereal").worded_for
+    # A two-arm task's card is worded for that robot on each of its arms.
+    assert get_card("TwoArmLift", "Kinova3").worded_for.startswith("Kinova3 on each arm (")

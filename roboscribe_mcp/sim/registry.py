@@ -31,7 +31,8 @@ def _cards(robot: str = DEFAULT_ROBOT) -> dict[str, EnvCard]:
             raise EnvCardError(f"env card {path} is invalid; fix the file: {exc}") from exc
         if card.name != path.stem:
             raise EnvCardError(f"env card {path} names env {card.name!r}; rename the file or the card so they agree")
-        worded = (f"{robot} (its gripper's keys, command signs and timing, and its hand's figures); "
+        arms = " on each arm" if card.two_arm else ""
+        worded = (f"{robot}{arms} (its gripper's keys, command signs and timing, and its hand's figures); "
                   f"roboscribe://envs/{card.name}/<robot> words this card for another robot")
         cards[card.name] = robot_text.with_robot_shapes(card, robot).model_copy(update={"worded_for": worded})
     if not cards:
