@@ -406,15 +406,30 @@ def test_long_evidence_cut_for_the_diagnosis_keeps_the_robot_side_cause():
     text = diagnostics.diagnosis_text(env="Lift", run_id="r1", results=results, succeeded=0, interval=(0, 0.8),
                                       stats=[], clusters=diagnostics.failure_clusters(results), sandbox_note="s")
     line = next(line for line in text.splitlines() if line.startswith("- cycled"))
-    assert line.endswith("xx ...; robot: robot0_joint4 at its lower limit (-3.072 rad) for 138 steps from step 12 to the end")
+    assert line.endswith("xx" + diagnostics.EVIDENCE_CUT + "; robot: robot0_joint4 at its lower limit (-3.072 rad) for 138 "
+                         "steps from step 12 to the end")
     assert len(line) < 900
     scene = "; scene: Milk tipped over from step 37 while not held (phase 'approach')"
     results[0].evidence = "x" * 2000 + scene + evidence[2000:]
     text = diagnostics.diagnosis_text(env="Lift", run_id="r1", results=results, succeeded=0, interval=(0, 0.8),
                                       stats=[], clusters=diagnostics.failure_clusters(results), sandbox_note="s")
     line = next(line for line in text.splitlines() if line.startswith("- cycled"))
-    assert line.endswith("xx ..." + scene + "; robot: robot0_joint4 at its lower limit (-3.072 rad) for 138 steps from "
-                         "step 12 to the end")
+    assert line.endswith("xx" + diagnostics.EVIDENCE_CUT + scene + "; robot: robot0_joint4 at its lower limit (-3.072 rad) "
+                         "for 138 steps from step 12 to the end")
+
+
+def test_long_evidence_is_cut_at_a_clause_and_a_cycled_failure_is_not_said_to_miss_its_transition():
+    """Trial 6 read evidence cut mid-word ('...fingerpad') and 'never made the transition 'reach' -> 'descend'' for a
+    policy that went round reach -> descend -> grasp -> lift."""
+    clauses = [f"clause {i} says something about gripper0_right_fingerpad_collision" for i in range(40)]
+    results = [EpisodeResult(index=0, seed=0, success=False, outcome="horizon", steps=5, failure_class="cycled",
+                             final_phase="reach", evidence="; ".join(clauses)),
+               EpisodeResult(index=1, seed=1, success=True, outcome="success", steps=5,
+                             phases=[PhaseSpan(name="reach", start=0, end=2), PhaseSpan(name="descend", start=2, end=5)])]
+    text = diagnostics.diagnosis_text(env="Lift", run_id="r1", results=results, succeeded=1, interval=(0, 0.8),
+                                      stats=[], clusters=diagnostics.failure_clusters(results), sandbox_note="s")
+    line = next(line for line in text.splitlines() if line.startswith("- cycled"))
+    assert line.endswith("_collision" + diagnostics.EVIDENCE_CUT) and "never made the transition" not in line
 
 
 def _tilted_quats(n: int, tip_from: int, tip_steps: int, degrees: float) -> np.ndarray:
@@ -611,6 +626,9 @@ def test_how_the_object_ended_is_named_without_figures():
     fell = rest.copy()
     fell[60:, 2] = 0.1
     assert _ended(fell) == "cube fell off its support"
+    flung = rest.copy()
+    flung[60:] = [10.9, -9.1, 0.02]  # trial 6: a carton thrown 13.8 m by a finger linkage that broke
+    assert _ended(flung) == "cube flung far off"
     shelf = rest.copy()
     shelf[60:] = [0.1, 0.1, 0.9]
     assert _ended(shelf) == "cube left higher than it rested"

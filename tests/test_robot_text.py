@@ -138,3 +138,14 @@ def test_prompts_inline_only_their_env_familys_constraints() -> None:
     # 34 KB when it inlined every section; about 27 KB with the robot-generic template, its constants block (two
     # more constants for the wrist's yaw sign and the pads' spread) and the card's tilted reach
     assert len(body.encode("utf-8")) < 27_500
+
+
+def test_a_gripper_whose_linkage_breaks_under_a_held_close_is_told_to_ease_not_to_keep_closing() -> None:
+    """Trial 6 (Kinova3 PickPlaceMilk) read 'keep sending it while carrying' where the reference policies ease."""
+    card = load_robot_card("Kinova3")
+    limit = card.gripper.leaves_joint_range_after_steps
+    text = robot_text.close_timing(card)
+    assert "keep sending it while carrying" not in text
+    assert (f"send it for at most {limit - 5} steps, then one -1 step and 0 from then on, which holds robosuite's "
+            "integrated finger command where it is") in text
+    assert "keep sending it while carrying" in robot_text.close_timing(load_robot_card("Panda"))

@@ -21,6 +21,10 @@ LIFTED_M = 0.03
 STUCK_FRACTION = 0.4
 # An object that ends this far below its start fell off the table or out of its bin.
 FELL_M = 0.1
+# An object that ends further than this from where it rested, horizontally, was thrown, not dropped (one that falls
+# off a table or out of a bin lands within half a metre of its edge): a finger linkage that broke (the
+# Robotiq85's, held closed too long) or a blow-up in the contact flings it metres away.
+FLUNG_M = 1.0
 # A series "stalls" once it stays within this band (or this share of its range) of its last value for the rest of the phase.
 STALL_BAND = 0.003
 STALL_FRACTION = 0.02
@@ -61,6 +65,7 @@ TABLE_CONTACT_MIN_STEPS = 5
 MAX_DIAGNOSIS_CHARS = 6000
 OUTPUT_EXCERPT_CHARS = 300
 CLUSTER_EVIDENCE_CHARS = 800
+EVIDENCE_CUT = " ... (cut: the report's failure_clusters carry the whole evidence)"
 
 _OUTCOME_CLASS = {
     "exception": "exception",
@@ -218,11 +223,18 @@ def rest_index(trace: Trace, name: str, settle_steps: int = SETTLE_STEPS) -> int
     return int(still[0]) if still.size else 0
 
 
+def _flung(positions: np.ndarray, rest: int) -> bool:
+    return float(np.linalg.norm(positions[-1, :2] - positions[rest, :2])) > FLUNG_M
+
+
 def _where_it_ended(spec: TraceObject, positions: np.ndarray, gaps: np.ndarray, rest: int = 0) -> str:
     drop = positions[rest, 2] - positions[-1, 2]
     text = (f"{spec.name} ended at {_fmt(positions[-1])}, {np.linalg.norm(positions[-1] - positions[rest]):.3f} m from where "
             f"it started and {gaps[-1]:.3f} m from the gripper")
-    if drop > FELL_M:
+    if _flung(positions, rest):
+        text += (f": it was flung, not dropped (a fall off the table or out of a bin lands within {FLUNG_M:g} m): a "
+                 "finger linkage that broke under a held close, or a contact that blew up, threw it")
+    elif drop > FELL_M:
         text += f", {drop:.2f} m below its start: it fell (off the table or out of its bin)"
     return text
 
@@ -347,6 +359,8 @@ def object_ending(result: EpisodeResult, trace: Trace | None, card: EnvCard | No
         object_tilt(quats, np.full(quats.shape[0], start))[-1] for start in (0, rest)) > TIPPED_DEG
     if held_probe or (focus.gaps[-1] < REACH_M and rise > LIFTED_M):
         how = "still in the hand"
+    elif _flung(positions, rest):
+        how = "flung far off"
     elif rise < -FELL_M:
         how = "fell off its support"
     elif turned:
@@ -831,7 +845,9 @@ def diagnosis_text(
         for c in clusters[:6]:
             seeds = ", ".join(map(str, c.seeds[:10])) + (" ..." if len(c.seeds) > 10 else "")
             transition = ""
-            if sequence and c.phase in sequence and sequence.index(c.phase) + 1 < len(sequence):
+            # A cycled failure made that transition and came back: its evidence gives the loop instead.
+            if (c.failure_class != "cycled" and sequence and c.phase in sequence
+                    and sequence.index(c.phase) + 1 < len(sequence)):
                 transition = f"; never made the transition {c.phase!r} -> {sequence[sequence.index(c.phase) + 1]!r}"
             ended = f", {c.object_end}" if c.object_end else ""
             lines.append(f"- {c.failure_class} x{c.count} (phase {c.phase!r}{ended}, seeds {seeds}){transition}: "
@@ -862,8 +878,22 @@ def _clip_evidence(evidence: str) -> str:
     cuts = [i for i in (evidence.find(SCENE_SEPARATOR), evidence.find(ROBOT_SEPARATOR)) if i >= 0]
     head, tail = (evidence[:min(cuts)], evidence[min(cuts):]) if cuts else (evidence, "")
     if not tail or len(tail) > CLUSTER_EVIDENCE_CHARS // 2:
-        return evidence[:CLUSTER_EVIDENCE_CHARS]
-    return head[: CLUSTER_EVIDENCE_CHARS - len(tail) - 4] + " ..." + tail
+        return _cut_at_clause(evidence, CLUSTER_EVIDENCE_CHARS)
+    return _cut_at_clause(head, CLUSTER_EVIDENCE_CHARS - len(tail)) + tail
+
+
+def _cut_at_clause(text: str, limit: int) -> str:
+    """`text` cut to at most `limit` characters at the end of a clause ('; '), never inside a word, saying where
+    the whole of it is."""
+    if len(text) <= limit:
+        return text
+    room = max(0, limit - len(EVIDENCE_CUT))
+    end = text.rfind("; ", 0, room)
+    if end < room // 2:
+        end = text.rfind(" ", 0, room)
+    if end < room // 2:
+        end = room
+    return text[:end] + EVIDENCE_CUT
 
 
 def printed_output_note(ep: EpisodeResult, run_id: str) -> str:

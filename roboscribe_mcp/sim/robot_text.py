@@ -58,9 +58,10 @@ def close_timing(card: RobotCard) -> str:
     """How long a close takes and how long to hold it, with the gripper's known failure after a long close."""
     g = card.gripper
     slow_command = g.steps_to_close > 2 * GRASP_SETTLE_STEPS and 2 / g.command_step >= 0.5 * g.steps_to_close
+    limit = g.leaves_joint_range_after_steps
     text = (f"A close on nothing takes {g.steps_to_close} steps from fully open; keep sending {g.close_command:+g} "
             f"and hold still {grasp_settle_steps(card)} steps before lifting"
-            + ("" if slow_command else ", and keep sending it while carrying"))
+            + ("" if slow_command or limit is not None else ", and keep sending it while carrying"))
     if slow_command:
         # The command's own travel (2 / command_step steps end to end) sets the pace, not the fingers' physics.
         text += (f"; a hand opened only part way closes in fewer: the finger command moves {g.command_step:g} a step, "
@@ -69,9 +70,14 @@ def close_timing(card: RobotCard) -> str:
                  f"{g.open_command:+g} must bring it back past where the fingers stopped before they part (up to "
                  f"{round(2 / g.command_step)} steps), so carry with 0 once the command has run some 25 steps past "
                  "where the fingers stopped on the object: they keep pressing, and the command winds no further")
-    if g.leaves_joint_range_after_steps is not None:
-        text += (f"; holding it on nothing, the finger joints leave their range after {g.leaves_joint_range_after_steps} "
-                 "steps" + ("" if g.reopens_after_close else f" and {g.open_command:+g} no longer reopens it"))
+    if limit is not None:
+        text += (f"; holding it on nothing, the finger joints leave their range after {limit} steps"
+                 + ("" if g.reopens_after_close else f" and {g.open_command:+g} no longer reopens it"))
+        if not slow_command:
+            # What the reference policies do: the integrated command, held, keeps the fingers pressing.
+            text += (f", so do not keep sending {g.close_command:+g} while carrying: send it for at most {limit - 5} "
+                     f"steps, then one {g.open_command:+g} step and 0 from then on, which holds robosuite's integrated "
+                     "finger command where it is, so the fingers keep pressing without winding on")
     return text
 
 
