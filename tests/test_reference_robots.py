@@ -84,7 +84,8 @@ async def test_reference_resource_for_a_robot_serves_the_file_with_that_robots_b
         read = await client.read_resource("roboscribe://reference/lift/ur5e")
         text = read.contents[0].text
         assert read.contents[0].mime_type == "text/x-python"
-        assert 'ROBOT = "UR5e"' in text and "CLOSE_LIMIT_STEPS = 65" in text and "Panda" not in text.split("ROBOT =")[1]
+        limit = load_robot_card("UR5e").gripper.leaves_joint_range_after_steps
+        assert 'ROBOT = "UR5e"' in text and f"CLOSE_LIMIT_STEPS = {limit}" in text and "Panda" not in text.split("ROBOT =")[1]
         with pytest.raises(MCPError, match="unknown robot 'Baxter'; supported robots: Panda, Sawyer"):
             await client.read_resource("roboscribe://reference/lift/Baxter")
         with pytest.raises(MCPError, match="no reference policy named 'lfit'; available: door, lift"):

@@ -195,3 +195,13 @@ class TestSawyerCardDrift:
         """About 6.5 minutes in CI (397 s measured): its jammed base joint fails most targets held, and each such
         column is tried again tilted."""
         _assert_card_has_not_drifted("Sawyer")
+
+
+# The other four robots' cards are checked without their workspace sweeps (the gripper, joints and speeds, in under
+# a minute each): the Robotiq85's close and reopen timings, which the PickPlaceCan and Stack files key on, drifted
+# unseen while only the Panda's and the Sawyer's cards were regenerated.
+@pytest.mark.slow
+@pytest.mark.parametrize("robot", [r for r in SUPPORTED_ROBOTS if r not in ("Panda", "Sawyer")])
+def test_regenerated_card_but_its_workspace_matches_the_shipped_one(robot: str) -> None:
+    drift = check_card(robot, workspace=False)
+    assert drift == [], f"{robot}'s card drifted; rerun python -m {robot_cards.__name__} --robot {robot} --keep-workspace"
