@@ -62,16 +62,18 @@ DIAGONAL = GAP_CLOSED_M > 2 * CUBE_HALF - 0.005
 GRASP_MIN = 4  # close at least this many steps
 STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
 # close at most this many steps. Fingers that leave their range under a held close (CLOSE_LIMIT_STEPS, measured
-# on nothing) stop 20 steps before it on a diagonal (a linkage squeezed to within a few steps of that limit pops
-# off the corners when eased); on two faces they stop on the cube far inside their range, and close
+# on nothing) stop DIAGONAL_SPARE_STEPS before it on a diagonal (a linkage squeezed to within a few steps of that
+# limit pops off the corners when eased, and one step more than 45 of a 66-step limit flung seeds 3 and 27's cube
+# in a 50-seed run); on two faces they stop on the cube far inside their range, and close
 # SQUEEZE_STEPS beyond CLOSE_STEPS: a force-limited position servo presses only as hard as its command has run
 # past where the finger stopped (closed CLOSE_STEPS + 1 steps, slow fingers curling round the cube had caught up
 # with their command; eased, they pressed at a tenth of their limit and the cube slipped out in the lift)
 SQUEEZE_STEPS = 25
+DIAGONAL_SPARE_STEPS = 21
 if CLOSE_LIMIT_STEPS is None:
     GRASP_MAX = CLOSE_STEPS + 5
 elif DIAGONAL:
-    GRASP_MAX = min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - 20)
+    GRASP_MAX = min(CLOSE_STEPS + 5, CLOSE_LIMIT_STEPS - DIAGONAL_SPARE_STEPS)
 else:
     GRASP_MAX = CLOSE_STEPS + SQUEEZE_STEPS
 EASE_STEPS = 1  # such fingers: this many GRIPPER_OPEN steps once closed, then 0 (hold the command where it is)
