@@ -27,7 +27,10 @@ through the descent, grasp, release and retreat (turning it back down while the 
 bottom is within STALL_DROP + RELEASE_GAP of the floor. Fingers that leave their range under a held close and close on nothing
 to within 5 mm of the can's width (PINCH: a soft linkage) close on nothing and reopen over the can, so
 that they close on the can into a fingertip pinch rather than a creeping inner-knuckle squeeze, descend fully
-open, and close on the can for PINCH_CLOSE_STEPS before easing off. Success = can inside its quadrant and the eef
+open, and close on the can for PINCH_CLOSE_STEPS before easing off. Such fingers, and any that close on nothing to
+within 5 mm of the can's width (SLANT), grasp it with the hand rolled SLANT_RAD about the horizontal axis normal to
+the finger axis, so that the fingers cross the can along a chord of SLANT_CHORD (5.7 cm) and stop mid-range rather
+than at the end of the linkage's travel; the hand stays rolled until it has let go. Success = can inside its quadrant and the eef
 more than 4.3 cm from it.
 """
 
@@ -57,7 +60,7 @@ PAD_SPAN_ACROSS_M = (-0.008, 0.008)      # [low, high] of the open pads across t
 # --- end robot constants ---
 CONTROLLER = "OSC_POSE"
 HORIZON = 500
-EXTRA_OBS = ["target_bin_pos"]
+EXTRA_OBS = ["target_bin_pos", "bin1_pos"]
 PHASE = "reach"
 
 OBJ = "Can"
@@ -110,9 +113,27 @@ CAN_WIDTH = 0.05  # the can's diameter (m)
 # nothing for PRECLOSE_STEPS once over the can (pre-closed at the start of a long reach, 60-130 steps, the close
 # still broke the linkage: seeds 3, 4, 13), then open fully (no preshape: its close, run on through the descent, is
 # what broke the linkage) and close on the can for PINCH_CLOSE_STEPS before the ease
-PINCH = CLOSE_LIMIT_STEPS is not None and OPEN_STEPS is not None and GAP_CLOSED_M > CAN_WIDTH - 0.005
+# (a card's OPEN_STEPS None was measured after a close held past CLOSE_LIMIT_STEPS: pre-closed for PRECLOSE_STEPS
+# only, such fingers reopen, 0.4 to -0.07 rad in 8 steps; they are given CLOSE_STEPS to reopen here)
+PINCH = CLOSE_LIMIT_STEPS is not None and GAP_CLOSED_M > CAN_WIDTH - 0.005
+REOPEN_STEPS = OPEN_STEPS if OPEN_STEPS is not None else CLOSE_STEPS
 PRECLOSE_STEPS = int(0.6 * CLOSE_LIMIT_STEPS) if PINCH else 0
 PINCH_CLOSE_STEPS = 2 * CLOSE_LIMIT_STEPS // 3 if PINCH else None
+# fingers that close on nothing to within 5 mm of the can's width (SLANT) grasp it with the hand rolled by SLANT_RAD
+# about the horizontal axis normal to the finger axis, one pad higher on the can's wall than the other, so the
+# finger axis crosses the can along a chord of SLANT_CHORD (the cube diagonal's 5.7 cm, where Stack's linkage stops
+# mid-range) and the fingers stop short of the linkage's last travel; the hand stays rolled until it lets go (the can
+# held upright), and the pads' centre goes SLANT_PAD_DZ above the can's centre (rolled, the lower open finger drops
+# 2.6 cm; its tip stays off the bin floor), the lower finger on the side toward bin1's centre. Closing level, the can took the linkage's last travel and it snapped
+# 30-35 steps after contact (5/10 and 31/50 on the two such arms); rolled 29 deg, 10/10 on each (seeds 0-9)
+SLANT = GAP_CLOSED_M > CAN_WIDTH - 0.005
+SLANT_CHORD = 0.057
+SLANT_RAD = float(np.arccos(CAN_WIDTH / SLANT_CHORD)) if SLANT else 0.0
+SLANT_PAD_DZ = 0.005
+_k = np.cross(np.asarray(FINGER_AXIS_IN_HAND, dtype=float), [0.0, 0.0, 1.0])
+_k = _k / max(np.linalg.norm(_k), 1e-9)
+_K = np.array([[0.0, -_k[2], _k[1]], [_k[2], 0.0, -_k[0]], [-_k[1], _k[0], 0.0]])
+SLANT_ROT = np.eye(3) + np.sin(SLANT_RAD) * _K + (1 - np.cos(SLANT_RAD)) * _K @ _K  # the roll, in the hand's frame
 Z_TOL = 0.01  # z error to close the gripper (m)
 GRASP_MIN = 4  # close at least this many steps
 STOP_FRACTION = 0.25  # the fingers have stopped when they move less than this share of their fastest step
@@ -145,7 +166,7 @@ def reset():
     PHASE = "reach"
     _s.clear()
     _s.update(count=0, grasp_pos=None, rel=np.zeros(3), still=0, q=None, peak=0.0, held=0, i_xy=np.zeros(2), opening=0,
-              prev=None, tilt=False, hist=[], hover=False, touch=False, fpeak=0.0)
+              prev=None, tilt=False, hist=[], hover=False, touch=False, fpeak=0.0, roll=0)
 
 
 def _approach_grip():
@@ -225,6 +246,14 @@ def _align_yaw(obs, R):
     return float(turn)
 
 
+def _roll_sign(obs):
+    """The way to roll the hand (SLANT) that puts the lower finger on the side of the can toward bin1's centre: rolled
+    the other way, by a wall, the lower finger landed on the wall's top (seeds 29, 31: stuck in the descent)."""
+    f = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]]) @ SLANT_ROT @ np.asarray(FINGER_AXIS_IN_HAND, dtype=float)
+    lower = f if f[2] < 0 else -f
+    return 1 if lower[:2] @ (obs["bin1_pos"][:2] - obs[OBJ + "_pos"][:2]) >= 0 else -1
+
+
 def _action(obs, pos_err, grip, psi=0.0, align=False, free=False):
     """P-control on a position error; gripper held pointing straight down at yaw psi (an arm with a jammed joint:
     the hand let tilt, and turned to align the fingers with the tilt if `align`, else not turned at all; `free`:
@@ -232,6 +261,8 @@ def _action(obs, pos_err, grip, psi=0.0, align=False, free=False):
     R = _quat2mat(obs["robot0_eef_quat"])
     c, s = np.cos(psi), np.sin(psi)
     Rd = np.array([[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]])
+    if SLANT:
+        Rd = Rd @ (SLANT_ROT if _s["roll"] > 0 else SLANT_ROT.T)  # (rolled about the axis normal to the fingers')
     ori_err = 0.5 * sum(np.cross(R[:, i], Rd[:, i]) for i in range(3))
     if JAMMED_JOINTS:
         # an arm short of a joint cannot point straight down everywhere: let the hand tilt, and until the grasp
@@ -259,7 +290,7 @@ def get_action(obs):
     rel = _quat2mat(obs["robot0_eef_quat"]).T @ (obj - eef)
     if PHASE in ("lift", "carry", "lower") and np.linalg.norm(rel - _s["rel"]) > SLIP_DIST:
         PHASE = "reach"
-        _s.update(i_xy=np.zeros(2), opening=0, hist=[], hover=False)
+        _s.update(i_xy=np.zeros(2), opening=0, hist=[], hover=False, roll=0)
     # where the eef goes for the can: GRASP_ACROSS off its axis, in the hand's frame
     over = obj - _quat2mat(obs["robot0_eef_quat"]) @ GRASP_ACROSS
 
@@ -267,6 +298,8 @@ def get_action(obs):
     # stalls at the hover height short of the can (a three-finger arm pointing down, 1.7-2.1 cm short of bin1's far corner)
     # lets the hand tilt from then on, as the carry does
     if PHASE == "reach":
+        if SLANT and not _s["roll"]:
+            _s["roll"] = _roll_sign(obs)
         err = over + [0, 0, HOVER] - eef
         if err[2] > 0.03:
             err[:2] *= 0.2
@@ -278,7 +311,7 @@ def get_action(obs):
         # (pinching fingers pre-close once over the can, and descend once reopened most of the way)
         above = np.linalg.norm(err[:2]) < XY_TOL and abs(err[2]) < 0.02
         _s["hover"] = _s["hover"] or above
-        opened = not PINCH or _s["opening"] >= PRECLOSE_STEPS + OPEN_STEPS // 2
+        opened = not PINCH or _s["opening"] >= PRECLOSE_STEPS + REOPEN_STEPS // 2
         if above and opened:
             PHASE, _s["i_xy"] = "descend", np.zeros(2)
         err[:2] -= LEAD_STEPS * vel[:2]
@@ -287,6 +320,9 @@ def get_action(obs):
     # descend
     if PHASE == "descend":
         err = over + [0, 0, GRASP_DZ] - eef
+        if SLANT:
+            # (a rolled hand: the pads' centre, on its tilted approach axis, SLANT_PAD_DZ over the can's centre)
+            err = over + [0, 0, SLANT_PAD_DZ] - PAD_CENTRE_BELOW_SITE_M * _quat2mat(obs["robot0_eef_quat"])[:, 2] - eef
         if abs(err[2]) < Z_TOL and np.linalg.norm(err[:2]) < XY_TOL:
             PHASE, _s["count"], _s["grasp_pos"] = "grasp", 0, eef.copy()
             _s.update(still=0, peak=0.0, held=0, q=np.array(obs["robot0_gripper_qpos"]), touch=not THUMB_ACROSS, fpeak=0.0)
