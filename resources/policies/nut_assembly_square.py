@@ -116,6 +116,12 @@ if INBOARD:
 # walls' centre height but the fingertips RING_TIP_CLEAR off the table (the nut is 2 cm thick, its centre 1 cm up)
 HANDLE_WIDTH, RING_WIDTH, NUT_HALF_HEIGHT, RING_TIP_CLEAR = 0.03175, 0.0875, 0.01, 0.006
 RING = GAP_CLOSED_M > HANDLE_WIDTH and GAP_OPEN_M > RING_WIDTH + 0.01
+# such fingers close on the ring at most RING_SPARE_STEPS before their linkage's limit: closing on a third of
+# their travel, they touch it within some 15 steps and the rest only creeps the linkage on (a card whose close on
+# nothing took 53 steps instead of 42 made it 58, and 32 of 50 nuts were lost; 47 placed 48)
+RING_SPARE_STEPS = 19
+if RING and CLOSE_LIMIT_STEPS is not None:
+    GRASP_MAX = min(GRASP_MAX, CLOSE_LIMIT_STEPS - RING_SPARE_STEPS)
 # the ring held by two pads turns about the line between them under the handle's weight (the nut tilted 1 -> 8 deg
 # in the carry and fell tilted onto the peg top): grip over its centre of mass, RING_COM_X toward the handle
 # (square-nut.xml's boxes, one density: the ring's walls and the handle)
