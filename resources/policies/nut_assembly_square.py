@@ -22,9 +22,11 @@ tilted 30 deg wedges on the peg: it places at a quarter turn from pi (the eef be
 hand more level than short of it), whichever is the smaller turn, steers the yaw about world z, and levels the
 hand while carrying beyond a tilt that it relaxes each time the carry stalls; any other arm whose carry stalls with
 the yaw reached (at full stretch short of the peg) pitches its hand a little more toward the peg each time, up to
-12 deg (a nut pitched more wedges on the peg top). The lift starts slowly (a weak grip lets the nut fall
-back at full speed). Any arm closes where its descent stalls (a tilted hand's
-fingers on the table).
+12 deg (a nut pitched more wedges on the peg top). The carry lowers once the nut's centre is within 4 mm of the
+peg's axis; a hand grasping inboard also once it has stayed within NEAR_TOL (inside the hole's 6.75 mm
+margin) for STALL_STEPS, and in the lower turns about the handle's axis by the nut's roll about it (its weak grip
+let the nut roll 20 deg in the carry and 35 deg as it wedged in the peg's top). The lift starts slowly (a weak grip lets the
+nut fall back at full speed). Any arm closes where its descent stalls (a tilted hand's fingers on the table).
 A gripper that cannot close on the handle (GAP_CLOSED_M wider than its 3.2 cm) but opens wider than the ring
 (8.75 cm across its outer faces) grasps the ring's two walls parallel to the handle over the nut's centre of mass
 (1.1 cm toward the handle), lowers it 3 cm onto the peg once aligned within 3 mm above it, and opens there
@@ -98,6 +100,9 @@ CARRY_Z = 0.08             # nut-centre height above the peg top while carrying 
 PEG_TOP = 0.10             # peg body position is its centre; its half height is 0.1 m
 RELEASE_DZ = 0.02          # open when the nut's centre is this far below the peg top (m)
 LOWER_XY_TOL = 0.01        # lower only while the nut's centre is this close to the peg's axis (m; the hole leaves 6.75 mm, a stalled arm 6.7)
+# a hand grasping inboard whose carry has held the nut this close to the peg's axis for STALL_STEPS lowers too
+# (the hole leaves 6.75 mm)
+NEAR_TOL = 0.0065
 POS_TOL, YAW_TOL = 0.006, 0.05
 STALL_STEPS, STALL_GAIN = 10, 0.001  # descent stalled: no 1 mm closer to the grasp point in 10 steps
 GRASP_MIN = 4  # close at least this many steps
@@ -215,7 +220,19 @@ def wrist_turn(obs, dyaw, period):
     return min(turns, key=lambda a: (max(0.0, abs(q_last + LAST_JOINT_YAW_SIGN * a) - LAST_JOINT_LIMIT), abs(a)))
 
 
-def action(obs, target_pos, target_yaw, grip, tilt_max=None, pitch=0.0):
+def unroll(obs):
+    """The rotation about the nut's handle axis (made horizontal) that levels the nut's roll about it: a hand
+    grasping inboard holds the handle by one pad against the other side's, and the nut rolls about the handle as it
+    is carried (20 deg by the carry's end, 35 deg as it wedged in the peg's top: seeds 1, 17, 22, 27)."""
+    Rn = quat_to_mat(obs[f"{NUT}_quat"])
+    h = np.array([Rn[0, 0], Rn[1, 0], 0.0]); h /= max(np.linalg.norm(h), 1e-9)
+    a = np.cross(Rn[:, 2], [0.0, 0.0, 1.0])
+    ang = np.arcsin(np.clip(a @ h, -1, 1))
+    K = np.array([[0.0, -h[2], h[1]], [h[2], 0.0, -h[0]], [-h[1], h[0], 0.0]])
+    return np.eye(3) + np.sin(ang) * K + (1 - np.cos(ang)) * K @ K
+
+
+def action(obs, target_pos, target_yaw, grip, tilt_max=None, pitch=0.0, level=None):
     """Servo the eef to target_pos, pointing straight down with its x axis at target_yaw (an arm with a jammed
     joint: the yaw only, and the hand levelled down to tilt_max if given), or pitched `pitch` rad toward the
     target's horizontal direction (the fingers lean toward it, the wrist stays back)."""
@@ -230,6 +247,8 @@ def action(obs, target_pos, target_yaw, grip, tilt_max=None, pitch=0.0):
         a = np.cross(horizontal / np.linalg.norm(horizontal), [0.0, 0.0, 1.0])
         K = np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
         R_goal = (np.eye(3) + np.sin(pitch) * K + (1 - np.cos(pitch)) * K @ K) @ R_goal
+    if level is not None:
+        R_goal = level @ R_goal
     drot = KP_ROT * axis_angle(R_goal @ R.T)   # world-frame rotation taking current to goal
     if JAMMED_JOINTS:
         # an arm short of a joint cannot point straight down everywhere: steer only the yaw, about world z,
@@ -336,7 +355,11 @@ def get_action(obs):
             _state["tilt_max"], _state["since"] = _state["tilt_max"] + TILT_STEP, 0
             if not JAMMED_JOINTS and abs(carry_yaw - psi) < YAW_TOL:   # at full stretch: lean the fingers on
                 _state["pitch"] = min(PITCH_MAX, _state["pitch"] + TILT_STEP)
-        if dist < 0.004 and abs(carry_yaw - psi) < YAW_TOL:
+        # lower once within 4 mm; a hand grasping inboard also once held within NEAR_TOL (inside the hole's
+        # margin) for STALL_STEPS: at full stretch it stalled 5-7 mm short for 100 steps until the nut slipped out
+        yaw_ok = abs(carry_yaw - psi) < YAW_TOL
+        _state["near"] = _state.get("near", 0) + 1 if (INBOARD and dist < NEAR_TOL and yaw_ok) else 0
+        if (dist < 0.004 and yaw_ok) or _state["near"] > STALL_STEPS:
             PHASE = "lower"
         return action(obs, target, carry_yaw, _holding(), _state["tilt_max"], _state["pitch"])
 
@@ -366,7 +389,8 @@ def get_action(obs):
         target[2] = top - 2 * RELEASE_DZ + offset[2] if off_axis < LOWER_XY_TOL else eef[2]
         if nut_pos[2] < top - RELEASE_DZ:
             PHASE, _state["t0"] = "release", _state["t"]
-        return action(obs, target, carry_yaw, _holding(), _state["tilt_max"], _state["pitch"])
+        return action(obs, target, carry_yaw, _holding(), _state["tilt_max"], _state["pitch"],
+                      unroll(obs) if INBOARD else None)
 
     # release: open, then back off upwards
     if PHASE == "release":
