@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 import roboscribe_mcp
+from roboscribe_mcp.sim.robot_cards import load_robot_card
 from roboscribe_mcp.errors import ConfigError, IntrospectionError, UnknownEnv
 from roboscribe_mcp.models.common import EnvConfig
 from roboscribe_mcp.sim import introspect as introspect_module
@@ -165,5 +166,6 @@ def test_inspecting_for_another_robot_describes_its_gripper_and_nothing_of_the_p
     assert qpos.meaning.startswith("finger joint positions of the UR5e's Robotiq85Gripper: 6 values (hinge joints, radians)")
     gripper = info.action.components[-1].meaning
     assert gripper.startswith("The gripper action is -1 open, +1 close for the Robotiq85Gripper; only its sign counts")
-    assert "A close on nothing takes 42 steps" in gripper
+    steps = load_robot_card("UR5e").gripper.steps_to_close
+    assert f"A close on nothing takes {steps} steps" in gripper
     assert "Panda" not in info.model_dump_json()

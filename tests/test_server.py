@@ -13,6 +13,7 @@ import anyio
 import pytest
 from mcp import Client, MCPError
 
+from roboscribe_mcp.sim.robot_cards import load_robot_card
 from roboscribe_mcp.server import ServerSettings, create_server
 from roboscribe_mcp.errors import BadPolicyFile, PathNotAllowed
 from roboscribe_mcp.sim.policy_files import load_policy_file
@@ -691,7 +692,8 @@ async def test_a_prompt_with_an_unsupported_robot_names_the_six(client: Client, 
 async def test_design_phases_for_a_robot_speaks_of_its_gripper(client: Client) -> None:
     prompt = await client.get_prompt("design_phases", {"task": "stack the cubes", "env": "Stack", "robot": "UR5e"})
     body = prompt.messages[0].content.text
-    assert "Robot: UR5e" in body and "Robotiq85Gripper" in body and "A close on nothing takes 42 steps" in body
+    steps = load_robot_card("UR5e").gripper.steps_to_close
+    assert "Robot: UR5e" in body and "Robotiq85Gripper" in body and f"A close on nothing takes {steps} steps" in body
     assert "## Stack" in body and "## Door" not in body and "roboscribe://constraints/door/UR5e" in body
 
 
