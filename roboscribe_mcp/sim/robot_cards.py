@@ -605,7 +605,7 @@ def _osc_speeds(env, control_freq: int) -> tuple[dict[str, float], float, float]
 
 def _make(cfg: EnvConfig):
     """An env to measure in, stepped with the worker's fast step: bit for bit robosuite's (tests/test_fast_step.py),
-    so the card is the same, in about three quarters of the time."""
+    so the card is the same, in less CPU time (the Panda's Door sweep: 40 s against 48 s)."""
     from roboscribe_mcp.sim.worker.fast_step import accelerate  # imports mujoco: not at the module's top
 
     env = make_env(cfg)
